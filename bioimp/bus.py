@@ -1,0 +1,376 @@
+"""The one Zenoh helper every service uses: config, typed publish/subscribe/query, liveliness.
+
+Zenoh callbacks run on Zenoh's own threads. Everything here keeps them short: decode, count,
+hand over. Queries are served from a dedicated thread so a handler may wait for the control
+loop without stalling Zenoh's receive path.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from bioimp.settings import ServiceSettings
+from schemas.codec import Rejected, decode, encode, encoding_of
+from schemas.messages import ErrorReply, Message
+
+log = logging.getLogger("bioimp.bus")
+M = TypeVar("M", bound=BaseModel)
+S = TypeVar("S", bound=Message)
+
+
+# --- configuration -----------------------------------------------------------------------
+
+def make_config(
+    settings: ServiceSettings,
+    *,
+    mode: str | None = None,
+    listen: list[str] | None = None,
+) -> zenoh.Config:
+    """A Zenoh config from settings: file first, then mode/endpoints; multicast scouting off.
+
+    Scouting is off because every deployment names its router explicitly; discovery by
+    multicast would make tests and multi-host setups depend on the network they happen to be on.
+    """
+    config = zenoh.Config.from_file(str(settings.zenoh_config)) if settings.zenoh_config else zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode or settings.mode))
+    if settings.connect and (mode or settings.mode) != "router":
+        config.insert_json5("connect/endpoints", json.dumps(settings.connect))
+    endpoints = settings.listen if listen is None else listen
+    if endpoints:
+        config.insert_json5("listen/endpoints", json.dumps(endpoints))
+    if not settings.zenoh_config:
+        config.insert_json5("scouting/multicast/enabled", "false")
+    # Reconnect quickly after a router restart (defaults back off to several seconds).
+    config.insert_json5(
+        "connect/retry", "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"
+    )
+    return config
+
+
+def open_session(
+    settings: ServiceSettings,
+    *,
+    stop: threading.Event | None = None,
+    wait_s: float = 30.0,
+    mode: str | None = None,
+) -> zenoh.Session:
+    """Open a session, waiting up to ``wait_s`` for the router to come up. Use with ``with``."""
+    deadline = time.monotonic() + wait_s
+    delay = 0.1
+    warned = False
+    while True:
+        try:
+            return zenoh.open(make_config(settings, mode=mode))
+        except zenoh.ZError as exc:
+            if time.monotonic() + delay > deadline or (stop is not None and stop.is_set()):
+                raise ConnectionError(
+                    f"cannot reach a Zenoh router at {settings.connect}: {exc}. "
+                    "Start one with `bioimp router` or pass --connect ENDPOINT."
+                ) from exc
+            if not warned:
+                log.warning("waiting for a Zenoh router at %s ...", ", ".join(settings.connect))
+                warned = True
+            if stop is not None:
+                stop.wait(delay)
+            else:
+                time.sleep(delay)
+            delay = min(delay * 2, 1.0)
+
+
+# --- quality of service ------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class QoS:
+    priority: zenoh.Priority
+    congestion: zenoh.CongestionControl
+    express: bool
+
+
+CONTROL = QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, express=True)
+"""State and commands: a late sample is worthless, so drop rather than queue, never batch."""
+SAFETY = QoS(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, express=True)
+"""E-stop: must never be dropped, even under congestion."""
+TELEMETRY = QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, express=False)
+"""Adaptation, scenario: for plots and records; batching is fine, losing one under load too."""
+STATUS = QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, express=False)
+"""1 Hz status: the lowest priority so it never delays the loop."""
+
+
+# --- rejected input ----------------------------------------------------------------------
+
+class RejectCounter:
+    """Counts rejected inputs by reason; logs the first of each burst, not every one."""
+
+    def __init__(self, name: str, quiet_s: float = 1.0) -> None:
+        self.name = name
+        self.counts: dict[str, int] = {}
+        self._quiet_ns = int(quiet_s * 1e9)
+        self._last_ns = 0
+        self._lock = threading.Lock()
+
+    def reject(self, reason: str, detail: str = "") -> None:
+        now = time.monotonic_ns()
+        with self._lock:
+            self.counts[reason] = self.counts.get(reason, 0) + 1
+            new_burst = now - self._last_ns > self._quiet_ns
+            self._last_ns = now
+        if new_burst:
+            log.warning("%s: rejected input (%s): %s", self.name, reason, detail[:300])
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+
+# --- publish -----------------------------------------------------------------------------
+
+class Publisher(Generic[S]):
+    """A typed publisher declared once; ``next_seq()`` numbers its messages."""
+
+    def __init__(self, session: zenoh.Session, key: str, model: type[S], qos: QoS) -> None:
+        self.key = key
+        self.model = model
+        self._seq = -1
+        self._pub = session.declare_publisher(
+            key,
+            encoding=zenoh.Encoding(encoding_of(model)),
+            priority=qos.priority,
+            congestion_control=qos.congestion,
+            express=qos.express,
+        )
+
+    def next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    @property
+    def last_seq(self) -> int:
+        return self._seq
+
+    def put(self, message: S) -> None:
+        self._pub.put(encode(message))
+
+    def put_raw(self, payload: bytes) -> None:
+        self._pub.put(payload)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+# --- subscribe ---------------------------------------------------------------------------
+
+def subscribe(
+    session: zenoh.Session,
+    key: str,
+    model: type[M],
+    on_message: Callable[[M, zenoh.Sample], None],
+    rejects: RejectCounter,
+) -> zenoh.Subscriber:
+    """Decode every sample into ``model``; bad payloads are counted, the handler never sees them."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        result = decode(model, sample.payload.to_bytes(), str(sample.encoding))
+        if isinstance(result, Rejected):
+            rejects.reject(result.reason, f"{sample.key_expr}: {result.detail}")
+            return
+        try:
+            on_message(result, sample)
+        except Exception:  # a handler bug must not kill Zenoh's thread
+            rejects.reject("handler_error", f"{sample.key_expr}")
+            log.exception("handler for %s failed", key)
+
+    return session.declare_subscriber(key, callback)
+
+
+class Latest(Generic[M]):
+    """A one-slot mailbox: the newest value wins, so no queue builds behind a slow consumer."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._value: M | None = None
+        self._fresh = False
+        self.overwritten = 0
+
+    def put(self, value: M) -> None:
+        with self._cond:
+            if self._fresh:
+                self.overwritten += 1
+            self._value = value
+            self._fresh = True
+            self._cond.notify()
+
+    def take(self, timeout: float | None = None) -> M | None:
+        """Wait for a value not taken yet; None on timeout."""
+        with self._cond:
+            if not self._fresh and not self._cond.wait_for(lambda: self._fresh, timeout):
+                return None
+            self._fresh = False
+            return self._value
+
+    def peek(self) -> M | None:
+        with self._cond:
+            return self._value
+
+    def wake(self) -> None:
+        """Release a waiting ``take`` (used on shutdown)."""
+        with self._cond:
+            self._cond.notify_all()
+
+
+# --- queries -----------------------------------------------------------------------------
+
+def _reply_err(query: zenoh.Query, error: ErrorReply) -> None:
+    query.reply_err(encode(error), encoding=zenoh.Encoding(encoding_of(ErrorReply)))
+
+
+def serve(
+    session: zenoh.Session,
+    key: str,
+    request_model: type[M],
+    on_get: Callable[[], BaseModel],
+    on_set: Callable[[M], BaseModel | ErrorReply],
+    rejects: RejectCounter,
+    side: str | None = None,
+) -> Callable[[], None]:
+    """Answer get (no payload) and set (payload = ``request_model``) queries on ``key``.
+
+    Handlers run on a thread of their own, one query at a time, so they may block briefly
+    (e.g. wait for the control loop to apply a change). Returns a function that stops serving.
+    """
+    pending: queue.Queue[zenoh.Query | None] = queue.Queue(maxsize=64)
+
+    def enqueue(q: zenoh.Query) -> None:
+        try:
+            pending.put_nowait(q)
+        except queue.Full:
+            _reply_err(q, ErrorReply(error="refused", detail="busy: too many queries", side=side))  # type: ignore[arg-type]
+
+    queryable = session.declare_queryable(key, enqueue)
+
+    def answer(query: zenoh.Query) -> None:
+        payload = query.payload
+        if payload is None:
+            result: BaseModel | ErrorReply = on_get()
+        else:
+            decoded = decode(request_model, payload.to_bytes())
+            if isinstance(decoded, Rejected):
+                rejects.reject(decoded.reason, f"{key}: {decoded.detail}")
+                code = "validation" if decoded.reason == "validation" else "malformed"
+                result = ErrorReply(error=code, detail=decoded.detail[:4000], side=side)  # type: ignore[arg-type]
+            else:
+                result = on_set(decoded)
+        if isinstance(result, ErrorReply):
+            _reply_err(query, result)
+        else:
+            query.reply(key, encode(result), encoding=zenoh.Encoding(encoding_of(type(result))))
+
+    def loop() -> None:
+        while (query := pending.get()) is not None:
+            try:
+                answer(query)
+            except Exception as exc:
+                log.exception("query on %s failed", key)
+                try:
+                    _reply_err(query, ErrorReply(error="internal", detail=str(exc)[:4000], side=side))  # type: ignore[arg-type]
+                except Exception:
+                    pass
+            finally:
+                query.drop()
+
+    thread = threading.Thread(target=loop, name=f"serve:{key}", daemon=True)
+    thread.start()
+
+    def stop() -> None:
+        queryable.undeclare()
+        pending.put(None)
+        thread.join(timeout=1.0)
+
+    return stop
+
+
+@dataclass(frozen=True, slots=True)
+class QueryReply(Generic[M]):
+    """One reply to a query: ``value`` on success, ``error`` on a refusal or a bad reply."""
+
+    value: M | None
+    error: ErrorReply | None
+    key: str
+
+
+def query(
+    session: zenoh.Session,
+    key: str,
+    reply_model: type[M],
+    payload: BaseModel | None = None,
+    timeout: float = 1.0,
+) -> list[QueryReply[M]]:
+    """Send a get (or a set, with ``payload``) and collect every reply within ``timeout``."""
+    replies: Iterator[zenoh.Reply] = session.get(
+        key,
+        payload=None if payload is None else encode(payload),
+        encoding=None if payload is None else zenoh.Encoding(encoding_of(type(payload))),
+        timeout=timeout,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    out: list[QueryReply[M]] = []
+    for reply in replies:
+        if reply.ok is not None:
+            sample = reply.ok
+            value = decode(reply_model, sample.payload.to_bytes())
+            if isinstance(value, Rejected):
+                err = ErrorReply(error="malformed", detail=f"bad reply: {value.detail}"[:4000])
+                out.append(QueryReply(None, err, str(sample.key_expr)))
+            else:
+                out.append(QueryReply(value, None, str(sample.key_expr)))
+        else:
+            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+            err_value = decode(ErrorReply, raw)
+            if isinstance(err_value, Rejected):
+                err_value = ErrorReply(error="internal", detail=raw.decode(errors="replace")[:4000])
+            out.append(QueryReply(None, err_value, key))
+    return out
+
+
+# --- liveliness --------------------------------------------------------------------------
+
+def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
+    return session.liveliness().declare_token(key)
+
+
+def alive(session: zenoh.Session, key_expr: str, timeout: float = 1.0) -> list[str]:
+    """Keys of the liveliness tokens currently declared under ``key_expr``."""
+    return sorted(
+        str(reply.ok.key_expr)
+        for reply in session.liveliness().get(key_expr, timeout=timeout)
+        if reply.ok is not None
+    )
+
+
+def watch_liveliness(
+    session: zenoh.Session, key_expr: str, on_change: Callable[[str, bool], None]
+) -> zenoh.Subscriber:
+    """Call ``on_change(key, alive)`` for tokens appearing (with history) and disappearing."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        try:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        except Exception:
+            log.exception("liveliness handler for %s failed", key_expr)
+
+    return session.liveliness().declare_subscriber(key_expr, callback, history=True)

@@ -1,0 +1,54 @@
+"""Options every service shares, and building settings from parsed arguments."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import TypeVar
+
+from pydantic import ValidationError
+from pydantic_settings import BaseSettings
+
+T = TypeVar("T", bound=BaseSettings)
+
+
+def add_service_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("connectivity (env: BIOIMP_ROBOT, BIOIMP_CONNECT, ...)")
+    group.add_argument("--robot", help="robot id, one key chunk (default baxter-left)")
+    group.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, repeatable (default tcp/127.0.0.1:7447)",
+    )
+    group.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on"
+    )
+    group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
+    group.add_argument(
+        "--mode", choices=["client", "peer"], help="Zenoh session mode (default client)"
+    )
+    group.add_argument(
+        "--log-level", choices=["debug", "info", "warning", "error"], help="default info"
+    )
+
+
+def not_implemented(args: argparse.Namespace) -> int:
+    print(f"bioimp {args.command}: not implemented yet", file=sys.stderr)
+    return 2
+
+
+def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:
+    """CLI values (those given) override BIOIMP_* env; exit 2 with a readable error if invalid."""
+    given = {
+        name: value
+        for name, value in vars(args).items()
+        if name in cls.model_fields and value is not None
+    }
+    given.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return cls(**given)
+    except ValidationError as exc:
+        lines = [f"  --{'-'.join(str(p) for p in e['loc']).replace('_', '-')}: {e['msg']}" for e in exc.errors()]
+        print(f"bioimp {args.command}: invalid settings:\n" + "\n".join(lines), file=sys.stderr)
+        raise SystemExit(2) from None

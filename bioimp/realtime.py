@@ -1,0 +1,89 @@
+"""Real-time setup where the process is allowed it, and a drift-free deadline timer."""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+import ctypes
+import ctypes.util
+from collections.abc import Callable
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def acquire_realtime(priority: int = 80, *, lock_memory: bool = True, freeze_gc: bool = True) -> str:
+    """Try SCHED_FIFO, mlockall and a frozen GC; return what was obtained, e.g. for status.
+
+    Each step falls back cleanly: in a container without CAP_SYS_NICE the scheduler stays
+    SCHED_OTHER and the report says so.
+    """
+    got = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        got.append(f"SCHED_FIFO:{priority}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        got.append(f"SCHED_OTHER (SCHED_FIFO refused: {type(exc).__name__})")
+    if lock_memory:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                got.append("mlockall")
+            else:
+                got.append(f"no mlockall (errno {ctypes.get_errno()})")
+        except OSError:
+            got.append("no mlockall")
+    if freeze_gc:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        got.append("gc frozen")
+    return ", ".join(got)
+
+
+def release_realtime() -> None:
+    """Back to normal scheduling (for tests that run in-process)."""
+    gc.enable()
+    gc.unfreeze()
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass
+
+
+class DeadlineTimer:
+    """Ticks on absolute deadlines t0 + n*period, so it never drifts.
+
+    It sleeps until ``spin_s`` before each deadline and spins the rest; a tick that starts
+    late does not shift the later deadlines. If it falls more than one period behind it skips
+    the missed deadlines and counts them.
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        spin_s: float = 0.0002,
+        clock: Callable[[], int] = time.perf_counter_ns,
+    ) -> None:
+        self.period_ns = int(round(period_s * 1e9))
+        self.spin_ns = int(spin_s * 1e9)
+        self._clock = clock
+        self._next = clock() + self.period_ns
+        self.missed = 0
+
+    def wait(self) -> int:
+        """Block until the next deadline; return its lateness in ns (>= 0)."""
+        deadline = self._next
+        now = self._clock()
+        remaining = deadline - now - self.spin_ns
+        if remaining > 0:
+            time.sleep(remaining / 1e9)
+        while (now := self._clock()) < deadline:
+            pass
+        lateness = now - deadline
+        self._next = deadline + self.period_ns
+        if now - self._next >= 0:
+            skipped = (now - self._next) // self.period_ns + 1
+            self.missed += int(skipped)
+            self._next += int(skipped) * self.period_ns
+        return lateness

@@ -1,0 +1,50 @@
+"""Run a Zenoh router (zenoh-python in router mode) until SIGINT/SIGTERM.
+
+Every bioimp service connects to it; across machines, run it on a host every service can
+reach and pass --listen tcp/0.0.0.0:7447 (see docs/deploy.md for TLS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+
+from pydantic import Field
+
+from bioimp.bus import open_session
+from bioimp.cli_common import settings_from_args
+from bioimp.process import setup_logging, stop_on_signals
+from bioimp.settings import ServiceSettings
+
+log = logging.getLogger("bioimp.router")
+
+
+class RouterSettings(ServiceSettings):
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    connect: list[str] = Field(default_factory=list, description="Other routers to peer with.")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447"
+    )
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="peer routers")
+    parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 router config")
+    parser.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+
+
+def main(settings: RouterSettings, stop: threading.Event) -> int:
+    with open_session(settings, mode="router", wait_s=0.0) as session:
+        log.info("zenoh router %s listening on %s", session.zid(), ", ".join(settings.listen))
+        print(f"router ready on {', '.join(settings.listen)}", flush=True)
+        stop.wait()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    settings = settings_from_args(RouterSettings, args)
+    setup_logging(settings.log_level, "router")
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return main(settings, stop)

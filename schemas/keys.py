@@ -1,0 +1,86 @@
+"""Key expressions of the contract: ``bioimp/{robot}/...``.
+
+A robot id is one key chunk: no ``/``, no wildcards, no Zenoh special characters.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Final, Literal
+
+PREFIX: Final = "bioimp"
+DEFAULT_ROBOT: Final = "baxter-left"
+ServiceName = Literal["controller", "robot", "supervisor", "recorder"]
+SERVICES: Final = ("controller", "robot", "supervisor", "recorder")
+
+_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+def check_robot_id(robot: str) -> str:
+    if not _CHUNK.fullmatch(robot):
+        raise ValueError(
+            f"robot id {robot!r} must be one key chunk: 1-64 of [A-Za-z0-9_.-], "
+            "starting with a letter or digit"
+        )
+    return robot
+
+
+def _key(robot: str, *rest: str) -> str:
+    return "/".join((PREFIX, check_robot_id(robot), *rest))
+
+
+def joint_state(robot: str) -> str:
+    return _key(robot, "joint_state")
+
+
+def joint_command(robot: str) -> str:
+    return _key(robot, "joint_command")
+
+
+def adaptation(robot: str) -> str:
+    return _key(robot, "adaptation")
+
+
+def gains(robot: str) -> str:
+    return _key(robot, "gains")
+
+
+def limits(robot: str) -> str:
+    return _key(robot, "limits")
+
+
+def estop(robot: str) -> str:
+    return _key(robot, "estop")
+
+
+def scenario(robot: str) -> str:
+    return _key(robot, "scenario")
+
+
+def perturb(robot: str) -> str:
+    return _key(robot, "scenario", "perturb")
+
+
+def status(robot: str, service: ServiceName) -> str:
+    return _key(robot, "status", service)
+
+
+def health(robot: str, service: ServiceName) -> str:
+    return _key(robot, "health", service)
+
+
+def all_health() -> str:
+    """Liveliness tokens of every service of every robot."""
+    return f"{PREFIX}/*/health/*"
+
+
+def everything(robot: str | None = None) -> str:
+    return f"{PREFIX}/**" if robot is None else _key(robot, "**")
+
+
+def parse_health(key: str) -> tuple[str, str] | None:
+    """``bioimp/{robot}/health/{service}`` -> (robot, service), else None."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "health":
+        return parts[1], parts[3]
+    return None

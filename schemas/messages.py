@@ -1,0 +1,273 @@
+"""The wire contract: one pydantic model per key expression (see docs/architecture.md).
+
+Every model forbids extra fields and rejects NaN/Inf. Arrays are per joint in the order
+S0 S1 E0 E1 W0 W1 W2. Units are SI: rad, rad/s, Nm, N, s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+
+from schemas.robot import (
+    EFFORT_LIMIT,
+    N_JOINTS,
+    NEUTRAL_POSE,
+    POSITION_LOWER,
+    POSITION_UPPER,
+    STIFFNESS_HARD_CAP,
+    VELOCITY_LIMIT,
+    JOINT_SUFFIXES,
+)
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(allow_inf_nan=False, ge=0.0)]
+
+
+def _broadcast(value: Any) -> Any:
+    """Accept a scalar for a per-joint vector: the paper gives several gains as one number."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return [float(value)] * N_JOINTS
+    return value
+
+
+Vec7 = Annotated[list[Finite], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+"""Seven finite values, S0..W2."""
+NonNegVec7 = Annotated[list[NonNegative], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+PerJoint = Annotated[
+    list[NonNegative],
+    BeforeValidator(_broadcast),
+    Field(min_length=N_JOINTS, max_length=N_JOINTS),
+]
+"""Seven non-negative values; a scalar is broadcast to all seven joints."""
+Side = Literal["controller", "robot", "supervisor"]
+
+
+class Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+class Message(Model):
+    """Fields every streamed message carries."""
+
+    seq: int = Field(ge=0, description="Per-publisher counter, +1 per message.")
+    stamp_ns: int = Field(
+        ge=0, description="Sender's UNIX epoch time in ns (time.time_ns()), comparable across hosts."
+    )
+
+
+class JointState(Message):
+    name: Annotated[list[str], Field(min_length=N_JOINTS, max_length=N_JOINTS)] = Field(
+        description="The robot's own joint names, S0..W2 order (Baxter: left_s0 .. left_w2)."
+    )
+    position: Vec7 = Field(description="Joint angle q, rad.")
+    velocity: Vec7 = Field(description="Joint velocity q_dot, rad/s.")
+    effort: Vec7 = Field(description="Measured joint torque, Nm (what the joint actually applied).")
+    sim_time: NonNegative | None = Field(
+        default=None, description="Simulated time, s; set by robot_sim only."
+    )
+
+    @model_validator(mode="after")
+    def _names_in_order(self) -> JointState:
+        for name, suffix in zip(self.name, JOINT_SUFFIXES, strict=True):
+            if not name.endswith("_" + suffix):
+                raise ValueError(f"name: joints must be in S0..W2 order; got {self.name}")
+        return self
+
+
+class JointCommand(Message):
+    state_seq: int = Field(ge=0, description="seq of the JointState this command answers.")
+    mode: Literal["torque"] = Field(default="torque", description="Only joint torque control.")
+    effort: Vec7 = Field(description="Commanded joint torque, Nm, before the robot side's own saturation.")
+
+
+class AdaptationState(Message):
+    state_seq: int = Field(ge=0, description="seq of the JointState this tick used.")
+    error: Vec7 = Field(description="Posture error e = q0 - q, rad.")
+    error_rate: Vec7 = Field(description="Velocity error e_dot = qd0 - q_dot, rad/s.")
+    sliding_error: Vec7 = Field(description="Sliding error eps = pi (e + delta e_dot), rad.")
+    gamma: Vec7 = Field(description="Forgetting factor gamma = a / (1 + b |eps|), Nm/rad per tick.")
+    feedforward: Vec7 = Field(description="Learned feedforward torque u, Nm.")
+    stiffness: Vec7 = Field(description="Learned stiffness diag K, Nm/rad.")
+    damping: Vec7 = Field(description="Damping diag D = eta sqrt(K), Nm s/rad.")
+    torque: Vec7 = Field(description="Commanded torque tau = u + K e + D e_dot after saturation, Nm.")
+    q_desired: Vec7 = Field(description="Posture q0 the law holds this tick, rad.")
+
+
+class Gains(Model):
+    """Gains of the biomimetic law (Algorithm 1). Increments are per 1 ms tick."""
+
+    pi: float = Field(gt=0.0, allow_inf_nan=False, description="Sliding-error gain pi, 1.")
+    delta: NonNegative = Field(description="Velocity weight delta in eps = pi(e + delta e_dot), s.")
+    alpha: PerJoint = Field(description="Feedforward learning rate alpha, Nm/rad per tick.")
+    beta: PerJoint = Field(description="Stiffness learning rate beta, Nm/rad^2 per tick.")
+    a: NonNegative = Field(description="Forgetting numerator a in gamma = a/(1+b|eps|), Nm/rad per tick.")
+    b: NonNegative = Field(description="Forgetting shape b in gamma = a/(1+b|eps|), 1/rad.")
+    eta: PerJoint = Field(description="Damping ratio eta in D = eta sqrt(K), sqrt(kg m^2).")
+    k_min: PerJoint = Field(description="Lower stiffness bound K_min, Nm/rad.")
+    k_max: PerJoint = Field(
+        description=f"Upper stiffness bound K_max, Nm/rad (at most {STIFFNESS_HARD_CAP})."
+    )
+    q_desired: Vec7 | None = Field(
+        default=list(NEUTRAL_POSE),
+        description="Desired posture q0, rad; null latches the posture at activation.",
+    )
+    qd_desired: Vec7 = Field(default=[0.0] * N_JOINTS, description="Desired velocity qd0, rad/s.")
+    revision: int = Field(default=0, ge=0, description="Revision, +1 per accepted change.")
+    expected_revision: int | None = Field(
+        default=None,
+        ge=0,
+        description="On a set: refuse unless the current revision equals this (optimistic lock).",
+    )
+
+    @model_validator(mode="after")
+    def _check_ranges(self) -> Gains:
+        for i, (lo, hi) in enumerate(zip(self.k_min, self.k_max, strict=True)):
+            if lo > hi:
+                raise ValueError(f"k_min[{i}]={lo} exceeds k_max[{i}]={hi}: need k_min <= k_max")
+            if hi > STIFFNESS_HARD_CAP:
+                raise ValueError(f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad")
+        if self.q_desired is not None:
+            for i, q in enumerate(self.q_desired):
+                if not POSITION_LOWER[i] <= q <= POSITION_UPPER[i]:
+                    raise ValueError(
+                        f"q_desired[{i}]={q} is outside joint {JOINT_SUFFIXES[i]} limits "
+                        f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad"
+                    )
+        return self
+
+
+class SafetyLimits(Model):
+    """Limits every safety layer enforces; never above the robot model's hard caps."""
+
+    effort_max: NonNegVec7 = Field(
+        default=list(EFFORT_LIMIT),
+        description="Torque saturation per joint, Nm (> 0, at most 50 S0-E1 / 15 W0-W2).",
+    )
+    position_min: Vec7 = Field(default=list(POSITION_LOWER), description="Lower joint angle, rad.")
+    position_max: Vec7 = Field(default=list(POSITION_UPPER), description="Upper joint angle, rad.")
+    velocity_max: NonNegVec7 = Field(
+        default=list(VELOCITY_LIMIT),
+        description="Joint speed above which the robot side damps (safe mode), rad/s.",
+    )
+    command_timeout_s: float = Field(
+        default=0.02,
+        ge=0.002,
+        le=1.0,
+        allow_inf_nan=False,
+        description="Robot side enters safe mode without a fresh command for this long, s.",
+    )
+    state_timeout_s: float = Field(
+        default=0.05,
+        ge=0.002,
+        le=1.0,
+        allow_inf_nan=False,
+        description="Controller stops commanding from a state older than this, s.",
+    )
+    revision: int = Field(default=0, ge=0, description="Revision set by whoever proposes it.")
+
+    @model_validator(mode="after")
+    def _check_caps(self) -> SafetyLimits:
+        for i in range(N_JOINTS):
+            name = JOINT_SUFFIXES[i]
+            if not 0.0 < self.effort_max[i] <= EFFORT_LIMIT[i]:
+                raise ValueError(
+                    f"effort_max[{i}]={self.effort_max[i]} must be in (0, {EFFORT_LIMIT[i]}] Nm "
+                    f"for joint {name}"
+                )
+            if not 0.0 < self.velocity_max[i] <= VELOCITY_LIMIT[i]:
+                raise ValueError(
+                    f"velocity_max[{i}]={self.velocity_max[i]} must be in (0, {VELOCITY_LIMIT[i]}] "
+                    f"rad/s for joint {name}"
+                )
+            lo, hi = self.position_min[i], self.position_max[i]
+            if not POSITION_LOWER[i] <= lo < hi <= POSITION_UPPER[i]:
+                raise ValueError(
+                    f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
+                    f"{POSITION_LOWER[i]} <= min < max <= {POSITION_UPPER[i]} rad for joint {name}"
+                )
+        return self
+
+
+class EStop(Message):
+    engaged: bool = Field(description="True stops every motor command; latched until a reset.")
+    reason: str = Field(default="", max_length=200, description="Why, for the audit trail.")
+    source: str = Field(default="operator", max_length=64, description="Who sent it.")
+
+
+class Vec3(Model):
+    x: Finite = 0.0
+    y: Finite = 0.0
+    z: Finite = 0.0
+
+
+class ScenarioState(Message):
+    scenario: Literal["none", "disturbance", "sawing"]
+    phase: str = Field(max_length=32, description="Scenario phase, e.g. idle, shaking, pull, relax.")
+    sim_time: NonNegative = Field(description="Simulated time, s.")
+    force: Vec3 = Field(description="Partner force on the arm, N, world frame.")
+    point: Vec3 = Field(description="Where the force acts, m, world frame.")
+    link: str = Field(max_length=64, description="Link the force acts on.")
+    saw_position: Finite | None = Field(
+        default=None, description="Saw displacement along its cut line from the start, m."
+    )
+    cycle: int | None = Field(default=None, ge=0, description="Completed sawing cycles.")
+    perturbation_active: bool = Field(default=False, description="An external perturb is running.")
+
+
+class Perturbation(Message):
+    link: str = Field(
+        max_length=64, description="Robot link the wrench acts on, e.g. left_lower_forearm."
+    )
+    force: Vec3 = Field(description="Force at the link origin, N, world frame (|f| <= 200 N).")
+    torque: Vec3 = Field(default_factory=Vec3, description="Torque, Nm, world frame (|t| <= 50 Nm).")
+    duration_s: float = Field(gt=0.0, le=10.0, allow_inf_nan=False, description="How long, s.")
+
+    @model_validator(mode="after")
+    def _bounded(self) -> Perturbation:
+        if math.hypot(self.force.x, self.force.y, self.force.z) > 200.0:
+            raise ValueError("force: magnitude must be <= 200 N")
+        if math.hypot(self.torque.x, self.torque.y, self.torque.z) > 50.0:
+            raise ValueError("torque: magnitude must be <= 50 Nm")
+        return self
+
+
+class Ack(Model):
+    """Reply to an accepted set on a queryable."""
+
+    side: Side = Field(description="Which process applied it.")
+    revision: int | None = Field(default=None, ge=0, description="Revision now in force.")
+    applied_at_state_seq: int | None = Field(
+        default=None, ge=0, description="First JointState seq handled with the change in force."
+    )
+
+
+class LimitsReport(Model):
+    """Reply to a get on the limits queryable: each side reports its own."""
+
+    side: Side
+    limits: SafetyLimits
+
+
+class EStopReport(Model):
+    """Reply to a get on the e-stop queryable: each side reports its latched state."""
+
+    side: Side
+    engaged: bool
+    reason: str = Field(default="", max_length=200)
+    source: str = Field(default="", max_length=64)
+
+
+ErrorCode = Literal[
+    "malformed", "validation", "revision_conflict", "estop_latched", "refused", "internal"
+]
+
+
+class ErrorReply(Model):
+    """Payload of a Zenoh error reply: a refusal that names the rule."""
+
+    error: ErrorCode
+    detail: str = Field(max_length=4000)
+    side: Side | None = None

@@ -1,0 +1,29 @@
+"""Baxter arm facts that are part of the contract: joint order, names, hard limits.
+
+Figures are Rethink's URDF values for Baxter (baxter_description, SDK 1.2.0); left and right
+arms share them. The inertial model used by the simulator lives in ``bioimp.arm``.
+"""
+
+from __future__ import annotations
+
+from typing import Final, Literal
+
+N_JOINTS: Final = 7
+JOINT_SUFFIXES: Final = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+Side = Literal["left", "right"]
+
+POSITION_LOWER: Final = (-1.70167993878, -2.147, -3.05417993878, -0.05, -3.059, -1.57079632679, -3.059)
+POSITION_UPPER: Final = (1.70167993878, 1.047, 3.05417993878, 2.618, 3.059, 2.094, 3.059)
+VELOCITY_LIMIT: Final = (1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0)
+"""rad/s, the URDF's per-joint velocity limits."""
+EFFORT_LIMIT: Final = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
+"""Nm, the hard torque caps: no layer may ever command more."""
+NEUTRAL_POSE: Final = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+"""rad, baxter_interface's ``move_to_neutral`` angles."""
+STIFFNESS_HARD_CAP: Final = 500.0
+"""Nm/rad: the largest K_max accepted. At 1 kHz with D = eta*sqrt(K) this stays well inside
+the sampled-data stability margin of the lightest (wrist) links; the paper uses 100-200."""
+
+
+def joint_names(side: Side = "left") -> tuple[str, ...]:
+    return tuple(f"{side}_{suffix}" for suffix in JOINT_SUFFIXES)

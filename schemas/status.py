@@ -1,0 +1,72 @@
+"""Per-service status models, published once per second on ``bioimp/{robot}/status/{service}``."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.messages import Message, Model, NonNegative
+
+
+class Summary(Model):
+    """Distribution of a timing figure over the last status period, microseconds."""
+
+    count: int = Field(default=0, ge=0)
+    p50_us: NonNegative = 0.0
+    p99_us: NonNegative = 0.0
+    max_us: NonNegative = 0.0
+
+
+class ControllerStatus(Message):
+    lifecycle: Literal["inactive", "active", "faulted"]
+    estop_engaged: bool
+    clock: Literal["state", "internal"]
+    scheduler: str = Field(max_length=200, description="What real-time setup the process got.")
+    ticks: int = Field(ge=0, description="Ticks since start.")
+    commands: int = Field(ge=0, description="JointCommands published since start.")
+    tick_rate_hz: NonNegative = Field(description="Ticks per second over the last period.")
+    compute: Summary = Field(description="law.step + saturation time per tick.")
+    latency: Summary = Field(description="State stamp_ns to command publish, across processes.")
+    jitter: Summary = Field(description="Internal clock: |actual - planned| tick start.")
+    deadline_misses: int = Field(ge=0)
+    rejected: dict[str, int] = Field(description="Rejected inputs by reason since start.")
+    gains_revision: int = Field(ge=0)
+    limits_revision: int = Field(ge=0)
+    last_state_seq: int | None = Field(default=None, ge=0)
+
+
+class RobotStatus(Message):
+    backend: Literal["sim", "gateway"]
+    clock: Literal["lockstep", "realtime", "robot"]
+    mode: Literal["torque", "safe", "estop"] = Field(
+        description="torque: applying commands; safe: watchdog hold; estop: latched stop."
+    )
+    scenario: str = Field(default="none", max_length=32)
+    gravity_compensation: bool
+    steps: int = Field(ge=0, description="Physics steps (sim) or states published (gateway).")
+    sim_time: NonNegative | None = None
+    real_time_factor: NonNegative | None = None
+    lateness: Summary = Field(description="Realtime: step start after its deadline.")
+    missed_commands: int = Field(ge=0)
+    watchdog_trips: int = Field(ge=0)
+    rejected: dict[str, int] = Field(description="Rejected commands/inputs by reason since start.")
+    limits_revision: int = Field(ge=0)
+    estop_engaged: bool
+    robot_enabled: bool | None = Field(default=None, description="Gateway: Baxter motors enabled.")
+    ros_connected: bool | None = Field(default=None, description="Gateway: ROS master reachable.")
+
+
+class SupervisorStatus(Message):
+    url: str = Field(max_length=200)
+    requests: int = Field(ge=0)
+    gains_revision: int | None = None
+    limits_revision: int | None = None
+
+
+class RecorderStatus(Message):
+    path: str = Field(max_length=1000)
+    messages: int = Field(ge=0)
+    dropped: int = Field(ge=0)
+    channels: int = Field(ge=0)
+    bytes_written: int = Field(ge=0)

@@ -1,0 +1,160 @@
+"""The biomimetic impedance-adaptation law of the paper (Algorithm 1, eqs. 2-18), per tick.
+
+A pure object: no I/O, no clock, no transport. The runner owns timing and the safe fallback.
+Per joint i and tick t, in the algorithm's order:
+
+    e = q0 - q,  e_dot = qd0 - q_dot                       (4)
+    eps = pi (e + delta e_dot)                              (8)
+    gamma = a / (1 + b |eps|)                               (16)
+    u <- u + alpha eps - exp(-|eps|) u                      (15)
+    K <- clamp(K + beta |eps| - gamma, K_min, K_max)        (17, 18)
+    D = eta sqrt(K)
+    tau = u + K e + D e_dot                                 (2, 3)
+
+with K^0 = 0 and u^0 = 0. The first tick therefore already clamps K into [K_min, K_max].
+
+Seven joints are too few for numpy to pay off (each ufunc call costs more than the whole
+scalar loop), so the step is a single pass over plain floats; ``bioimp bench law`` measures it
+against a literal transcription.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from schemas.messages import Gains
+from schemas.robot import N_JOINTS
+
+
+@dataclass(frozen=True, slots=True)
+class LawOutput:
+    """Everything AdaptationState carries for one tick (lists of seven floats)."""
+
+    error: list[float]
+    error_rate: list[float]
+    sliding_error: list[float]
+    gamma: list[float]
+    feedforward: list[float]
+    stiffness: list[float]
+    damping: list[float]
+    torque: list[float]
+    q_desired: list[float]
+
+
+class BiomimeticLaw:
+    """Algorithm 1 with swappable gains. Not thread-safe: the runner serialises calls."""
+
+    __slots__ = ("_gains", "_params", "_scalars", "_q0", "_stiffness", "_feedforward")
+
+    def __init__(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
+        self._stiffness = [0.0] * N_JOINTS
+        self._feedforward = [0.0] * N_JOINTS
+        self._q0: list[float] | None = None
+        self.configure(gains, q_desired)
+
+    @property
+    def gains(self) -> Gains:
+        return self._gains
+
+    @property
+    def q_desired(self) -> list[float] | None:
+        """The posture held; None until latched when the gains leave it unset."""
+        return None if self._q0 is None else list(self._q0)
+
+    @property
+    def stiffness(self) -> list[float]:
+        return list(self._stiffness)
+
+    @property
+    def feedforward(self) -> list[float]:
+        return list(self._feedforward)
+
+    def configure(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
+        """Swap gains between two steps, keeping K and u (K clamped into the new range).
+
+        ``q_desired`` overrides ``gains.q_desired``; if both are None the posture latched
+        earlier (or at the next ``latch``) is kept.
+        """
+        target = q_desired if q_desired is not None else gains.q_desired
+        self._gains = gains
+        self._params = tuple(
+            zip(
+                gains.qd_desired,
+                gains.alpha,
+                gains.beta,
+                gains.k_min,
+                gains.k_max,
+                gains.eta,
+                strict=True,
+            )
+        )
+        self._scalars = (gains.pi, gains.delta, gains.a, gains.b)
+        if target is not None:
+            self._q0 = [float(x) for x in target]
+        if any(k != 0.0 for k in self._stiffness):
+            self._stiffness = [
+                min(max(k, lo), hi)
+                for k, lo, hi in zip(self._stiffness, gains.k_min, gains.k_max, strict=True)
+            ]
+
+    def latch(self, posture: Sequence[float]) -> None:
+        """Hold ``posture`` as q0 (used when the gains leave q_desired unset)."""
+        self._q0 = [float(x) for x in posture]
+
+    def reset(self) -> None:
+        """Back to K^0 = 0, u^0 = 0; a posture latched from the robot is forgotten."""
+        self._stiffness = [0.0] * N_JOINTS
+        self._feedforward = [0.0] * N_JOINTS
+        if self._gains.q_desired is None:
+            self._q0 = None
+
+    def step(self, position: Sequence[float], velocity: Sequence[float]) -> LawOutput:
+        """One control tick from the measured (q, q_dot). Raises if no posture is set."""
+        q0 = self._q0
+        if q0 is None:
+            raise RuntimeError("no desired posture: set gains.q_desired or call latch() first")
+        pi, delta, a, b = self._scalars
+        exp = math.exp
+        sqrt = math.sqrt
+        error: list[float] = []
+        error_rate: list[float] = []
+        sliding: list[float] = []
+        gamma_out: list[float] = []
+        damping: list[float] = []
+        torque: list[float] = []
+        stiffness = self._stiffness
+        feedforward = self._feedforward
+        for i, ((qd0, alpha, beta, k_min, k_max, eta), q0_i, q, qd) in enumerate(
+            zip(self._params, q0, position, velocity, strict=True)
+        ):
+            e = q0_i - q
+            e_dot = qd0 - qd
+            eps = pi * (e + delta * e_dot)
+            abs_eps = eps if eps >= 0.0 else -eps
+            gamma = a / (1.0 + b * abs_eps)
+            u = feedforward[i]
+            u = u + alpha * eps - exp(-abs_eps) * u
+            k = stiffness[i] + beta * abs_eps - gamma
+            k = k_max if k > k_max else (k_min if k < k_min else k)
+            d = eta * sqrt(k)
+            feedforward[i] = u
+            stiffness[i] = k
+            error.append(e)
+            error_rate.append(e_dot)
+            sliding.append(eps)
+            gamma_out.append(gamma)
+            damping.append(d)
+            torque.append(u + k * e + d * e_dot)
+        return LawOutput(
+            error=error,
+            error_rate=error_rate,
+            sliding_error=sliding,
+            gamma=gamma_out,
+            feedforward=list(feedforward),
+            stiffness=list(stiffness),
+            damping=damping,
+            torque=torque,
+            q_desired=list(q0),
+        )

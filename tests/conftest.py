@@ -1,0 +1,61 @@
+"""Fixtures shared by every test: a real Zenoh router subprocess and client sessions on loopback."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bioimp.bus import open_session
+from bioimp.settings import ServiceSettings
+from tests.support import Proc, free_port
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
+    """Start ``bioimp`` subprocesses; all are stopped at teardown (logs shown on failure)."""
+    started: list[Proc] = []
+
+    def start(*args: str, name: str | None = None, env: dict[str, str] | None = None) -> Proc:
+        proc = Proc(list(args), tmp_path, name or f"{args[0]}-{len(started)}", env)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in reversed(started):
+        proc.stop()
+
+
+@pytest.fixture
+def router(procs: Callable[..., Proc]) -> str:
+    """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = procs("router", "--listen", endpoint, name="router")
+    proc.wait_output("router ready")
+    return endpoint
+
+
+def client_settings(endpoint: str) -> ServiceSettings:
+    return ServiceSettings(connect=[endpoint])
+
+
+@pytest.fixture
+def session(router: str) -> Iterator[zenoh.Session]:
+    with open_session(client_settings(router), wait_s=5) as s:
+        yield s
+
+
+@pytest.fixture
+def session_factory(router: str) -> Iterator[Callable[[], zenoh.Session]]:
+    opened: list[zenoh.Session] = []
+
+    def open_one() -> zenoh.Session:
+        s = open_session(client_settings(router), wait_s=5)
+        opened.append(s)
+        return s
+
+    yield open_one
+    for s in opened:
+        s.close()
