@@ -7,6 +7,7 @@ loop without stalling Zenoh's receive path.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
@@ -30,6 +31,7 @@ S = TypeVar("S", bound=Message)
 
 # --- configuration -----------------------------------------------------------------------
 
+
 def make_config(
     settings: ServiceSettings,
     *,
@@ -41,7 +43,11 @@ def make_config(
     Scouting is off because every deployment names its router explicitly; discovery by
     multicast would make tests and multi-host setups depend on the network they happen to be on.
     """
-    config = zenoh.Config.from_file(str(settings.zenoh_config)) if settings.zenoh_config else zenoh.Config()
+    config = (
+        zenoh.Config.from_file(str(settings.zenoh_config))
+        if settings.zenoh_config
+        else zenoh.Config()
+    )
     config.insert_json5("mode", json.dumps(mode or settings.mode))
     if settings.connect and (mode or settings.mode) != "router":
         config.insert_json5("connect/endpoints", json.dumps(settings.connect))
@@ -89,6 +95,7 @@ def open_session(
 
 # --- quality of service ------------------------------------------------------------------
 
+
 @dataclass(frozen=True, slots=True)
 class QoS:
     priority: zenoh.Priority
@@ -107,6 +114,7 @@ STATUS = QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, express=Fals
 
 
 # --- rejected input ----------------------------------------------------------------------
+
 
 class RejectCounter:
     """Counts rejected inputs by reason; logs the first of each burst, not every one."""
@@ -138,6 +146,7 @@ class RejectCounter:
 
 
 # --- publish -----------------------------------------------------------------------------
+
 
 class Publisher(Generic[S]):
     """A typed publisher declared once; ``next_seq()`` numbers its messages."""
@@ -173,6 +182,7 @@ class Publisher(Generic[S]):
 
 
 # --- subscribe ---------------------------------------------------------------------------
+
 
 def subscribe(
     session: zenoh.Session,
@@ -234,6 +244,7 @@ class Latest(Generic[M]):
 
 # --- queries -----------------------------------------------------------------------------
 
+
 def _reply_err(query: zenoh.Query, error: ErrorReply) -> None:
     query.reply_err(encode(error), encoding=zenoh.Encoding(encoding_of(ErrorReply)))
 
@@ -285,10 +296,10 @@ def serve(
                 answer(query)
             except Exception as exc:
                 log.exception("query on %s failed", key)
-                try:
-                    _reply_err(query, ErrorReply(error="internal", detail=str(exc)[:4000], side=side))  # type: ignore[arg-type]
-                except Exception:
-                    pass
+                with contextlib.suppress(Exception):  # the querier may be gone already
+                    _reply_err(
+                        query, ErrorReply(error="internal", detail=str(exc)[:4000], side=side)
+                    )  # type: ignore[arg-type]
             finally:
                 query.drop()
 
@@ -348,6 +359,7 @@ def query(
 
 
 # --- liveliness --------------------------------------------------------------------------
+
 
 def declare_token(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
     return session.liveliness().declare_token(key)

@@ -49,6 +49,9 @@ def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: obje
     try:
         return cls(**given)
     except ValidationError as exc:
-        lines = [f"  --{'-'.join(str(p) for p in e['loc']).replace('_', '-')}: {e['msg']}" for e in exc.errors()]
+        lines = [
+            f"  --{'-'.join(str(p) for p in e['loc']).replace('_', '-')}: {e['msg']}"
+            for e in exc.errors()
+        ]
         print(f"bioimp {args.command}: invalid settings:\n" + "\n".join(lines), file=sys.stderr)
         raise SystemExit(2) from None

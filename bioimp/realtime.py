@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
 import gc
 import os
 import time
-import ctypes
-import ctypes.util
 from collections.abc import Callable
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
-def acquire_realtime(priority: int = 80, *, lock_memory: bool = True, freeze_gc: bool = True) -> str:
+def acquire_realtime(
+    priority: int = 80, *, lock_memory: bool = True, freeze_gc: bool = True
+) -> str:
     """Try SCHED_FIFO, mlockall and a frozen GC; return what was obtained, e.g. for status.
 
     Each step falls back cleanly: in a container without CAP_SYS_NICE the scheduler stays
@@ -45,10 +48,8 @@ def release_realtime() -> None:
     """Back to normal scheduling (for tests that run in-process)."""
     gc.enable()
     gc.unfreeze()
-    try:
+    with contextlib.suppress(PermissionError, OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (PermissionError, OSError, AttributeError):
-        pass
 
 
 class DeadlineTimer:

@@ -42,7 +42,9 @@ class Window:
         )
 
 
-def percentiles_us(samples_ns: np.ndarray, qs: tuple[float, ...] = (50, 99, 99.9)) -> dict[str, float]:
+def percentiles_us(
+    samples_ns: np.ndarray, qs: tuple[float, ...] = (50, 99, 99.9)
+) -> dict[str, float]:
     """Benchmark helper: p50/p99/p99.9/max of ns samples, in us."""
     if samples_ns.size == 0:
         return {}

@@ -5,9 +5,9 @@ from schemas.codec import Rejected, decode, encode, encoding_of
 from schemas.messages import (
     Ack,
     AdaptationState,
+    ErrorReply,
     EStop,
     EStopReport,
-    ErrorReply,
     Gains,
     JointCommand,
     JointState,
@@ -17,7 +17,7 @@ from schemas.messages import (
     ScenarioState,
 )
 from schemas.presets import PRESETS, preset
-from schemas.status import ControllerStatus, RecorderStatus, RobotStatus, SupervisorStatus, Summary
+from schemas.status import ControllerStatus, RecorderStatus, RobotStatus, Summary, SupervisorStatus
 
 __all__ = [
     "ALL_MODELS",

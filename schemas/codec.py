@@ -32,7 +32,9 @@ def encode(message: BaseModel) -> bytes:
     return message.model_dump_json().encode()
 
 
-def decode(model: type[M], payload: bytes | bytearray | memoryview, encoding: str | None = None) -> M | Rejected:
+def decode(
+    model: type[M], payload: bytes | bytearray | memoryview, encoding: str | None = None
+) -> M | Rejected:
     if len(payload) > MAX_PAYLOAD_BYTES:
         return Rejected("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
     if encoding is not None and ";" in encoding and encoding != encoding_of(model):

@@ -13,13 +13,13 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 from schemas.robot import (
     EFFORT_LIMIT,
+    JOINT_SUFFIXES,
     N_JOINTS,
     NEUTRAL_POSE,
     POSITION_LOWER,
     POSITION_UPPER,
     STIFFNESS_HARD_CAP,
     VELOCITY_LIMIT,
-    JOINT_SUFFIXES,
 )
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -54,7 +54,8 @@ class Message(Model):
 
     seq: int = Field(ge=0, description="Per-publisher counter, +1 per message.")
     stamp_ns: int = Field(
-        ge=0, description="Sender's UNIX epoch time in ns (time.time_ns()), comparable across hosts."
+        ge=0,
+        description="Sender's UNIX epoch time in ns (time.time_ns()), comparable across hosts.",
     )
 
 
@@ -80,7 +81,9 @@ class JointState(Message):
 class JointCommand(Message):
     state_seq: int = Field(ge=0, description="seq of the JointState this command answers.")
     mode: Literal["torque"] = Field(default="torque", description="Only joint torque control.")
-    effort: Vec7 = Field(description="Commanded joint torque, Nm, before the robot side's own saturation.")
+    effort: Vec7 = Field(
+        description="Commanded joint torque, Nm, before the robot side's own saturation."
+    )
 
 
 class AdaptationState(Message):
@@ -92,7 +95,9 @@ class AdaptationState(Message):
     feedforward: Vec7 = Field(description="Learned feedforward torque u, Nm.")
     stiffness: Vec7 = Field(description="Learned stiffness diag K, Nm/rad.")
     damping: Vec7 = Field(description="Damping diag D = eta sqrt(K), Nm s/rad.")
-    torque: Vec7 = Field(description="Commanded torque tau = u + K e + D e_dot after saturation, Nm.")
+    torque: Vec7 = Field(
+        description="Commanded torque tau = u + K e + D e_dot after saturation, Nm."
+    )
     q_desired: Vec7 = Field(description="Posture q0 the law holds this tick, rad.")
 
 
@@ -103,7 +108,9 @@ class Gains(Model):
     delta: NonNegative = Field(description="Velocity weight delta in eps = pi(e + delta e_dot), s.")
     alpha: PerJoint = Field(description="Feedforward learning rate alpha, Nm/rad per tick.")
     beta: PerJoint = Field(description="Stiffness learning rate beta, Nm/rad^2 per tick.")
-    a: NonNegative = Field(description="Forgetting numerator a in gamma = a/(1+b|eps|), Nm/rad per tick.")
+    a: NonNegative = Field(
+        description="Forgetting numerator a in gamma = a/(1+b|eps|), Nm/rad per tick."
+    )
     b: NonNegative = Field(description="Forgetting shape b in gamma = a/(1+b|eps|), 1/rad.")
     eta: PerJoint = Field(description="Damping ratio eta in D = eta sqrt(K), sqrt(kg m^2).")
     k_min: PerJoint = Field(description="Lower stiffness bound K_min, Nm/rad.")
@@ -128,7 +135,9 @@ class Gains(Model):
             if lo > hi:
                 raise ValueError(f"k_min[{i}]={lo} exceeds k_max[{i}]={hi}: need k_min <= k_max")
             if hi > STIFFNESS_HARD_CAP:
-                raise ValueError(f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad")
+                raise ValueError(
+                    f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad"
+                )
         if self.q_desired is not None:
             for i, q in enumerate(self.q_desired):
                 if not POSITION_LOWER[i] <= q <= POSITION_UPPER[i]:
@@ -205,7 +214,9 @@ class Vec3(Model):
 
 class ScenarioState(Message):
     scenario: Literal["none", "disturbance", "sawing"]
-    phase: str = Field(max_length=32, description="Scenario phase, e.g. idle, shaking, pull, relax.")
+    phase: str = Field(
+        max_length=32, description="Scenario phase, e.g. idle, shaking, pull, relax."
+    )
     sim_time: NonNegative = Field(description="Simulated time, s.")
     force: Vec3 = Field(description="Partner force on the arm, N, world frame.")
     point: Vec3 = Field(description="Where the force acts, m, world frame.")
@@ -222,7 +233,9 @@ class Perturbation(Message):
         max_length=64, description="Robot link the wrench acts on, e.g. left_lower_forearm."
     )
     force: Vec3 = Field(description="Force at the link origin, N, world frame (|f| <= 200 N).")
-    torque: Vec3 = Field(default_factory=Vec3, description="Torque, Nm, world frame (|t| <= 50 Nm).")
+    torque: Vec3 = Field(
+        default_factory=Vec3, description="Torque, Nm, world frame (|t| <= 50 Nm)."
+    )
     duration_s: float = Field(gt=0.0, le=10.0, allow_inf_nan=False, description="How long, s.")
 
     @model_validator(mode="after")

@@ -12,7 +12,15 @@ N_JOINTS: Final = 7
 JOINT_SUFFIXES: Final = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 Side = Literal["left", "right"]
 
-POSITION_LOWER: Final = (-1.70167993878, -2.147, -3.05417993878, -0.05, -3.059, -1.57079632679, -3.059)
+POSITION_LOWER: Final = (
+    -1.70167993878,
+    -2.147,
+    -3.05417993878,
+    -0.05,
+    -3.059,
+    -1.57079632679,
+    -3.059,
+)
 POSITION_UPPER: Final = (1.70167993878, 1.047, 3.05417993878, 2.618, 3.059, 2.094, 3.059)
 VELOCITY_LIMIT: Final = (1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0)
 """rad/s, the URDF's per-joint velocity limits."""

@@ -39,7 +39,9 @@ def free_port() -> int:
 class Proc:
     """A ``bioimp`` subprocess whose output is captured to a file and which is always stopped."""
 
-    def __init__(self, args: Sequence[str], log_dir: Path, name: str, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, args: Sequence[str], log_dir: Path, name: str, env: dict[str, str] | None = None
+    ) -> None:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("wb")

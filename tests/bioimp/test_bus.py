@@ -1,0 +1,131 @@
+"""The Zenoh helper over two real sessions through a real router on loopback."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import zenoh
+from pydantic import BaseModel
+
+from bioimp.bus import (
+    CONTROL,
+    Latest,
+    Publisher,
+    RejectCounter,
+    alive,
+    declare_token,
+    query,
+    serve,
+    subscribe,
+    watch_liveliness,
+)
+from schemas import Ack, ErrorReply, Gains, keys, preset
+from schemas.messages import Message
+from tests.schemas.test_messages import examples
+from tests.support import wait_until
+
+ROBOT = "test-bot"
+
+
+def test_every_streamed_message_type_crosses_the_router(
+    session_factory: Callable[[], zenoh.Session],
+) -> None:
+    sender, receiver = session_factory(), session_factory()
+    streamed = {name: m for name, m in examples().items() if isinstance(m, Message)}
+    for name, message in streamed.items():
+        key = f"bioimp/{ROBOT}/test/{name}"
+        box: Latest[BaseModel] = Latest()
+        rejects = RejectCounter(name)
+        sub = subscribe(receiver, key, type(message), lambda m, _s, box=box: box.put(m), rejects)
+        pub = Publisher(sender, key, type(message), CONTROL)
+
+        def delivered(
+            pub: Publisher = pub, box: Latest[BaseModel] = box, message: BaseModel = message
+        ) -> bool:
+            pub.put(message)  # re-sent until the subscription has propagated through the router
+            return box.take(timeout=0.05) == message
+
+        wait_until(delivered, 10, f"{name} to arrive")
+        assert rejects.total == 0
+        sub.undeclare()
+        pub.undeclare()
+
+
+def test_malformed_payload_is_counted_and_dropped_and_the_subscriber_survives(
+    session_factory: Callable[[], zenoh.Session],
+) -> None:
+    sender, receiver = session_factory(), session_factory()
+    key = keys.joint_state(ROBOT)
+    good = examples()["JointState"]
+    box: Latest[BaseModel] = Latest()
+    rejects = RejectCounter("state")
+    subscribe(receiver, key, type(good), lambda m, _s: box.put(m), rejects)
+    pub = Publisher(sender, key, type(good), CONTROL)
+    wait_until(lambda: (pub.put(good), box.take(0.05))[1] == good, 10, "the subscription")
+    for junk in (
+        b"{",
+        b"\x00\xff",
+        b'{"seq": "NaN"}',
+        good.model_dump_json().replace("0.1", "NaN", 1).encode(),
+    ):
+        pub.put_raw(junk)
+    wait_until(lambda: rejects.total == 4, 5, "4 rejections")
+    assert rejects.snapshot() == {"malformed": 2, "validation": 2}
+    pub.put(good)
+    assert box.take(5) == good
+
+
+def test_queryable_get_set_and_refusals(session_factory: Callable[[], zenoh.Session]) -> None:
+    server, client = session_factory(), session_factory()
+    current = {"gains": preset("sawing")}
+
+    def on_set(gains: Gains) -> Ack | ErrorReply:
+        if gains.expected_revision not in (None, current["gains"].revision):
+            return ErrorReply(error="revision_conflict", detail="stale", side="controller")
+        current["gains"] = gains.model_copy(update={"revision": current["gains"].revision + 1})
+        return Ack(side="controller", revision=current["gains"].revision)
+
+    rejects = RejectCounter("gains")
+    stop = serve(
+        server,
+        keys.gains(ROBOT),
+        Gains,
+        lambda: current["gains"],
+        on_set,
+        rejects,
+        side="controller",
+    )
+    try:
+        got = wait_until(
+            lambda: query(client, keys.gains(ROBOT), Gains, timeout=0.5), 10, "the queryable"
+        )
+        assert got[0].value == preset("sawing")
+        [ack] = query(client, keys.gains(ROBOT), Ack, payload=preset("disturbance"))
+        assert ack.value == Ack(side="controller", revision=1)
+        [conflict] = query(
+            client,
+            keys.gains(ROBOT),
+            Ack,
+            payload=preset("sawing").model_copy(update={"expected_revision": 0}),
+        )
+        assert conflict.error is not None and conflict.error.error == "revision_conflict"
+        [bad] = query(client, keys.gains(ROBOT), Ack, payload=examples()["EStop"])
+        assert (
+            bad.error is not None and bad.error.error == "validation" and "pi" in bad.error.detail
+        )
+        assert rejects.snapshot() == {"validation": 1}
+        assert current["gains"].beta == preset("disturbance").beta
+    finally:
+        stop()
+
+
+def test_liveliness_tokens_appear_and_vanish(session_factory: Callable[[], zenoh.Session]) -> None:
+    watcher, service = session_factory(), session_factory()
+    changes: list[tuple[str, bool]] = []
+    watch_liveliness(watcher, keys.all_health(), lambda k, up: changes.append((k, up)))
+    token = declare_token(service, keys.health(ROBOT, "controller"))
+    key = keys.health(ROBOT, "controller")
+    wait_until(lambda: (key, True) in changes, 10, "the token to appear")
+    assert key in alive(watcher, keys.all_health())
+    token.undeclare()
+    wait_until(lambda: (key, False) in changes, 10, "the token to vanish")
