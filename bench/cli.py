@@ -1,12 +1,87 @@
-"""Not implemented yet."""
+"""Benchmarks: how close the system gets to the limits of its law and its transport.
+
+    bioimp bench law|transport|loop|lockstep|all [--duration S] [--quick] [--out FILE.json]
+
+Every figure that matters is a ratio of two things measured side by side in the same run,
+so a busy or slow machine moves both: law against a literal Algorithm 1 in the same process;
+loop latency and lockstep rate against raw zenoh ping-pong through the same router. Prints a
+table and writes JSON with the machine's facts. Never a pass/fail test: see
+docs/benchmarks.md for the latest figures and what bounds them.
+"""
+
+from __future__ import annotations
 
 import argparse
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
 
-from bioimp.cli_common import not_implemented
+BENCHMARKS = ("law", "transport", "loop", "lockstep")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument(
+        "which",
+        choices=[*BENCHMARKS, "all"],
+        help="law: tick cost vs a literal Algorithm 1; transport: raw zenoh RTT; "
+        "loop: realtime sim+controller latency vs that RTT; lockstep: steps/s vs the raw "
+        "back-to-back rate; all: the four in turn, sharing one transport measurement",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="seconds of the measured phase of loop and lockstep (default: loop 60, "
+        "lockstep 20; with --quick 3)",
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="a few seconds per benchmark: proves they run (CI), figures are rough",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="FILE.json",
+        default=Path("bench-results.json"),
+        help="where to write the JSON results (default ./bench-results.json)",
+    )
+    parser.add_argument(
+        "--keep-logs",
+        type=Path,
+        metavar="DIR",
+        help="keep the child processes' logs in DIR (default: a temporary directory)",
+    )
 
 
-run = not_implemented
+def run(args: argparse.Namespace) -> int:
+    from bench import law, transport
+    from bench.procs import BenchProcessError, children
+    from bench.report import machine, print_table, write_json
+
+    which = BENCHMARKS if args.which == "all" else (args.which,)
+    results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
+    print(
+        f"bioimp bench {args.which}{' --quick' if args.quick else ''} on "
+        f"{results['machine']['cpu']} x{results['machine']['cores']}, "
+        f"python {results['machine']['python']}, zenoh {results['machine']['zenoh']}"
+    )
+    with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
+        log_dir = args.keep_logs or Path(tmp)
+        log_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            if "law" in which:
+                results["law"] = law.measure(50_000 if args.quick else 300_000)
+                print_table("law: us per tick, 7 joints", law.rows(results["law"]))
+            if "transport" in which:
+                with children(log_dir) as group:
+                    results["transport"] = transport.run(group, args.quick)
+                print_table("transport: raw zenoh ping-pong", transport.rows(results["transport"]))
+        except BenchProcessError as exc:
+            print(f"bioimp bench: {exc}", file=sys.stderr)
+            write_json(args.out, results)
+            return 1
+    write_json(args.out, results)
+    print(f"\nwrote {args.out}")
+    return 0

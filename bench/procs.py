@@ -1,0 +1,119 @@
+"""Child processes of a benchmark: started with their output in a log file, always stopped."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+
+class BenchProcessError(RuntimeError):
+    """A child exited early or never became ready; the message carries its log's tail."""
+
+
+class Child:
+    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = self.log_path.open("wb")
+        self.popen = subprocess.Popen(
+            list(argv),
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+        )
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def wait_output(self, text: str, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        pause = threading.Event()
+        while text not in self.output():
+            if not self.alive():
+                raise BenchProcessError(f"{self.name} exited early:\n{self.output()[-3000:]}")
+            if time.monotonic() > deadline:
+                raise BenchProcessError(
+                    f"{self.name} did not print {text!r} within {timeout:.0f} s:\n"
+                    f"{self.output()[-3000:]}"
+                )
+            pause.wait(0.05)
+
+    def wait_exit(self, timeout: float) -> int:
+        try:
+            return int(self.popen.wait(timeout))
+        except subprocess.TimeoutExpired:
+            raise BenchProcessError(
+                f"{self.name} still running after {timeout:.0f} s:\n{self.output()[-3000:]}"
+            ) from None
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGTERM, then SIGKILL on its process group after ``timeout``."""
+        if self.alive():
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(5)
+        self._log.close()
+        return self.popen.returncode
+
+
+class Children:
+    """Start children in order; stop them in reverse order on exit, whatever happened."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self._started: list[Child] = []
+
+    def bioimp(self, name: str, *args: str) -> Child:
+        return self.python(name, "-m", "bioimp.cli", *args)
+
+    def python(self, name: str, *args: str) -> Child:
+        child = Child(name, [sys.executable, *args], self.log_dir)
+        self._started.append(child)
+        return child
+
+    def stop_all(self) -> None:
+        while self._started:
+            self._started.pop().stop()
+
+
+@contextlib.contextmanager
+def children(log_dir: Path) -> Iterator[Children]:
+    group = Children(log_dir)
+    try:
+        yield group
+    finally:
+        group.stop_all()
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def start_router(group: Children) -> str:
+    """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
+    endpoint = free_endpoint()
+    group.bioimp("router", "router", "--listen", endpoint).wait_output("router ready")
+    return endpoint

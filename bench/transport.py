@@ -1,0 +1,123 @@
+"""The transport's own limit: raw zenoh-python ping-pong between two processes via a router.
+
+Two ``python -m bench.transport_peer`` processes talk through a real ``bioimp router`` on
+loopback, with the same session config (``bioimp.bus.open_session``), QoS (``CONTROL``) and
+payload sizes as the real JointState / JointCommand pair, but no encoding, no validation
+and no thread hop on the answering side. Two phases: paced at 1 kHz (as the realtime sim)
+and back-to-back (as lockstep). The loop and lockstep benchmarks divide their figures by
+these, measured in the same run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from bench.procs import Children, start_router
+from bench.report import tails_us
+from schemas.codec import encode
+from schemas.messages import JointCommand, JointState
+from schemas.robot import NEUTRAL_POSE, joint_names
+
+
+def wire_sizes() -> dict[str, int]:
+    """Bytes of a JointState / JointCommand as the sim and controller put them mid-run.
+
+    Full-precision floats (what pybullet and the law produce), a five-digit seq and a real
+    stamp: JSON length depends on the digits, so the sizes are those of typical samples.
+    """
+    rng = random.Random(7)
+    seq = 54_321
+
+    def noisy(scale: float, around: tuple[float, ...] = (0.0,) * 7) -> list[float]:
+        return [x + rng.uniform(-scale, scale) for x in around]
+
+    state = JointState(
+        seq=seq,
+        stamp_ns=time.time_ns(),
+        name=list(joint_names("left")),
+        position=noisy(0.05, NEUTRAL_POSE),
+        velocity=noisy(0.3),
+        effort=noisy(8.0),
+        sim_time=seq * 1e-3 + math.ulp(seq * 1e-3),
+    )
+    command = JointCommand(seq=seq, stamp_ns=time.time_ns(), state_seq=seq, effort=noisy(8.0))
+    return {"state_bytes": len(encode(state)), "command_bytes": len(encode(command))}
+
+
+def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
+    """Ping-pong through the router at ``endpoint``; the peers are stopped afterwards."""
+    sizes = wire_sizes()
+    key = f"bench/transport/{uuid.uuid4().hex[:8]}"
+    out = group.log_dir / f"ping-{key.rsplit('/', 1)[1]}.json"
+    common = ("--connect", endpoint, "--key", key)
+    pong = group.python(
+        "pong",
+        "-m",
+        "bench.transport_peer",
+        "pong",
+        *common,
+        "--reply-bytes",
+        str(sizes["command_bytes"]),
+    )
+    pong.wait_output("pong ready")
+    ping = group.python(
+        "ping",
+        "-m",
+        "bench.transport_peer",
+        "ping",
+        *common,
+        "--request-bytes",
+        str(sizes["state_bytes"]),
+        "--paced-s",
+        str(paced_s),
+        "--b2b-s",
+        str(b2b_s),
+        "--out",
+        str(out),
+    )
+    ping.wait_exit(timeout=paced_s + b2b_s + 60)
+    pong.stop()
+    raw = json.loads(Path(out).read_text())
+    paced, b2b = raw["paced"], raw["back_to_back"]
+    b2b_rate = b2b["round_trips"] / b2b["elapsed_s"] if b2b["elapsed_s"] else None
+    return {
+        **sizes,
+        "qos": "CONTROL (REAL_TIME, DROP, express)",
+        "paced_1khz": {
+            "rtt": tails_us(paced["rtt_ns"]),
+            "lost": paced["lost"],
+            "missed_deadlines": paced["missed_deadlines"],
+            "seconds": paced_s,
+        },
+        "back_to_back": {
+            "rtt": tails_us(b2b["rtt_ns"]),
+            "lost": b2b["lost"],
+            "round_trips_per_s": None if b2b_rate is None else round(b2b_rate, 1),
+            "seconds": b2b_s,
+        },
+    }
+
+
+def run(group: Children, quick: bool) -> dict[str, Any]:
+    endpoint = start_router(group)
+    return measure(group, endpoint, *((2.0, 1.0) if quick else (15.0, 10.0)))
+
+
+def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
+    paced, b2b = result["paced_1khz"], result["back_to_back"]
+    sizes = f"{result['state_bytes']} B out, {result['command_bytes']} B back"
+    out: list[tuple[str, Any, str]] = []
+    for label, phase in (("1 kHz", paced), ("b2b", b2b)):
+        rtt = phase["rtt"]
+        for q in ("p50", "p99", "p99.9", "max"):
+            note = f"{rtt['count']} round trips, {sizes}" if q == "p50" else ""
+            out.append((f"{label} RTT {q} us", rtt.get(f"{q}_us"), note))
+        out.append((f"{label} lost", phase["lost"], "no pong within 100 ms"))
+    out.append(("b2b round trips/s", b2b["round_trips_per_s"], "incl. waking the pinger"))
+    return out
