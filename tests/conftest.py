@@ -18,8 +18,14 @@ def procs(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
     """Start ``bioimp`` subprocesses; all are stopped at teardown (logs shown on failure)."""
     started: list[Proc] = []
 
-    def start(*args: str, name: str | None = None, env: dict[str, str] | None = None) -> Proc:
-        proc = Proc(list(args), tmp_path, name or f"{args[0]}-{len(started)}", env)
+    def start(
+        *args: str,
+        name: str | None = None,
+        env: dict[str, str] | None = None,
+        python: str | None = None,
+        module: str = "bioimp.cli",
+    ) -> Proc:
+        proc = Proc(list(args), tmp_path, name or f"{args[0]}-{len(started)}", env, python, module)
         started.append(proc)
         return proc
 

@@ -40,14 +40,22 @@ class Proc:
     """A ``bioimp`` subprocess whose output is captured to a file and which is always stopped."""
 
     def __init__(
-        self, args: Sequence[str], log_dir: Path, name: str, env: dict[str, str] | None = None
+        self,
+        args: Sequence[str],
+        log_dir: Path,
+        name: str,
+        env: dict[str, str] | None = None,
+        python: str | None = None,
+        module: str = "bioimp.cli",
     ) -> None:
+        """Run ``python -m module *args``; ``python`` defaults to this interpreter (the gateway
+        tests pass a ROS-capable one), ``module`` to the ``bioimp`` CLI."""
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("wb")
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.popen = subprocess.Popen(
-            [sys.executable, "-m", "bioimp.cli", *args],
+            [python or sys.executable, "-m", module, *args],
             stdout=self._log,
             stderr=subprocess.STDOUT,
             env=full_env,
