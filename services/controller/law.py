@@ -28,9 +28,13 @@ from schemas.messages import Gains
 from schemas.robot import N_JOINTS
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class LawOutput:
-    """Everything AdaptationState carries for one tick (lists of seven floats)."""
+    """Everything AdaptationState carries for one tick (lists of seven floats).
+
+    Not frozen: a frozen dataclass's __init__ costs ~1.2 us per tick (nine object.__setattr__
+    calls), a quarter of the whole step (``bioimp bench law``). Treat it as read-only.
+    """
 
     error: list[float]
     error_rate: list[float]
@@ -124,29 +128,31 @@ class BiomimeticLaw:
         gamma_out: list[float] = []
         damping: list[float] = []
         torque: list[float] = []
-        stiffness = self._stiffness
-        feedforward = self._feedforward
-        for i, ((qd0, alpha, beta, k_min, k_max, eta), q0_i, q, qd) in enumerate(
-            zip(self._params, q0, position, velocity, strict=True)
+        # Fresh lists replace the state instead of indexed writes: zip beats indexing.
+        stiffness: list[float] = []
+        feedforward: list[float] = []
+        for (qd0, alpha, beta, k_min, k_max, eta), q0_i, q, qd, u, k in zip(
+            self._params, q0, position, velocity, self._feedforward, self._stiffness, strict=True
         ):
             e = q0_i - q
             e_dot = qd0 - qd
             eps = pi * (e + delta * e_dot)
             abs_eps = eps if eps >= 0.0 else -eps
             gamma = a / (1.0 + b * abs_eps)
-            u = feedforward[i]
             u = u + alpha * eps - exp(-abs_eps) * u
-            k = stiffness[i] + beta * abs_eps - gamma
+            k = k + beta * abs_eps - gamma
             k = k_max if k > k_max else (k_min if k < k_min else k)
             d = eta * sqrt(k)
-            feedforward[i] = u
-            stiffness[i] = k
+            feedforward.append(u)
+            stiffness.append(k)
             error.append(e)
             error_rate.append(e_dot)
             sliding.append(eps)
             gamma_out.append(gamma)
             damping.append(d)
             torque.append(u + k * e + d * e_dot)
+        self._feedforward = feedforward
+        self._stiffness = stiffness
         return LawOutput(
             error=error,
             error_rate=error_rate,
