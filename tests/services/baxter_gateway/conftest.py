@@ -1,0 +1,108 @@
+"""ROS-side fixtures: a ROS-capable interpreter and a real rosmaster per test module.
+
+The project's .venv cannot import rospy (Debian ships it for /usr/bin/python3 only), so the
+gateway and the emulator run as subprocesses of the ROS interpreter: $BIOIMP_ROS_PYTHON, or
+the repository's .venv-ros (made by ./dev when python3-rospy is installed).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import xmlrpc.client
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+from tests.support import REPO, free_port, wait_until
+
+NO_ROS = (
+    "no ROS-capable Python: set BIOIMP_ROS_PYTHON, or install python3-rospy python3-sensor-msgs "
+    "python3-std-msgs python3-rosmaster and run ./dev (it creates .venv-ros)"
+)
+
+
+@cache
+def find_ros_python() -> str | None:
+    candidate = os.environ.get("BIOIMP_ROS_PYTHON") or str(REPO / ".venv-ros" / "bin" / "python")
+    if not Path(candidate).is_file():
+        return None
+    probe = subprocess.run(
+        [candidate, "-c", "import rospy, sensor_msgs.msg, std_msgs.msg, zenoh, bioimp"],
+        capture_output=True,
+        timeout=60,
+    )
+    return candidate if probe.returncode == 0 else None
+
+
+@pytest.fixture(scope="session")
+def ros_python() -> str:
+    python = find_ros_python()
+    if python is None:
+        pytest.skip(NO_ROS)
+    return python
+
+
+@dataclass(frozen=True)
+class RosMaster:
+    uri: str
+    log_dir: Path
+
+    @property
+    def env(self) -> dict[str, str]:
+        """Environment for a ROS process on loopback talking to this master."""
+        return {
+            "ROS_MASTER_URI": self.uri,
+            "ROS_IP": "127.0.0.1",
+            "ROS_HOSTNAME": "127.0.0.1",
+            "ROS_LOG_DIR": str(self.log_dir),
+        }
+
+    def published_topics(self) -> dict[str, str]:
+        code, _, topics = xmlrpc.client.ServerProxy(self.uri).getPublishedTopics("/test", "")
+        return dict(topics) if code == 1 else {}
+
+
+def _master_answers(uri: str) -> bool:
+    try:
+        code, _, _ = xmlrpc.client.ServerProxy(uri).getPid("/test")
+    except OSError:
+        return False
+    return bool(code == 1)
+
+
+@pytest.fixture(scope="module")
+def ros_master(ros_python: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosMaster]:
+    """A real ``rosmaster --core`` on a free loopback port, stopped after the module."""
+    port = free_port()
+    uri = f"http://127.0.0.1:{port}"
+    executable = shutil.which("rosmaster") or "/usr/bin/rosmaster"
+    log_dir = tmp_path_factory.mktemp("roslog")
+    log = (log_dir / "rosmaster.log").open("wb")
+    master = RosMaster(uri, log_dir)
+    env = {**os.environ, **master.env}
+    proc = subprocess.Popen(
+        [ros_python, executable, "--core", "-p", str(port)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=env,
+        start_new_session=True,
+    )
+    try:
+        wait_until(
+            lambda: _master_answers(uri) or proc.poll() is not None, 20, "rosmaster to answer"
+        )
+        assert proc.poll() is None, "rosmaster exited at start"
+        yield master
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+        log.close()
