@@ -65,8 +65,21 @@ class SupervisorStatus(Message):
 
 
 class RecorderStatus(Message):
-    path: str = Field(max_length=1000)
-    messages: int = Field(ge=0)
-    dropped: int = Field(ge=0)
-    channels: int = Field(ge=0)
-    bytes_written: int = Field(ge=0)
+    path: str = Field(max_length=1000, description="The MCAP file being written.")
+    messages: int = Field(ge=0, description="Messages written since start.")
+    dropped: int = Field(ge=0, description="queue_overflows + seq_gaps: messages known lost.")
+    channels: int = Field(ge=0, description="Channels (concrete keys) seen so far.")
+    bytes_written: int = Field(ge=0, description="File size on disk, bytes.")
+    queue_overflows: int = Field(
+        default=0, ge=0, description="Samples refused because the writer queue was full."
+    )
+    seq_gaps: int = Field(
+        default=0, ge=0, description="Messages missing from a key's seq sequence (lost upstream)."
+    )
+    publisher_restarts: int = Field(
+        default=0, ge=0, description="Times a key's seq went backwards (its publisher restarted)."
+    )
+    queue_depth: int = Field(default=0, ge=0, description="Samples waiting for the writer now.")
+    last_seq: dict[str, int] = Field(
+        default_factory=dict, description="Last seq written per key (keys carrying a seq)."
+    )

@@ -1,6 +1,69 @@
-"""Not implemented yet."""
+"""Record every message on bioimp/** into an MCAP file (opens in Foxglove), or describe one.
 
-from bioimp.cli_common import add_service_arguments, not_implemented
+  bioimp record --out run.mcap [--keys 'bioimp/**'] [--duration S]
+  bioimp record --info run.mcap
 
-add_arguments = add_service_arguments
-run = not_implemented
+One MCAP channel per concrete key, JSON messages with the JSON Schema of their model attached.
+Log time is the receive time; each message's own seq/stamp_ns stay in the payload. Messages
+lost on the way (seq gaps per key) or refused by a full writer queue are counted, reported in
+the 1 Hz status on bioimp/<robot>/status/recorder and stored in the file. SIGINT/SIGTERM close
+the file cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+from pathlib import Path
+
+from bioimp.cli_common import add_service_arguments, settings_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--out", type=Path, metavar="FILE.mcap", help="record into this file")
+    what.add_argument(
+        "--info", type=Path, metavar="FILE", help="print channels, counts, duration of a recording"
+    )
+    parser.add_argument(
+        "--keys", help="Zenoh key expression to record (default 'bioimp/**': every robot)"
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds (default: until signal)"
+    )
+    parser.add_argument(
+        "--queue-size",
+        type=int,
+        metavar="N",
+        help="samples the writer may lag behind before new ones are dropped (default 200000)",
+    )
+    parser.add_argument(
+        "--compression", choices=["zstd", "lz4", "none"], help="chunk compression (default zstd)"
+    )
+    add_service_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.info is not None:
+        from services.recorder.info import format_info, read_info
+
+        if not args.info.is_file():
+            print(f"bioimp record: no such file {args.info}", file=sys.stderr)
+            return 2
+        try:
+            print(format_info(read_info(args.info)))
+        except Exception as exc:  # a truncated or foreign file: say so, no traceback
+            print(f"bioimp record: cannot read {args.info}: {exc}", file=sys.stderr)
+            return 1
+        return 0
+
+    from bioimp.process import setup_logging, stop_on_signals
+    from services.recorder.service import main
+    from services.recorder.settings import RecorderSettings
+
+    settings = settings_from_args(RecorderSettings, args)
+    setup_logging(settings.log_level, "recorder")
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return main(settings, stop)
