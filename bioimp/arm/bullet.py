@@ -1,0 +1,188 @@
+"""Load the arm into a pybullet client, set up for joint-torque control."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from bioimp.arm.figures import ARM_JOINTS
+from bioimp.arm.urdf import urdf_text
+
+DT = 0.001
+"""s, the physics step: one control tick."""
+GRAVITY = 9.81
+
+
+def connect(gui: bool = False) -> int:
+    """A new pybullet client (DIRECT unless ``gui``) with gravity and a 1 ms step.
+
+    The step is taken explicitly (``stepSimulation``); real-time simulation stays off, and the
+    solver is configured the same way every time so runs are reproducible.
+    """
+    client = pb.connect(pb.GUI if gui else pb.DIRECT)
+    if client < 0:
+        raise RuntimeError("pybullet could not connect (GUI needs a display)")
+    pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=client)
+    pb.setTimeStep(DT, physicsClientId=client)
+    pb.setRealTimeSimulation(0, physicsClientId=client)
+    pb.setPhysicsEngineParameter(
+        numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=client
+    )
+    if gui:
+        pb.configureDebugVisualizer(pb.COV_ENABLE_GUI, 0, physicsClientId=client)
+        pb.resetDebugVisualizerCamera(1.8, 130.0, -25.0, (0.4, 0.5, 0.2), physicsClientId=client)
+    return client
+
+
+@dataclass
+class ArmHandle:
+    """The loaded arm. Joint vectors are numpy arrays of seven, S0..W2."""
+
+    client: int
+    body: int
+    tool: str
+    joints: tuple[int, ...]
+    """pybullet joint indices of S0..W2."""
+    links: dict[str, int]
+    """pybullet link index by link name (the root ``base`` is -1)."""
+    damping: np.ndarray = field(default_factory=lambda: np.array([j.damping for j in ARM_JOINTS]))
+    """Nm s/rad, viscous joint damping applied by ``passive_torques`` (the source's 0.7)."""
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles (rad) and velocities (rad/s)."""
+        states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def reset(self, q: Sequence[float], qd: Sequence[float] | None = None) -> None:
+        """Teleport the joints (no dynamics), e.g. to start at the neutral pose."""
+        velocities = [0.0] * len(self.joints) if qd is None else qd
+        for index, angle, rate in zip(self.joints, q, velocities, strict=True):
+            pb.resetJointState(
+                self.body, index, float(angle), float(rate), physicsClientId=self.client
+            )
+
+    def gravity_torques(self, q: Sequence[float]) -> np.ndarray:
+        """Nm, the joint torques that hold the arm (and tool) static at ``q`` against gravity."""
+        zeros = [0.0] * len(self.joints)
+        tau = pb.calculateInverseDynamics(
+            self.body, [float(a) for a in q], zeros, zeros, physicsClientId=self.client
+        )
+        return np.array(tau)
+
+    def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
+        """kg m^2, the 7x7 joint-space inertia matrix at ``q``."""
+        return np.array(
+            pb.calculateMassMatrix(self.body, [float(a) for a in q], physicsClientId=self.client)
+        )
+
+    def passive_torques(self, qd: np.ndarray) -> np.ndarray:
+        """Nm, joint damping at velocity ``qd`` (the joints' own losses, not a motor's)."""
+        return -self.damping * qd
+
+    def apply_torques(self, tau: Sequence[float]) -> None:
+        """Joint torques for the next ``stepSimulation`` only: re-apply them every step."""
+        pb.setJointMotorControlArray(
+            self.body,
+            self.joints,
+            pb.TORQUE_CONTROL,
+            forces=[float(t) for t in tau],
+            physicsClientId=self.client,
+        )
+
+    def link_pose(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position and 3x3 rotation of a link's URDF frame."""
+        index = self.links[link]
+        if index < 0:
+            pos, orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        else:
+            s = pb.getLinkState(
+                self.body, index, computeForwardKinematics=1, physicsClientId=self.client
+            )
+            pos, orn = s[4], s[5]
+        rotation = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return np.array(pos), rotation
+
+    def link_twist(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """World linear velocity (m/s) of the link frame's origin and angular velocity (rad/s)."""
+        s = pb.getLinkState(
+            self.body,
+            self.links[link],
+            computeLinkVelocity=1,
+            computeForwardKinematics=1,
+            physicsClientId=self.client,
+        )
+        # Bullet reports the COM's linear velocity; move it to the URDF frame origin.
+        com, frame = np.array(s[0]), np.array(s[4])
+        v_com, omega = np.array(s[6]), np.array(s[7])
+        return v_com + np.cross(omega, frame - com), omega
+
+    def apply_force(self, link: str, force: Sequence[float], point: Sequence[float]) -> None:
+        """A world-frame force (N) at a world point for the next step only."""
+        pb.applyExternalForce(
+            self.body,
+            self.links[link],
+            [float(f) for f in force],
+            [float(p) for p in point],
+            pb.WORLD_FRAME,
+            physicsClientId=self.client,
+        )
+
+    def apply_torque(self, link: str, torque: Sequence[float]) -> None:
+        """A world-frame torque (Nm) on a link for the next step only."""
+        pb.applyExternalTorque(
+            self.body,
+            self.links[link],
+            [float(t) for t in torque],
+            pb.WORLD_FRAME,
+            physicsClientId=self.client,
+        )
+
+    def link_mass(self, link: str) -> float:
+        return float(
+            pb.getDynamicsInfo(self.body, self.links[link], physicsClientId=self.client)[0]
+        )
+
+
+def load(client: int, tool: str = "gripper", q: Sequence[float] | None = None) -> ArmHandle:
+    """Load the arm with ``tool`` into ``client``, fixed base at the world origin.
+
+    Torque-control setup: the default velocity motors are disabled (force 0), Bullet's own
+    link and joint damping are zeroed (``passive_torques`` supplies the joint damping instead,
+    explicitly), and the inertias come from the figures, not from the collision shapes.
+    """
+    fd, path = tempfile.mkstemp(prefix="baxter_left_", suffix=".urdf")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(urdf_text(tool))
+        body = pb.loadURDF(
+            path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
+        )
+    finally:
+        os.unlink(path)
+    links = {pb.getBodyInfo(body, physicsClientId=client)[0].decode(): -1}
+    by_name = {}
+    for index in range(pb.getNumJoints(body, physicsClientId=client)):
+        info = pb.getJointInfo(body, index, physicsClientId=client)
+        by_name[info[1].decode()] = index
+        links[info[12].decode()] = index
+        pb.changeDynamics(
+            body,
+            index,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            jointDamping=0.0,
+            physicsClientId=client,
+        )
+    joints = tuple(by_name[j.name] for j in ARM_JOINTS)
+    pb.setJointMotorControlArray(
+        body, joints, pb.VELOCITY_CONTROL, forces=[0.0] * len(joints), physicsClientId=client
+    )
+    arm = ArmHandle(client, body, tool, joints, links)
+    if q is not None:
+        arm.reset(q)
+    return arm
