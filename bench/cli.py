@@ -56,32 +56,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench import law, transport
-    from bench.procs import BenchProcessError, children
+    from bench import law, lockstep, loop, transport
+    from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
 
     which = BENCHMARKS if args.which == "all" else (args.which,)
     results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
+    facts = results["machine"]
     print(
-        f"bioimp bench {args.which}{' --quick' if args.quick else ''} on "
-        f"{results['machine']['cpu']} x{results['machine']['cores']}, "
-        f"python {results['machine']['python']}, zenoh {results['machine']['zenoh']}"
+        f"bioimp bench {args.which}{' --quick' if args.quick else ''} on {facts['cpu']} "
+        f"x{facts['cores']} (load {facts['load_average_1m']}), python {facts['python']}, "
+        f"zenoh {facts['zenoh']}"
     )
+    failed = False
+    if "law" in which:
+        results["law"] = law.measure(50_000 if args.quick else 300_000)
+        print_table("law: us per tick, 7 joints", law.rows(results["law"]))
+    over_zenoh = [name for name in which if name != "law"]
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
         log_dir = args.keep_logs or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
-        try:
-            if "law" in which:
-                results["law"] = law.measure(50_000 if args.quick else 300_000)
-                print_table("law: us per tick, 7 joints", law.rows(results["law"]))
-            if "transport" in which:
-                with children(log_dir) as group:
-                    results["transport"] = transport.run(group, args.quick)
-                print_table("transport: raw zenoh ping-pong", transport.rows(results["transport"]))
-        except BenchProcessError as exc:
-            print(f"bioimp bench: {exc}", file=sys.stderr)
-            write_json(args.out, results)
-            return 1
+        with children(log_dir) as group:
+            try:
+                if over_zenoh:
+                    endpoint, _router = start_router(group)
+                    # loop and lockstep are divided by this: it is measured whenever they run.
+                    paced_s, b2b_s = (2.0, 1.0) if args.quick else (15.0, 10.0)
+                    results["transport"] = transport.measure(group, endpoint, paced_s, b2b_s)
+                    print_table(
+                        "transport: raw zenoh ping-pong", transport.rows(results["transport"])
+                    )
+                if "loop" in which:
+                    seconds = args.duration or (3.0 if args.quick else 60.0)
+                    results["loop"] = loop.run(group, endpoint, results["transport"], seconds)
+                    print_table("loop: realtime sim + controller", loop.rows(results["loop"]))
+                if "lockstep" in which:
+                    seconds = args.duration or (3.0 if args.quick else 20.0)
+                    scenarios = ("sawing",) if args.quick else lockstep.SCENARIOS
+                    results["lockstep"] = lockstep.run(
+                        group, endpoint, results["transport"], seconds, scenarios
+                    )
+                    print_table("lockstep: full stack vs raw", lockstep.rows(results["lockstep"]))
+            except BenchProcessError as exc:
+                print(f"bioimp bench: {exc}", file=sys.stderr)
+                results["error"] = str(exc)[:4000]
+                failed = True
     write_json(args.out, results)
     print(f"\nwrote {args.out}")
-    return 0
+    return 1 if failed else 0

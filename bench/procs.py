@@ -10,7 +10,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 
@@ -112,8 +112,31 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def start_router(group: Children) -> str:
+def start_router(group: Children) -> tuple[str, Child]:
     """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
     endpoint = free_endpoint()
-    group.bioimp("router", "router", "--listen", endpoint).wait_output("router ready")
-    return endpoint
+    router = group.bioimp("router", "router", "--listen", endpoint)
+    router.wait_output("router ready")
+    return endpoint, router
+
+
+def ensure_alive(*children: Child) -> None:
+    for child in children:
+        if not child.alive():
+            raise BenchProcessError(
+                f"{child.name} exited with {child.popen.returncode}:\n{child.output()[-3000:]}"
+            )
+
+
+def wait_for(
+    condition: Callable[[], object], timeout: float, what: str, watch: Sequence[Child] = ()
+) -> None:
+    """Poll ``condition`` (every 20 ms) while the watched children live."""
+    deadline = time.monotonic() + timeout
+    pause = threading.Event()
+    while not condition():
+        ensure_alive(*watch)
+        if time.monotonic() > deadline:
+            tails = "".join(f"\n--- {c.name}:\n{c.output()[-1500:]}" for c in watch)
+            raise BenchProcessError(f"timed out after {timeout:.0f} s waiting for {what}{tails}")
+        pause.wait(0.02)

@@ -105,7 +105,7 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
 
 
 def run(group: Children, quick: bool) -> dict[str, Any]:
-    endpoint = start_router(group)
+    endpoint, _router = start_router(group)
     return measure(group, endpoint, *((2.0, 1.0) if quick else (15.0, 10.0)))
 
 

@@ -1,0 +1,186 @@
+"""The realtime loop: sim and controller as separate processes, against the raw transport.
+
+``bioimp sim --clock realtime --scenario sawing`` and ``bioimp controller --preset sawing``
+run through the same router the transport benchmark just measured. The benchmark process
+observes both streams: the state's ``stamp_ns`` (the sim's clock when it built the state) to
+the arrival of the command answering it is the same four hops as a raw round trip
+(sim -> router -> controller -> router -> back), plus everything the project adds: encoding,
+validation, the controller's thread hop, the law, saturation. Sim lateness and controller
+compute come from their own 1 Hz status (one p99 per second: the median and the worst
+second are reported).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from bench.observer import Observer
+from bench.procs import Child, Children, ensure_alive, wait_for
+from bench.report import ratio, rss_kib, tails_us
+from bioimp.bus import open_session
+from bioimp.settings import ServiceSettings
+from schemas.keys import DEFAULT_ROBOT
+from schemas.status import Summary
+
+TARGET_P50 = 1.3
+TARGET_P99 = 1.5
+TARGET_ON_TIME = 99.9
+PERIOD_NS = 1_000_000
+
+
+def start_stack(
+    group: Children, endpoint: str, clock: str, scenario: str, preset: str
+) -> tuple[Child, Child]:
+    common = ("--connect", endpoint, "--robot", DEFAULT_ROBOT, "--log-level", "warning")
+    controller = group.bioimp("controller", "controller", "--preset", preset, *common)
+    sim = group.bioimp(
+        f"sim-{clock}-{scenario}", "sim", "--clock", clock, "--scenario", scenario, *common
+    )
+    return controller, sim
+
+
+def window_summaries(statuses: list[Any], field: str, start_ns: int, end_ns: int) -> dict[str, Any]:
+    """Per-second Summaries of ``field`` stamped inside the window: median and worst p99."""
+    inside: list[Summary] = [
+        getattr(s, field) for s in statuses if start_ns <= s.stamp_ns <= end_ns + 1_500_000_000
+    ]
+    inside = [s for s in inside if s.count]
+    if not inside:
+        return {"windows": 0}
+    p50 = [s.p50_us for s in inside]
+    p99 = [s.p99_us for s in inside]
+    return {
+        "windows": len(inside),
+        "p50_us_median": round(float(np.median(p50)), 3),
+        "p99_us_median": round(float(np.median(p99)), 3),
+        "p99_us_worst": round(max(p99), 3),
+        "max_us": round(max(s.max_us for s in inside), 3),
+    }
+
+
+def counter_delta(statuses: list[Any], field: str, start_ns: int, end_ns: int) -> int | None:
+    inside = [s for s in statuses if start_ns <= s.stamp_ns <= end_ns + 1_500_000_000]
+    before = [s for s in statuses if s.stamp_ns < start_ns]
+    if not inside:
+        return None
+    first = before[-1] if before else inside[0]
+    return int(getattr(inside[-1], field) - getattr(first, field))
+
+
+def run(
+    group: Children, endpoint: str, transport: dict[str, Any], duration_s: float
+) -> dict[str, Any]:
+    pause = threading.Event()
+    with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
+        observer = Observer(session, DEFAULT_ROBOT)
+        controller, sim = start_stack(group, endpoint, "realtime", "sawing", "sawing")
+        watch = (controller, sim)
+        wait_for(lambda: observer.commands_seen > 100, 90, "commands from the controller", watch)
+        pause.wait(1.0)  # let start-up transients (imports, first allocations) pass
+        rss_start = {c.name: rss_kib(c.pid) for c in watch}
+        start_ns = time.time_ns()
+        observer.recording = True
+        end = time.monotonic() + duration_s
+        while (left := end - time.monotonic()) > 0:
+            ensure_alive(*watch)
+            pause.wait(min(left, 0.5))
+        observer.recording = False
+        end_ns = time.time_ns()
+        rss_end = {c.name: rss_kib(c.pid) for c in watch}
+        # One more status period, so the last second of the window is reported.
+        wait_for(
+            lambda: any(s.stamp_ns > end_ns for s in observer.statuses()[1]),
+            3,
+            "the sim's status after the window",
+            watch,
+        )
+        exit_codes = {c.name: c.stop() for c in (sim, controller)}
+        observer.close()
+        controller_status, robot_status = observer.statuses()
+        pairs = observer.pairs()
+        state_bytes = np.median(np.asarray(observer.state_bytes)) if observer.state_bytes else None
+        command_bytes = (
+            np.median(np.asarray(observer.command_bytes)) if observer.command_bytes else None
+        )
+
+    answered = pairs["arrival"] >= 0
+    latency_ns = (pairs["arrival"] - pairs["stamp"])[answered]
+    latency = tails_us(latency_ns)
+    # A command is in time if it arrived before the sim published the next state; the sim
+    # applies the freshest command at the start of each step, so this slightly flatters.
+    consecutive = np.diff(pairs["seq"]) == 1
+    next_stamp = pairs["stamp"][1:][consecutive]
+    this_arrival = pairs["arrival"][:-1][consecutive]
+    on_time = int(np.count_nonzero((this_arrival >= 0) & (this_arrival < next_stamp)))
+    checked = int(consecutive.sum())
+    rtt = transport["paced_1khz"]["rtt"]
+    missed = counter_delta(robot_status, "missed_commands", start_ns, end_ns)
+    steps = counter_delta(robot_status, "steps", start_ns, end_ns)
+    return {
+        "seconds": round((end_ns - start_ns) / 1e9, 3),
+        "states_observed": int(pairs["seq"].size),
+        "commands_matched": int(answered.sum()),
+        "state_bytes_median": None if state_bytes is None else int(state_bytes),
+        "command_bytes_median": None if command_bytes is None else int(command_bytes),
+        "latency": latency,
+        "raw_rtt": {k: rtt.get(k) for k in ("p50_us", "p99_us", "p99.9_us", "max_us")},
+        "ratio_p50": ratio(latency.get("p50_us"), rtt.get("p50_us")),
+        "ratio_p99": ratio(latency.get("p99_us"), rtt.get("p99_us")),
+        "ratio_p99.9": ratio(latency.get("p99.9_us"), rtt.get("p99.9_us")),
+        "targets": {
+            "ratio_p50": TARGET_P50,
+            "ratio_p99": TARGET_P99,
+            "on_time_pct": TARGET_ON_TIME,
+        },
+        "on_time_pct": round(100.0 * on_time / checked, 3) if checked else None,
+        "sim_steps": steps,
+        "sim_missed_commands": missed,
+        "sim_missed_pct": round(100.0 * missed / steps, 3)
+        if missed is not None and steps
+        else None,
+        "sim_watchdog_trips": counter_delta(robot_status, "watchdog_trips", start_ns, end_ns),
+        "sim_lateness": window_summaries(robot_status, "lateness", start_ns, end_ns),
+        "controller_compute": window_summaries(controller_status, "compute", start_ns, end_ns),
+        "controller_latency": window_summaries(controller_status, "latency", start_ns, end_ns),
+        "rss_kib": {name: {"start": rss_start[name], "end": rss_end[name]} for name in rss_start},
+        "rss_growth_kib": {
+            name: (
+                None
+                if rss_start[name] is None or rss_end[name] is None
+                else rss_end[name] - rss_start[name]  # type: ignore[operator]
+            )
+            for name in rss_start
+        },
+        "exit_codes": exit_codes,
+    }
+
+
+def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
+    lat, raw = result["latency"], result["raw_rtt"]
+    out: list[tuple[str, Any, str]] = []
+    for q in ("p50", "p99", "p99.9", "max"):
+        note = f"{lat.get('count', 0)} ticks over {result['seconds']} s" if q == "p50" else ""
+        out.append((f"state->command {q} us", lat.get(f"{q}_us"), note))
+        out.append((f"  raw RTT {q} us", raw.get(f"{q}_us"), "same router, same run"))
+    out += [
+        ("ratio p50", result["ratio_p50"], f"target <= {TARGET_P50}x"),
+        ("ratio p99", result["ratio_p99"], f"target <= {TARGET_P99}x"),
+        ("ratio p99.9", result["ratio_p99.9"], ""),
+        ("command before next step %", result["on_time_pct"], f"target >= {TARGET_ON_TIME}"),
+        ("sim missed commands %", result["sim_missed_pct"], "sim's own count"),
+        ("sim lateness p99 us", result["sim_lateness"].get("p99_us_median"), "median second"),
+        ("  worst second", result["sim_lateness"].get("p99_us_worst"), ""),
+        (
+            "controller compute p99 us",
+            result["controller_compute"].get("p99_us_median"),
+            "median second",
+        ),
+        ("  worst second", result["controller_compute"].get("p99_us_worst"), ""),
+    ]
+    for name, rss in result["rss_kib"].items():
+        out.append((f"RSS {name} KiB", rss["start"], f"-> {rss['end']} at the end"))
+    return out
