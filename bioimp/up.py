@@ -1,12 +1,297 @@
-"""Not implemented yet."""
+"""Start the whole local stack as separate supervised processes, and stop it in order.
+
+    bioimp up [--scenario sawing] [--backend sim|gateway] [--record FILE] [--port 8000]
+
+Starts a Zenoh router on loopback, the robot side (the realtime simulator, or with
+--backend gateway the Baxter ROS 1 gateway), the controller with the scenario's preset, the
+supervisor with its dashboard and, with --record, the MCAP recorder. Every service is its
+own process connecting to the router, exactly as in compose.yaml or across machines.
+
+It shows each service's health as its liveliness token appears or goes, restarts a service
+that exits with a growing delay (0.5 s doubling to 8 s; a service that ran 10 s starts over
+at 0.5 s), and on Ctrl-C / SIGTERM stops the robot side first (it holds the arm in its safe
+mode on the way down), then the controller, supervisor, recorder and router, all within
+3 s; a second Ctrl-C kills whatever is left at once. Logs: STATE_DIR/logs/<service>.log.
+"""
+
+from __future__ import annotations
 
 import argparse
+import os
+import signal
+import socket
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
-from bioimp.cli_common import not_implemented
+from bioimp.launcher import Backoff, Launcher, Service
+from bioimp.settings import DEFAULT_ROUTER
+from schemas.keys import DEFAULT_ROBOT, check_robot_id
+
+PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
+"""The controller's preset per scenario; with no partner the sawing gains are the gentler."""
+SHUTDOWN_STAGES = {"robot": 0, "controller": 1, "supervisor": 2, "recorder": 3, "router": 4}
+TOKEN_FILE = "tokens"
+"""Where the supervisor writes the token it generates on first start (in its state dir)."""
+
+
+def default_state_dir() -> Path:
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "bioimp"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument(
+        "--scenario",
+        choices=sorted(PRESET_OF_SCENARIO),
+        default="sawing",
+        help="the simulated partner (default sawing); the controller's preset follows it "
+        "(sawing->sawing, disturbance->disturbance, none->sawing)",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=["sim", "gateway"],
+        default="sim",
+        help="robot side: sim (pybullet, realtime) or gateway (a real Baxter over ROS 1; "
+        "set ROS_MASTER_URI); nothing else changes (default sim)",
+    )
+    parser.add_argument("--record", metavar="FILE", help="also record bioimp/** into this MCAP")
+    parser.add_argument("--port", type=int, default=8000, help="dashboard/API port (default 8000)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="dashboard/API bind address (default 127.0.0.1)"
+    )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        help="supervisor state (SQLite, generated API token) and logs "
+        "(default $XDG_STATE_HOME/bioimp or ~/.local/state/bioimp)",
+    )
+    parser.add_argument(
+        "--robot", default=DEFAULT_ROBOT, help=f"robot id, one key chunk (default {DEFAULT_ROBOT})"
+    )
+    parser.add_argument(
+        "--router",
+        default=DEFAULT_ROUTER,
+        metavar="ENDPOINT",
+        help=f"where the local Zenoh router listens; every service connects to it "
+        f"(default {DEFAULT_ROUTER})",
+    )
+    parser.add_argument(
+        "--log-level",
+        choices=["debug", "info", "warning", "error"],
+        default="info",
+        help="log level of every service (default info)",
+    )
 
 
-run = not_implemented
+@dataclass(frozen=True)
+class Plan:
+    services: list[Service]
+    state_dir: Path
+    dashboard_url: str
+    token_path: Path
+    expected_health: tuple[str, ...]
+
+
+def bioimp_command(*args: str) -> list[str]:
+    """Run a bioimp subcommand with this very interpreter (the same environment as `up`)."""
+    return [sys.executable, "-m", "bioimp.cli", *args]
+
+
+def plan(args: argparse.Namespace) -> Plan:
+    """The command line of every service; the same flags an operator would type by hand."""
+    robot = check_robot_id(args.robot)
+    state_dir: Path = (args.state_dir or default_state_dir()).expanduser().resolve()
+    supervisor_dir = state_dir / "supervisor"
+    common = ["--robot", robot, "--connect", args.router, "--log-level", args.log_level]
+    robot_side = (
+        ["sim", "--clock", "realtime", "--scenario", args.scenario]
+        if args.backend == "sim"
+        else ["gateway"]
+    )
+    services = [
+        Service("router", bioimp_command("router", "--listen", args.router)),
+        Service("robot", bioimp_command(*robot_side, *common)),
+        Service(
+            "controller",
+            bioimp_command("controller", "--preset", PRESET_OF_SCENARIO[args.scenario], *common),
+        ),
+        Service(
+            "supervisor",
+            bioimp_command(
+                "supervisor",
+                *("--host", args.host, "--port", str(args.port)),
+                *("--state-dir", str(supervisor_dir)),
+                *common,
+            ),
+        ),
+    ]
+    if args.record:
+        out = str(Path(args.record).expanduser().resolve())
+        services.append(Service("recorder", bioimp_command("record", "--out", out, *common)))
+    for service in services:
+        service.stage = SHUTDOWN_STAGES[service.name]
+    host = "127.0.0.1" if args.host in ("0.0.0.0", "::", "") else args.host
+    return Plan(
+        services=services,
+        state_dir=state_dir,
+        dashboard_url=f"http://{host}:{args.port}/",
+        token_path=supervisor_dir / TOKEN_FILE,
+        expected_health=tuple(s.name for s in services if s.name != "router"),
+    )
+
+
+def port_taken(host: str, port: int) -> bool:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def endpoint_address(endpoint: str) -> tuple[str, int] | None:
+    """``tcp/127.0.0.1:7447`` -> ("127.0.0.1", 7447); None for what cannot be probed."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+class Console:
+    """Serialised one-line messages: the launcher and the health watcher print concurrently."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+
+    def say(self, line: str) -> None:
+        with self._lock:
+            print(line, flush=True)
+
+
+class HealthWatch:
+    """Follows ``bioimp/{robot}/health/*`` through a Zenoh session of its own, and says so."""
+
+    def __init__(self, plan: Plan, router: str, robot: str, console: Console) -> None:
+        self.plan = plan
+        self.router = router
+        self.robot = robot
+        self.console = console
+        self.alive: set[str] = set()
+        self.ever: set[str] = set()
+        self.all_reported = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="health-watch", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+    def _run(self) -> None:
+        from bioimp.bus import open_session, watch_liveliness
+        from bioimp.settings import ServiceSettings
+
+        settings = ServiceSettings(robot=self.robot, connect=[self.router])
+        try:
+            with open_session(settings, stop=self._stop, wait_s=60.0) as session:
+                self.console.say(f"router: reachable at {self.router}")
+                subscriber = watch_liveliness(
+                    session, f"bioimp/{self.robot}/health/*", self._on_change
+                )
+                self._stop.wait()
+                subscriber.undeclare()
+        except ConnectionError as exc:
+            if not self._stop.is_set():
+                self.console.say(f"health: cannot watch ({exc})")
+
+    def _on_change(self, key: str, is_alive: bool) -> None:
+        service = key.rsplit("/", 1)[-1]
+        with self._lock:
+            if is_alive:
+                again = service in self.ever
+                self.alive.add(service)
+                self.ever.add(service)
+                message = f"{service}: healthy{' again' if again else ''}"
+            else:
+                self.alive.discard(service)
+                message = f"{service}: health lost"
+            done = not self.all_reported and all(
+                name in self.alive for name in self.plan.expected_health
+            )
+            self.all_reported = self.all_reported or done
+        self.console.say(message)
+        if done:
+            self.console.say(
+                f"All services healthy. Dashboard: {self.plan.dashboard_url} "
+                f"(API token: {self.plan.token_path}). Ctrl-C stops everything."
+            )
+
+
+def run(args: argparse.Namespace) -> int:
+    console = Console()
+    try:
+        the_plan = plan(args)
+    except ValueError as exc:
+        print(f"bioimp up: {exc}", file=sys.stderr)
+        return 2
+    busy = [
+        f"{what} port {host}:{port} is in use"
+        for what, address in (
+            ("router", endpoint_address(args.router)),
+            ("dashboard", (args.host, args.port)),
+        )
+        if address is not None
+        for host, port in [address]
+        if port_taken(host, port)
+    ]
+    if busy:
+        print(
+            f"bioimp up: {'; '.join(busy)} (another `bioimp up`?). "
+            "Choose others with --router tcp/127.0.0.1:PORT / --port PORT.",
+            file=sys.stderr,
+        )
+        return 2
+
+    log_dir = the_plan.state_dir / "logs"
+    preset = PRESET_OF_SCENARIO[args.scenario]
+    console.say(
+        f"bioimp up: robot {args.robot}, backend {args.backend}, scenario {args.scenario}, "
+        f"preset {preset}{f', recording to {args.record}' if args.record else ''}"
+    )
+    console.say(f"  dashboard: {the_plan.dashboard_url}")
+    console.say(
+        f"  API token: {the_plan.token_path} (the supervisor writes it on first start; "
+        "send it as `Authorization: Bearer <token>`)"
+    )
+    console.say(f"  logs:      {log_dir}/<service>.log")
+
+    launcher = Launcher(the_plan.services, log_dir=log_dir, say=console.say, backoff=Backoff())
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if stop.is_set():
+            launcher.force.set()
+            return
+        console.say(f"{signal.Signals(signum).name}: stopping, robot side first ...")
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, on_signal)
+
+    watch = HealthWatch(the_plan, args.router, args.robot, console)
+    watch.start()
+    try:
+        code = launcher.run(stop)
+    finally:
+        watch.stop()
+    console.say("bioimp up: stopped" + ("" if code == 0 else f" (exit code {code})"))
+    return code
