@@ -1,0 +1,174 @@
+"""An experiment's MCAP file as time-aligned arrays: one row per control tick.
+
+The time axis is the simulator's ``sim_time`` of each JointState; the AdaptationState of the
+tick that answered it (``state_seq``) supplies q0, K, u and tau for that row, so every column
+of a row describes the same instant even when messages arrived out of order.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import NonSeekingReader, make_reader
+
+_SUFFIXES = (
+    "joint_state",
+    "joint_command",
+    "adaptation",
+    "scenario",
+)
+
+
+@dataclass(frozen=True)
+class Recording:
+    t: np.ndarray
+    """(N,) simulated time of each tick, s."""
+    position: np.ndarray
+    """(N, 7) joint angle q, rad."""
+    effort: np.ndarray
+    """(N, 7) measured joint torque, Nm."""
+    q_desired: np.ndarray
+    """(N, 7) posture q0 the law held, rad."""
+    stiffness: np.ndarray
+    """(N, 7) learned stiffness K, Nm/rad."""
+    torque: np.ndarray
+    """(N, 7) commanded torque tau after saturation, Nm."""
+    feedforward: np.ndarray
+    """(N, 7) learned feedforward u, Nm."""
+    scenario_t: np.ndarray
+    """(M,) simulated time of each ScenarioState, s."""
+    phase: list[str]
+    force: np.ndarray
+    """(M, 3) partner force, N, world frame."""
+    saw_position: np.ndarray
+    """(M,) saw displacement along the cut line, m (NaN when the scenario has no saw)."""
+    cycle: np.ndarray
+    """(M,) completed sawing cycles (-1 when not given)."""
+    counts: dict[str, int] = field(default_factory=dict)
+    """Messages per stream: joint_state, joint_command, adaptation, scenario, unmatched."""
+    seq_gaps: dict[str, int] = field(default_factory=dict)
+    """Messages missing from each stream's seq sequence, as seen in the file."""
+
+    @property
+    def error(self) -> np.ndarray:
+        """(N, 7) posture error q0 - q, rad."""
+        return self.q_desired - self.position
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+
+def _stream(topic: str) -> str | None:
+    for suffix in _SUFFIXES:
+        if topic.endswith("/" + suffix) and topic.count("/") == 2:
+            return suffix
+    return None
+
+
+def _iter(path: Path):  # type: ignore[no-untyped-def]
+    """Messages in file order; a file the recorder could not close is scanned linearly."""
+    with path.open("rb") as stream:
+        try:
+            reader = make_reader(stream)
+            if reader.get_summary() is not None:
+                yield from reader.iter_messages(log_time_order=False)
+                return
+        except Exception:  # noqa: S110 - no footer: fall through to a linear scan
+            pass
+        stream.seek(0)
+        try:
+            yield from NonSeekingReader(stream).iter_messages(log_time_order=False)
+        except Exception:  # noqa: S110 - a killed writer leaves a torn last record
+            return
+
+
+def _gaps(seqs: list[int]) -> int:
+    if len(seqs) < 2:
+        return 0
+    ordered = np.sort(np.asarray(seqs))
+    steps = np.diff(ordered)
+    return int(np.sum(steps[steps > 1] - 1))
+
+
+def load(path: Path, robot: str = "baxter-left") -> Recording:
+    states: dict[int, tuple[float | None, int, list[float], list[float]]] = {}
+    adaptation: dict[int, dict[str, list[float]]] = {}
+    scenario: list[dict] = []  # type: ignore[type-arg]
+    command_seqs: list[int] = []
+    adaptation_seqs: list[int] = []
+    prefix = f"bioimp/{robot}/"
+    for _schema, channel, message in _iter(path):
+        if not channel.topic.startswith(prefix):
+            continue
+        kind = _stream(channel.topic)
+        if kind is None:
+            continue
+        msg = json.loads(message.data)
+        if kind == "joint_state":
+            states[msg["seq"]] = (
+                msg.get("sim_time"),
+                msg["stamp_ns"],
+                msg["position"],
+                msg["effort"],
+            )
+        elif kind == "adaptation":
+            adaptation_seqs.append(msg["seq"])
+            adaptation[msg["state_seq"]] = msg
+        elif kind == "joint_command":
+            command_seqs.append(msg["seq"])
+        else:
+            scenario.append(msg)
+    if not states or not adaptation:
+        raise ValueError(
+            f"{path}: no joint_state/adaptation pairs for robot {robot!r} "
+            f"({len(states)} states, {len(adaptation)} adaptation messages)"
+        )
+    seqs = sorted(s for s in states if s in adaptation)
+    first_stamp = states[seqs[0]][1]
+    t = np.array(
+        [
+            states[s][0] if states[s][0] is not None else (states[s][1] - first_stamp) / 1e9
+            for s in seqs
+        ]
+    )
+
+    def column(name: str) -> np.ndarray:
+        return np.array([adaptation[s][name] for s in seqs], dtype=float)
+
+    scenario.sort(key=lambda m: m["sim_time"])
+    return Recording(
+        t=t,
+        position=np.array([states[s][2] for s in seqs], dtype=float),
+        effort=np.array([states[s][3] for s in seqs], dtype=float),
+        q_desired=column("q_desired"),
+        stiffness=column("stiffness"),
+        torque=column("torque"),
+        feedforward=column("feedforward"),
+        scenario_t=np.array([m["sim_time"] for m in scenario], dtype=float),
+        phase=[m["phase"] for m in scenario],
+        force=np.array(
+            [[m["force"]["x"], m["force"]["y"], m["force"]["z"]] for m in scenario], dtype=float
+        ).reshape(-1, 3),
+        saw_position=np.array(
+            [np.nan if m.get("saw_position") is None else m["saw_position"] for m in scenario],
+            dtype=float,
+        ),
+        cycle=np.array([-1 if m.get("cycle") is None else m["cycle"] for m in scenario], dtype=int),
+        counts={
+            "joint_state": len(states),
+            "joint_command": len(command_seqs),
+            "adaptation": len(adaptation_seqs),
+            "scenario": len(scenario),
+            "ticks": len(seqs),
+        },
+        seq_gaps={
+            "joint_state": _gaps(list(states)),
+            "joint_command": _gaps(command_seqs),
+            "adaptation": _gaps(adaptation_seqs),
+            "scenario": _gaps([m["seq"] for m in scenario]),
+        },
+    )

@@ -1,0 +1,215 @@
+"""Turn recorded runs into the experiment's figures, summary.json and report.md."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from bioimp.experiments import claims as claims_module
+from bioimp.experiments.analysis import contact_window, performance, sawing_cycles
+from bioimp.experiments.claims import Claim, ablation_claim, disturbance_claims, sawing_claims
+from bioimp.experiments.figures import ablation_figure, disturbance_figure, sawing_figure
+from bioimp.experiments.recording import Recording
+from schemas.messages import Gains
+
+Experiment = Literal["disturbance", "sawing"]
+VARIANT_TITLES = {
+    "adaptive": "adaptive (Algorithm 1)",
+    "fixed_k_min": "fixed K = K_min",
+    "fixed_k_max": "fixed K = K_max",
+}
+
+
+@dataclass
+class RunResult:
+    """One run of the stack: what was asked, what it took, where the recording is."""
+
+    variant: str
+    mcap: Path
+    gains: Gains
+    wall_s: float
+    sim_s: float
+    recorder: dict[str, Any] = field(default_factory=dict)
+    """The recorder's loss accounting from the file's metadata."""
+    exit_codes: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+def evaluate(experiment: Experiment, rec: Recording, gains: Gains) -> list[Claim]:
+    if experiment == "disturbance":
+        return disturbance_claims(rec, gains)
+    return sawing_claims(rec, gains)
+
+
+def _figure(experiment: Experiment, rec: Recording, gains: Gains, path: Path, title: str) -> Path:
+    if experiment == "disturbance":
+        return disturbance_figure(rec, contact_window(rec), gains.k_min, path, title)
+    return sawing_figure(rec, sawing_cycles(rec), gains.k_min, path, title)
+
+
+def _integrity(rec: Recording, run: RunResult) -> dict[str, Any]:
+    return {
+        "messages": rec.counts,
+        "seq_gaps_in_file": rec.seq_gaps,
+        "recorder": run.recorder,
+        "lossless": not any(rec.seq_gaps.values())
+        and run.recorder.get("queue_overflows", "0") == "0"
+        and run.recorder.get("seq_gaps", "0") == "0",
+    }
+
+
+def build(
+    out_dir: Path,
+    experiment: Experiment,
+    config: dict[str, Any],
+    runs: dict[str, RunResult],
+    recordings: dict[str, Recording] | None = None,
+) -> dict[str, Any]:
+    """Analyse ``runs`` (``adaptive`` required; the fixed-K variants make an ablation)."""
+    recordings = recordings or {}
+    for name, run in runs.items():
+        if name not in recordings:
+            recordings[name] = _load(run.mcap)
+    main = runs["adaptive"]
+    rec = recordings["adaptive"]
+    figure_name = "fig3_disturbance.png" if experiment == "disturbance" else "fig5_sawing.png"
+    label = config.get("label") or f"{experiment}, preset {config.get('preset')}"
+    figures = [
+        _figure(
+            experiment,
+            rec,
+            main.gains,
+            out_dir / figure_name,
+            f"{label}, seed {config.get('seed')}",
+        ).name
+    ]
+    claims = evaluate(experiment, rec, main.gains)
+
+    ablation: dict[str, Any] | None = None
+    if len(runs) > 1:
+        rows = {name: performance(recordings[name]) for name in runs}
+        claim = ablation_claim(rows)
+        claims.append(claim)
+        for name in runs:
+            if name != "adaptive":
+                fig = f"fig_{experiment}_{name}.png"
+                _figure(
+                    experiment,
+                    recordings[name],
+                    runs[name].gains,
+                    out_dir / fig,
+                    f"{experiment}: {VARIANT_TITLES.get(name, name)}",
+                )
+                figures.append(fig)
+        figures.append(
+            ablation_figure(
+                recordings, out_dir / "fig_ablation.png", f"{experiment}: ablation"
+            ).name
+        )
+        ablation = {
+            "table": {name: rows[name].as_dict() for name in runs},
+            "claim": claim.as_dict(),
+        }
+
+    summary: dict[str, Any] = {
+        "experiment": experiment,
+        "config": config,
+        "passed": all(c.passed for c in claims),
+        "claims": [c.as_dict() for c in claims],
+        "runs": {
+            name: {
+                "mcap": run.mcap.name,
+                "wall_s": round(run.wall_s, 2),
+                "sim_s": round(run.sim_s, 3),
+                "real_time_factor": round(run.real_time_factor, 2),
+                "k_min": run.gains.k_min,
+                "k_max": run.gains.k_max,
+                "beta": run.gains.beta,
+                "exit_codes": run.exit_codes,
+                "integrity": _integrity(recordings[name], run),
+            }
+            for name, run in runs.items()
+        },
+        "ablation": ablation,
+        "figures": figures,
+        "thresholds": {
+            name: getattr(claims_module, name)
+            for name in dir(claims_module)
+            if name[:2] in ("D1", "D2", "D3", "S1", "S2", "S3", "AB")
+            and name.isupper()
+            and isinstance(getattr(claims_module, name), int | float)
+        },
+    }
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out_dir / "report.md").write_text(_markdown(summary, claims))
+    return summary
+
+
+def _load(path: Path) -> Recording:
+    from bioimp.experiments.recording import load
+
+    return load(path)
+
+
+def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
+    experiment = summary["experiment"]
+    config = summary["config"]
+    paper = "Fig. 3 (anti-disturbance test)" if experiment == "disturbance" else "Fig. 5 (sawing)"
+    main = summary["runs"]["adaptive"]
+    verdict = "all claims hold" if summary["passed"] else "SOME CLAIMS FAIL"
+    lines = [
+        f"# bioimp experiment: {experiment}",
+        "",
+        f"Reproduces the paper's {paper} on the simulated Baxter left arm, with the real "
+        "distributed stack (router, sim in lockstep, controller, recorder as separate processes).",
+        "",
+        f"- **Verdict: {verdict}** ({sum(c.passed for c in claims)}/{len(claims)} pass)",
+        f"- seed {config.get('seed')}, {main['sim_s']:.1f} s simulated in {main['wall_s']:.1f} s "
+        f"wall time (real-time factor {main['real_time_factor']:.2f})",
+        f"- gains: preset `{config.get('preset')}`"
+        + (f", {config['label']}" if config.get("label") else "")
+        + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",
+        f"- recording: `{main['mcap']}`, lossless: {main['integrity']['lossless']} "
+        f"(messages {main['integrity']['messages']})",
+        "",
+        "## Claims",
+        "",
+        "| claim | statement | criterion | measured | verdict |",
+        "|---|---|---|---|---|",
+    ]
+    for c in claims:
+        lines.append(
+            f"| {c.id} | {c.statement} | {c.criterion} | {c.measured} | "
+            f"{'pass' if c.passed else '**FAIL**'} |"
+        )
+    lines += ["", "## Figures", ""]
+    for fig in summary["figures"]:
+        lines += [f"![{fig}]({fig})", ""]
+    if summary["ablation"]:
+        lines += [
+            "## Ablation",
+            "",
+            "Same scenario and seed; fixed K is the same law with k_min = k_max (the "
+            "feedforward u still learns), set through the gains queryable.",
+            "",
+            "| variant | RMS error (rad) | peak error (rad) | mean K (Nm/rad) | mean abs tau (Nm) |",
+            "|---|---|---|---|---|",
+        ]
+        for name, row in summary["ablation"]["table"].items():
+            lines.append(
+                f"| {VARIANT_TITLES.get(name, name)} | {row['rms_error_rad']:.4f} | "
+                f"{row['peak_error_rad']:.4f} | {row['mean_stiffness_nm_per_rad']:.1f} | "
+                f"{row['mean_abs_torque_nm']:.2f} |"
+            )
+        lines.append("")
+    lines += [
+        "Thresholds and the reasons for them: `bioimp/experiments/claims.py`; "
+        "method: `docs/experiments.md`.",
+        "",
+    ]
+    return "\n".join(lines)

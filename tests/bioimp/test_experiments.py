@@ -1,0 +1,265 @@
+"""Analysis, claims, figures and report on synthetic recordings written as the recorder would.
+
+The arm's motion is prescribed (no physics here: the real stack runs in
+tests/bioimp/test_experiments_stack.py); K, u and tau come from the real law fed that motion,
+so the claims are checked against what Algorithm 1 actually does with it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from bioimp.experiments.analysis import contact_window, sawing_cycles
+from bioimp.experiments.recording import load
+from bioimp.experiments.report import RunResult, build, evaluate
+from schemas import AdaptationState, Gains, JointState, ScenarioState, preset
+from schemas.robot import NEUTRAL_POSE, joint_names
+from services.controller.law import BiomimeticLaw
+
+DT = 0.001
+ROBOT = "baxter-left"
+Q0 = np.array(NEUTRAL_POSE)
+# Error amplitude per joint while the partner acts (rad): the shoulder and elbow are pushed
+# far more than the wrist, as the partner's force acts on the forearm.
+DISTURBANCE_AMPLITUDE = np.array([0.25, 0.3, 0.2, 0.25, 0.05, 0.05, 0.04])
+SAWING_AMPLITUDE = np.array([0.0, 0.2, 0.0, 0.5, 0.0, 0.5, 0.0])
+# (E1 and W1 need |e| > ~0.35 rad before K grows with the sawing preset: beta 0.2-0.24 against
+# a = 0.6, b = 12.)
+ErrorAt = Callable[
+    [float], tuple[np.ndarray, np.ndarray, str, np.ndarray, float | None, int | None]
+]
+
+
+def write_run(path: Path, gains: Gains, duration: float, partner: ErrorAt) -> None:
+    """Drive the law with the prescribed error and write state/adaptation/scenario to MCAP."""
+    law = BiomimeticLaw(gains)
+    names = list(joint_names())
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        channels = {}
+        for kind, model in (
+            ("joint_state", JointState),
+            ("adaptation", AdaptationState),
+            ("scenario", ScenarioState),
+        ):
+            schema = writer.register_schema(
+                model.__name__, "jsonschema", json.dumps(model.model_json_schema()).encode()
+            )
+            channels[kind] = writer.register_channel(f"bioimp/{ROBOT}/{kind}", "json", schema)
+        for n in range(int(duration / DT)):
+            t = n * DT
+            error, error_rate, phase, force, saw, cycle = partner(t)
+            q, qd = Q0 - error, -error_rate
+            out = law.step(q.tolist(), qd.tolist())
+            stamp = 1_700_000_000_000_000_000 + n * 1_000_000
+            messages = {
+                "joint_state": {
+                    "seq": n,
+                    "stamp_ns": stamp,
+                    "name": names,
+                    "position": q.tolist(),
+                    "velocity": qd.tolist(),
+                    "effort": out.torque,
+                    "sim_time": t,
+                },
+                "adaptation": {
+                    "seq": n,
+                    "stamp_ns": stamp,
+                    "state_seq": n,
+                    "error": out.error,
+                    "error_rate": out.error_rate,
+                    "sliding_error": out.sliding_error,
+                    "gamma": out.gamma,
+                    "feedforward": out.feedforward,
+                    "stiffness": out.stiffness,
+                    "damping": out.damping,
+                    "torque": out.torque,
+                    "q_desired": out.q_desired,
+                },
+                "scenario": {
+                    "seq": n,
+                    "stamp_ns": stamp,
+                    "scenario": "none",
+                    "phase": phase,
+                    "sim_time": t,
+                    "force": dict(zip("xyz", force.tolist(), strict=True)),
+                    "point": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "link": "left_wrist",
+                    "saw_position": saw,
+                    "cycle": cycle,
+                },
+            }
+            for kind, message in messages.items():
+                writer.add_message(channels[kind], stamp, json.dumps(message).encode(), stamp, n)
+        writer.finish()
+
+
+def disturbance(start: float = 1.0, stop: float = 6.0) -> ErrorAt:
+    phases = np.linspace(0.0, 2.0, 7)
+
+    def at(t: float):  # type: ignore[no-untyped-def]
+        if not start < t < stop:
+            return (
+                np.zeros(7),
+                np.zeros(7),
+                "idle" if t <= start else "released",
+                np.zeros(3),
+                None,
+                None,
+            )
+        w = 2 * math.pi * 0.8
+        error = DISTURBANCE_AMPLITUDE * np.sin(w * t + phases)
+        rate = DISTURBANCE_AMPLITUDE * w * np.cos(w * t + phases)
+        force = np.array([20.0 * math.sin(w * t), 10.0, 0.0])
+        return error, rate, "shaking", force, None, None
+
+    return at
+
+
+def sawing(frequency: float = 0.5, start: float = 1.0, saw_stroke: float = 0.12) -> ErrorAt:
+    period = 1.0 / frequency
+
+    def at(t: float):  # type: ignore[no-untyped-def]
+        if t < start:
+            return np.zeros(7), np.zeros(7), "idle", np.zeros(3), 0.0, 0
+        cycle, within = divmod(t - start, period)
+        # The saw goes out while the partner pulls and comes back while it relaxes.
+        shape = math.sin(math.pi * within / period)
+        rate = math.pi / period * math.cos(math.pi * within / period)
+        pulling = within < period / 2
+        force = (
+            np.array([35.0 * math.sin(2 * math.pi * within / period), 0.0, 0.0])
+            if pulling
+            else np.zeros(3)
+        )
+        return (
+            SAWING_AMPLITUDE * shape,
+            SAWING_AMPLITUDE * rate,
+            "pull" if pulling else "relax",
+            force,
+            saw_stroke * shape,
+            int(cycle),
+        )
+
+    return at
+
+
+def without_adaptation(gains: Gains) -> Gains:
+    return gains.model_copy(update={"beta": [0.0] * 7})
+
+
+@pytest.fixture(scope="module")
+def disturbance_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("disturbance")
+    runs = {}
+    for name, gains in (
+        ("adaptive", preset("disturbance")),
+        ("beta0", without_adaptation(preset("disturbance"))),
+    ):
+        runs[name] = out / f"{name}.mcap"
+        write_run(runs[name], gains, 11.0, disturbance())
+    return runs
+
+
+@pytest.fixture(scope="module")
+def sawing_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("sawing")
+    runs = {}
+    for name, gains in (
+        ("adaptive", preset("sawing")),
+        ("beta0", without_adaptation(preset("sawing"))),
+    ):
+        runs[name] = out / f"{name}.mcap"
+        write_run(runs[name], gains, 9.5, sawing())
+    return runs
+
+
+def verdicts(claims: list) -> dict[str, bool]:  # type: ignore[type-arg]
+    return {c.id: c.passed for c in claims}
+
+
+def test_recording_aligns_ticks_and_finds_the_disturbance_window(
+    disturbance_runs: dict[str, Path],
+) -> None:
+    rec = load(disturbance_runs["adaptive"])
+    assert rec.counts["ticks"] == 11_000 and not any(rec.seq_gaps.values())
+    assert rec.t[0] == 0.0 and rec.t[-1] == pytest.approx(10.999)
+    window = contact_window(rec)
+    assert window is not None
+    assert window.start == pytest.approx(1.001) and window.end == pytest.approx(5.999)
+    np.testing.assert_allclose(rec.error, rec.q_desired - rec.position)
+
+
+def test_disturbance_claims_hold_for_the_law_and_fail_without_adaptation(
+    disturbance_runs: dict[str, Path],
+) -> None:
+    adaptive = evaluate("disturbance", load(disturbance_runs["adaptive"]), preset("disturbance"))
+    assert verdicts(adaptive) == {"D1": True, "D2": True, "D3": True}, [
+        c.measured for c in adaptive
+    ]
+    broken = evaluate(
+        "disturbance", load(disturbance_runs["beta0"]), without_adaptation(preset("disturbance"))
+    )
+    assert not verdicts(broken)["D1"], broken[0].measured
+    assert not verdicts(broken)["D3"]
+
+
+def test_d2_is_not_measurable_when_the_run_ends_too_soon(tmp_path: Path) -> None:
+    path = tmp_path / "short.mcap"
+    write_run(path, preset("disturbance"), 8.0, disturbance())
+    claims = evaluate("disturbance", load(path), preset("disturbance"))
+    d2 = next(c for c in claims if c.id == "D2")
+    assert not d2.passed and d2.measured.startswith("not measurable")
+
+
+def test_sawing_claims_hold_for_the_law_and_fail_without_adaptation(
+    sawing_runs: dict[str, Path],
+) -> None:
+    rec = load(sawing_runs["adaptive"])
+    cycles = sawing_cycles(rec)
+    assert len(cycles) == 4 and cycles[0].start == pytest.approx(1.0, abs=2e-3)
+    assert cycles[0].release - cycles[0].start == pytest.approx(1.0, abs=2e-3)
+    adaptive = evaluate("sawing", rec, preset("sawing"))
+    assert verdicts(adaptive) == {"S1": True, "S2": True, "S3": True}, [
+        c.measured for c in adaptive
+    ]
+    broken = evaluate("sawing", load(sawing_runs["beta0"]), without_adaptation(preset("sawing")))
+    assert not verdicts(broken)["S1"], broken[0].measured
+
+
+def test_report_embeds_figures_and_lists_every_claim(
+    disturbance_runs: dict[str, Path], tmp_path: Path
+) -> None:
+    gains = preset("disturbance")
+    fixed_low = gains.model_copy(update={"k_max": gains.k_min})
+    fixed_high = gains.model_copy(update={"k_min": gains.k_max})
+    runs = {"adaptive": RunResult("adaptive", disturbance_runs["adaptive"], gains, 5.0, 11.0)}
+    for name, variant in (("fixed_k_min", fixed_low), ("fixed_k_max", fixed_high)):
+        path = tmp_path / f"{name}.mcap"
+        write_run(path, variant, 11.0, disturbance())
+        runs[name] = RunResult(name, path, variant, 5.0, 11.0)
+    summary = build(tmp_path, "disturbance", {"seed": 1, "preset": "disturbance"}, runs)
+
+    assert [c["id"] for c in summary["claims"]] == ["D1", "D2", "D3", "A1"]
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["claims"] == summary["claims"]
+    assert set(saved["ablation"]["table"]) == {"adaptive", "fixed_k_min", "fixed_k_max"}
+    table = saved["ablation"]["table"]
+    # Prescribed motion: the same error in every variant, so only stiffness and torque differ.
+    assert table["fixed_k_max"]["mean_stiffness_nm_per_rad"] == pytest.approx(200.0)
+    assert table["fixed_k_min"]["mean_stiffness_nm_per_rad"] == pytest.approx(5.0)
+    report = (tmp_path / "report.md").read_text()
+    for figure in summary["figures"]:
+        assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert f"]({figure})" in report
+    for claim in summary["claims"]:
+        assert f"| {claim['id']} |" in report
+    assert saved["thresholds"]["D2_BOUND_S"] == 4.0
