@@ -12,7 +12,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import random
+import subprocess
+import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -20,6 +24,8 @@ from typing import Any
 
 from bench.procs import Children, start_router
 from bench.report import tails_us
+from bioimp.bus import Latest
+from bioimp.realtime import DeadlineTimer
 from schemas.codec import encode
 from schemas.messages import JointCommand, JointState
 from schemas.robot import NEUTRAL_POSE, joint_names
@@ -48,6 +54,68 @@ def wire_sizes() -> dict[str, int]:
     )
     command = JointCommand(seq=seq, stamp_ns=time.time_ns(), state_seq=seq, effort=noisy(8.0))
     return {"state_bytes": len(encode(state)), "command_bytes": len(encode(command))}
+
+
+def os_floor(seconds: float) -> dict[str, Any]:
+    """A pipe ping-pong with a child process at 1 kHz: two process wake-ups, no Zenoh.
+
+    What any inter-process round trip costs on this machine before a byte of Zenoh runs.
+    """
+    child = subprocess.Popen(
+        [sys.executable, "-m", "bench.transport_peer", "echo"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        bufsize=0,
+    )
+    assert child.stdin is not None and child.stdout is not None
+    out_fd, in_fd = child.stdin.fileno(), child.stdout.fileno()
+    message = b"12345678"
+    rtts: list[int] = []
+    try:
+        for _ in range(100):  # the child has started once it answers
+            os.write(out_fd, message)
+            os.read(in_fd, len(message))
+        timer = DeadlineTimer(1e-3)
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            timer.wait()
+            sent = time.perf_counter_ns()
+            os.write(out_fd, message)
+            os.read(in_fd, len(message))
+            rtts.append(time.perf_counter_ns() - sent)
+    finally:
+        child.stdin.close()
+        child.wait(5)
+        child.stdout.close()
+    return tails_us(rtts)
+
+
+def thread_hop(seconds: float) -> dict[str, Any]:
+    """``bioimp.bus.Latest`` handing a value to a waiting thread at 1 kHz: one thread wake-up.
+
+    The hop a service pays between Zenoh's callback thread and its own loop thread.
+    """
+    mailbox: Latest[int] = Latest()
+    delays: list[int] = []
+    done = threading.Event()
+
+    def consume() -> None:
+        while not done.is_set():
+            sent = mailbox.take(timeout=0.1)
+            if sent is not None:
+                delays.append(time.perf_counter_ns() - sent)
+
+    consumer = threading.Thread(target=consume, name="bench-hop", daemon=True)
+    consumer.start()
+    timer = DeadlineTimer(1e-3)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        timer.wait()
+        mailbox.put(time.perf_counter_ns())
+    done.set()
+    mailbox.wake()
+    consumer.join(1.0)
+    return tails_us(delays)
 
 
 def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
@@ -84,6 +152,7 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
     ping.wait_exit(timeout=paced_s + b2b_s + 60)
     pong.stop()
     raw = json.loads(Path(out).read_text())
+    floor_s = min(paced_s, 5.0)
     paced, b2b = raw["paced"], raw["back_to_back"]
     b2b_rate = b2b["round_trips"] / b2b["elapsed_s"] if b2b["elapsed_s"] else None
     return {
@@ -101,6 +170,8 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
             "round_trips_per_s": None if b2b_rate is None else round(b2b_rate, 1),
             "seconds": b2b_s,
         },
+        "os_pipe_rtt_1khz": os_floor(floor_s),
+        "thread_hop_1khz": thread_hop(floor_s),
     }
 
 
@@ -120,4 +191,9 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
             out.append((f"{label} RTT {q} us", rtt.get(f"{q}_us"), note))
         out.append((f"{label} lost", phase["lost"], "no pong within 100 ms"))
     out.append(("b2b round trips/s", b2b["round_trips_per_s"], "incl. waking the pinger"))
+    floor, hop = result["os_pipe_rtt_1khz"], result["thread_hop_1khz"]
+    out.append(("OS pipe RTT p50 us", floor.get("p50_us"), "1 kHz, 2 processes, no Zenoh"))
+    out.append(("OS pipe RTT p99 us", floor.get("p99_us"), ""))
+    out.append(("thread hop p50 us", hop.get("p50_us"), "1 kHz, bus.Latest put -> take"))
+    out.append(("thread hop p99 us", hop.get("p99_us"), ""))
     return out
