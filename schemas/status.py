@@ -60,8 +60,14 @@ class RobotStatus(Message):
 class SupervisorStatus(Message):
     url: str = Field(max_length=200)
     requests: int = Field(ge=0)
-    gains_revision: int | None = None
-    limits_revision: int | None = None
+    gains_revision: int | None = Field(default=None, description="Last accepted gains revision.")
+    limits_revision: int | None = Field(default=None, description="Last accepted limits revision.")
+    estop_engaged: bool = Field(default=False, description="The supervisor's own e-stop latch.")
+    stream_clients: int = Field(default=0, ge=0, description="Open telemetry WebSockets.")
+    audit_entries: int = Field(default=0, ge=0)
+    rejected: dict[str, int] = Field(
+        default_factory=dict, description="Rejected bus inputs by reason since start."
+    )
 
 
 class RecorderStatus(Message):
