@@ -1,6 +1,45 @@
-"""Not implemented yet."""
+"""REST API and live dashboard for a running bioimp robot: gains, safety limits, e-stop,
+telemetry, audit log. Writes need a bearer token; see docs/operations.md."""
 
-from bioimp.cli_common import add_service_arguments, not_implemented
+from __future__ import annotations
 
-add_arguments = add_service_arguments
-run = not_implemented
+import argparse
+import threading
+
+from bioimp.cli_common import add_service_arguments, settings_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("supervisor (env: BIOIMP_HOST, BIOIMP_PORT, ...)")
+    group.add_argument("--host", help="address to bind (default 127.0.0.1: loopback only)")
+    group.add_argument("--port", type=int, help="TCP port (default 8000)")
+    group.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        help="SQLite database and generated token (default ~/.local/state/bioimp/supervisor)",
+    )
+    group.add_argument(
+        "--token-file",
+        metavar="F",
+        help="write tokens, one name:token per line (default: BIOIMP_TOKENS, else a token "
+        "generated into the state dir on first start)",
+    )
+    group.add_argument(
+        "--require-read-token",
+        action="store_true",
+        default=None,
+        help="require a token for reads from loopback too (remote reads always need one)",
+    )
+    add_service_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bioimp.process import setup_logging, stop_on_signals
+    from services.supervisor.service import main
+    from services.supervisor.settings import SupervisorSettings
+
+    settings = settings_from_args(SupervisorSettings, args)
+    setup_logging(settings.log_level, "supervisor")
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return main(settings, stop)

@@ -1,0 +1,262 @@
+"""The FastAPI application: one Zenoh session opened in the lifespan, /api/v1 routers, the
+dashboard at /, and a guard that refuses oversized bodies and counts requests."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from bioimp.bus import open_session
+from schemas.status import SupervisorStatus
+from services.supervisor.core import Metrics, Problem, Supervisor, field_errors
+from services.supervisor.models import ApiError
+from services.supervisor.routers import (
+    audit,
+    estop,
+    gains,
+    health,
+    limits,
+    metrics,
+    presets,
+    robots,
+    telemetry,
+)
+from services.supervisor.security import TokenSet
+from services.supervisor.settings import SupervisorSettings
+from services.supervisor.store import Store
+
+log = logging.getLogger("bioimp.supervisor")
+API = "/api/v1"
+STATIC = Path(__file__).parent / "static"
+STATUS_PERIOD_S = 1.0
+DESCRIPTION = """\
+Change a running bioimp robot's gains and safety limits, engage and reset its e-stop, and
+watch it adapt. Every write needs `Authorization: Bearer <token>` and is answered only after
+the processes that enforce it acknowledged it; every write is in the audit log.
+Errors always have the `ApiError` shape. See docs/api.md.
+"""
+
+
+def _error_code(status: int) -> str:
+    return {
+        401: "unauthorized",
+        403: "forbidden",
+        404: "not_found",
+        405: "not_allowed",
+        413: "too_large",
+    }.get(status, "internal" if status >= 500 else "validation")
+
+
+def _error(status: int, body: ApiError, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse(body.model_dump(mode="json"), status_code=status, headers=headers)
+
+
+class Guard:
+    """Outermost ASGI layer: refuse bodies over the limit (413) and count every request.
+
+    Bodies are small (a full Gains is ~1 KB), so the guard reads the body itself, up to the
+    limit, and hands it on whole; a chunked upload cannot slip past the limit.
+    """
+
+    def __init__(self, app: ASGIApp, max_body: int, metrics: Metrics) -> None:
+        self.app = app
+        self.max_body = max_body
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        status = 500
+
+        async def counting_send(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            body = await self._read_body(scope, receive)
+            if body is None:
+                status = 413
+                await self._too_large(send)
+                return
+            delivered = False
+
+            async def replay() -> Message:
+                nonlocal delivered
+                if delivered:
+                    return await receive()  # waits for http.disconnect
+                delivered = True
+                return {"type": "http.request", "body": body, "more_body": False}
+
+            await self.app(scope, replay, counting_send)
+        finally:
+            route_path = getattr(scope.get("route"), "path", None)
+            if route_path is None:
+                path = "unmatched"
+            elif scope["path"].startswith(API) and not route_path.startswith(API):
+                path = API + route_path  # routes of included routers carry no prefix
+            else:
+                path = route_path
+            self.metrics.requests[(scope["method"], path, status)] += 1
+
+    async def _read_body(self, scope: Scope, receive: Receive) -> bytes | None:
+        length = dict(scope["headers"]).get(b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_body):
+            return None
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            message = await receive()
+            if message["type"] != "http.request":
+                break
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body:
+                return None
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        return b"".join(chunks)
+
+    async def _too_large(self, send: Send) -> None:
+        body = ApiError(error="too_large", detail=f"request body over {self.max_body} bytes")
+        payload = json.dumps(body.model_dump(mode="json")).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(payload)).encode()),
+                    (b"connection", b"close"),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": payload})
+
+
+async def _status_loop(supervisor: Supervisor) -> None:
+    """1 Hz: publish our status per robot and look for revisions that drifted."""
+    while True:
+        await asyncio.sleep(STATUS_PERIOD_S)
+        try:
+            supervisor.check_revisions()
+            requests = sum(supervisor.metrics.requests.values())
+            audit_entries = supervisor.store.audit_count()
+            for robot, link in list(supervisor.fleet.links.items()):
+                gains = supervisor.store.latest_gains(robot)
+                lims = supervisor.store.latest_limits(robot)
+                pub = link.status_publisher
+                pub.put(
+                    SupervisorStatus(
+                        seq=pub.next_seq(),
+                        stamp_ns=time.time_ns(),
+                        url=supervisor.url,
+                        requests=requests,
+                        gains_revision=None if gains is None else gains.revision,
+                        limits_revision=None if lims is None else lims.revision,
+                        estop_engaged=link.latch().engaged,
+                        stream_clients=supervisor.metrics.stream_clients,
+                        audit_entries=audit_entries,
+                        rejected=supervisor.rejects.snapshot(),
+                    )
+                )
+        except Exception:
+            log.exception("status tick failed")
+
+
+def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
+    metrics_holder = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = Store(settings.state_dir)
+        session = await asyncio.to_thread(open_session, settings)
+        supervisor = Supervisor(settings, session, store, asyncio.get_running_loop())
+        supervisor.metrics = metrics_holder
+        app.state.supervisor = supervisor
+        ticker = asyncio.get_running_loop().create_task(_status_loop(supervisor))
+        try:
+            yield
+        finally:
+            ticker.cancel()
+            supervisor.close()
+            session.close()
+            store.close()
+
+    app = FastAPI(
+        title="bioimp supervisor",
+        version="1",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_url=f"{API}/openapi.json",
+        docs_url=None,  # Swagger UI would load its assets from a CDN
+        redoc_url=None,
+    )
+    app.state.tokens = tokens
+
+    @app.exception_handler(Problem)
+    async def on_problem(_request: Request, exc: Problem) -> JSONResponse:
+        return _error(exc.status, exc.body, exc.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def on_invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        fields = []
+        for err in field_errors(exc.errors()):
+            first, _, rest = err.field.partition(".")
+            if first == "body":
+                err = err.model_copy(update={"field": rest or "(body)"})
+            fields.append(err)
+        body = ApiError(error="validation", detail=f"{len(fields)} invalid field(s)", fields=fields)
+        return _error(422, body)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def on_http(_request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        body = ApiError.model_validate(
+            {"error": _error_code(exc.status_code), "detail": str(exc.detail)}
+        )
+        return _error(exc.status_code, body, dict(exc.headers or {}))
+
+    @app.exception_handler(Exception)
+    async def on_bug(_request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error")
+        return _error(500, ApiError(error="internal", detail=type(exc).__name__))
+
+    for module in (robots, gains, presets, limits, estop, telemetry, audit, metrics, health):
+        app.include_router(module.router, prefix=API)
+    # Probes and scrapers conventionally look at the root.
+    app.add_api_route("/healthz", health.healthz, include_in_schema=False)
+    app.add_api_route(
+        "/metrics",
+        metrics.metrics,
+        include_in_schema=False,
+        dependencies=metrics.router.dependencies,
+    )
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    app.state.metrics = metrics_holder
+    return app
+
+
+def wrap(app: FastAPI, settings: SupervisorSettings) -> Any:
+    """The ASGI application to serve: the app behind the body-size and metrics guard."""
+    return Guard(app, settings.max_body_bytes, app.state.metrics)

@@ -1,0 +1,120 @@
+"""FastAPI dependencies: the supervisor, who is calling (tokens), path and header parameters."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import Depends, Header, Path, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from services.supervisor.core import Problem, Supervisor
+from services.supervisor.fleet import RobotLink
+from services.supervisor.models import ApiError, FieldError
+from services.supervisor.security import TokenSet, is_loopback
+
+bearer = HTTPBearer(
+    auto_error=False,
+    description="A write token (see docs/operations.md); reads from loopback need none "
+    "unless the supervisor runs with --require-read-token.",
+)
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+
+
+def get_supervisor(request: Request) -> Supervisor:
+    supervisor: Supervisor = request.app.state.supervisor
+    return supervisor
+
+
+SupervisorDep = Annotated[Supervisor, Depends(get_supervisor)]
+
+
+def _identify(request: Request, credentials: HTTPAuthorizationCredentials | None) -> str:
+    if credentials is None or not credentials.credentials:
+        raise Problem(
+            401,
+            "unauthorized",
+            "this needs `Authorization: Bearer <token>`",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    tokens: TokenSet = request.app.state.tokens
+    name = tokens.identify(credentials.credentials)
+    if name is None:
+        raise Problem(403, "forbidden", "the token is not valid for this supervisor")
+    return name
+
+
+def writer(request: Request, credentials: Credentials) -> str:
+    """The calling token's name; 401 without a token, 403 with a wrong one."""
+    return _identify(request, credentials)
+
+
+def reader(request: Request, credentials: Credentials) -> None:
+    supervisor: Supervisor = request.app.state.supervisor
+    client = request.client.host if request.client else None
+    if supervisor.settings.require_read_token or not is_loopback(client):
+        _identify(request, credentials)
+
+
+Writer = Annotated[str, Depends(writer)]
+READ = [Depends(reader)]
+
+ROBOT_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+RobotId = Annotated[
+    str,
+    Path(
+        pattern=ROBOT_PATTERN,
+        description="Robot id, one key chunk.",
+        examples=["baxter-left"],
+    ),
+]
+
+
+def robot_link(robot: RobotId, supervisor: SupervisorDep) -> RobotLink:
+    return supervisor.require_link(robot)
+
+
+Link = Annotated[RobotLink, Depends(robot_link)]
+
+
+def if_match(
+    value: Annotated[
+        str | None,
+        Header(
+            alias="If-Match",
+            description='Apply only if the gains are still at this revision: the ETag, e.g. "3".',
+            examples=['"3"'],
+        ),
+    ] = None,
+) -> int | None:
+    if value is None or value.strip() == "*":
+        return None
+    text = value.strip().removeprefix("W/").strip('"')
+    if not text.isdigit() or len(text) > 18:
+        raise Problem(
+            422,
+            "validation",
+            'If-Match must be a gains ETag such as "3"',
+            fields=[FieldError(field="If-Match", message="not a revision", type="value_error")],
+        )
+    return int(text)
+
+
+IfMatch = Annotated[int | None, Depends(if_match)]
+
+DESCRIPTIONS = {
+    401: "No `Authorization: Bearer` token.",
+    403: "The token is not valid.",
+    404: "Unknown robot or preset.",
+    409: "Revision conflict (If-Match), or the e-stop is latched at the controller.",
+    413: "The request body is larger than the supervisor accepts.",
+    422: "Invalid request: `fields` lists each invalid field.",
+    503: "The controller or robot side is absent or did not answer in time; nothing changed.",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    return {code: {"model": ApiError, "description": DESCRIPTIONS[code]} for code in codes}
+
+
+READ_ERRORS = errors(401, 403, 422)
+WRITE_ERRORS = errors(401, 403, 413, 422)

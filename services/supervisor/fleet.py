@@ -1,0 +1,223 @@
+"""The supervisor's view of the bus: robots seen, their services alive, latest telemetry.
+
+Zenoh callbacks here only store what arrived (the newest payload wins, nothing queues), so a
+slow HTTP or WebSocket client can never hold up a Zenoh thread, let alone the control loop:
+the loop's publishers use CongestionControl.DROP towards us.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from bioimp import bus
+from schemas import keys
+from schemas.codec import Rejected, decode
+from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState
+from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
+
+log = logging.getLogger("bioimp.supervisor.fleet")
+M = TypeVar("M", bound=BaseModel)
+MAX_ROBOTS = 32
+"""Robots the supervisor keeps links for; ids come from the bus and from URLs, so cap them."""
+
+
+class RawLatest(Generic[M]):
+    """Newest raw payload of a stream; decoded lazily, once per new payload."""
+
+    def __init__(self, model: type[M], rejects: bus.RejectCounter) -> None:
+        self.model = model
+        self.received = 0
+        self._rejects = rejects
+        self._payload: bytes | None = None
+        self._decoded: tuple[bytes, M | None] | None = None
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        self._payload = sample.payload.to_bytes()
+        self.received += 1
+
+    def value(self) -> M | None:
+        payload = self._payload  # one read: the Zenoh thread may replace it meanwhile
+        if payload is None:
+            return None
+        cached = self._decoded
+        if cached is not None and cached[0] is payload:
+            return cached[1]
+        result = decode(self.model, payload)
+        value: M | None = None
+        if isinstance(result, Rejected):
+            self._rejects.reject(result.reason, f"{self.model.__name__}: {result.detail}")
+        else:
+            value = result
+        self._decoded = (payload, value)
+        return value
+
+
+@dataclass
+class Latch:
+    engaged: bool = False
+    reason: str = ""
+    source: str = ""
+    since_ns: int | None = None
+
+
+class RobotLink:
+    """Everything the supervisor declares on the bus for one robot."""
+
+    def __init__(self, session: zenoh.Session, robot: str, rejects: bus.RejectCounter) -> None:
+        self.robot = robot
+        self.rejects = rejects
+        self.joint_state: RawLatest[JointState] = RawLatest(JointState, rejects)
+        self.adaptation: RawLatest[AdaptationState] = RawLatest(AdaptationState, rejects)
+        self.controller_status: ControllerStatus | None = None
+        self.robot_status: RobotStatus | None = None
+        self.write_lock = asyncio.Lock()
+        """Serialises this robot's gains/limits writes and reconciliations."""
+        self.last_write_ns = 0
+        self.estops = 0
+        self._latch = Latch()
+        self._latch_lock = threading.Lock()
+        self._undeclare: list[Callable[[], None]] = []
+
+        def raw(key: str, sink: Callable[[zenoh.Sample], None]) -> None:
+            self._undeclare.append(session.declare_subscriber(key, sink).undeclare)
+
+        raw(keys.joint_state(robot), self.joint_state.on_sample)
+        raw(keys.adaptation(robot), self.adaptation.on_sample)
+        for sub in (
+            bus.subscribe(
+                session,
+                keys.status(robot, "controller"),
+                ControllerStatus,
+                lambda m, _s: setattr(self, "controller_status", m),
+                rejects,
+            ),
+            bus.subscribe(
+                session,
+                keys.status(robot, "robot"),
+                RobotStatus,
+                lambda m, _s: setattr(self, "robot_status", m),
+                rejects,
+            ),
+            bus.subscribe(session, keys.estop(robot), EStop, self._on_estop_sample, rejects),
+        ):
+            self._undeclare.append(sub.undeclare)
+        self.estop_publisher = bus.Publisher(session, keys.estop(robot), EStop, bus.SAFETY)
+        self.status_publisher = bus.Publisher(
+            session, keys.status(robot, "supervisor"), SupervisorStatus, bus.STATUS
+        )
+        self._undeclare.append(self.estop_publisher.undeclare)
+        self._undeclare.append(self.status_publisher.undeclare)
+        self._undeclare.append(
+            bus.serve(
+                session,
+                keys.estop(robot),
+                EStop,
+                self._estop_report,
+                self._on_estop_set,
+                rejects,
+                side="supervisor",
+            )
+        )
+        self._undeclare.append(
+            bus.declare_token(session, keys.health(robot, "supervisor")).undeclare
+        )
+
+    # --- e-stop latch -----------------------------------------------------------------
+
+    def latch(self) -> Latch:
+        with self._latch_lock:
+            return Latch(**vars(self._latch))
+
+    def set_latch(self, engaged: bool, reason: str, source: str) -> None:
+        with self._latch_lock:
+            if engaged and not self._latch.engaged:
+                self.estops += 1
+            if engaged != self._latch.engaged or engaged:
+                self._latch = Latch(engaged, reason, source, time.time_ns())
+
+    def _on_estop_sample(self, msg: EStop, _sample: zenoh.Sample) -> None:
+        self.set_latch(msg.engaged, msg.reason, msg.source)
+
+    def _on_estop_set(self, msg: EStop) -> Ack:
+        self.set_latch(msg.engaged, msg.reason, msg.source)
+        return Ack(side="supervisor")
+
+    def _estop_report(self) -> EStopReport:
+        latch = self.latch()
+        return EStopReport(
+            side="supervisor", engaged=latch.engaged, reason=latch.reason, source=latch.source
+        )
+
+    def close(self) -> None:
+        for undeclare in reversed(self._undeclare):
+            try:
+                undeclare()
+            except Exception:  # the session may already be closing
+                log.debug("undeclare failed", exc_info=True)
+        self._undeclare.clear()
+
+
+ServiceChange = Callable[[str, str, bool], None]
+"""(robot, service, alive), called on the event loop."""
+
+
+class Fleet:
+    """Robots seen on the bus (from liveliness) and the links the supervisor keeps for them."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        loop: asyncio.AbstractEventLoop,
+        rejects: bus.RejectCounter,
+        on_service_change: ServiceChange,
+    ) -> None:
+        self.session = session
+        self.rejects = rejects
+        self.links: dict[str, RobotLink] = {}
+        self.alive: dict[str, set[str]] = {}
+        self._loop = loop
+        self._on_service_change = on_service_change
+        self._watch = bus.watch_liveliness(session, keys.all_health(), self._on_liveliness)
+
+    def _on_liveliness(self, key: str, alive: bool) -> None:
+        parsed = keys.parse_health(key)
+        if parsed is not None:
+            self._loop.call_soon_threadsafe(self._apply_liveliness, *parsed, alive)
+
+    def _apply_liveliness(self, robot: str, service: str, alive: bool) -> None:
+        try:
+            keys.check_robot_id(robot)
+        except ValueError:
+            return
+        services = self.alive.setdefault(robot, set())
+        (services.add if alive else services.discard)(service)
+        if service != "supervisor" and self.link(robot, create=True) is not None:
+            self._on_service_change(robot, service, alive)
+
+    def link(self, robot: str, *, create: bool = False) -> RobotLink | None:
+        found = self.links.get(robot)
+        if found is None and create and len(self.links) < MAX_ROBOTS:
+            found = self.links[robot] = RobotLink(self.session, robot, self.rejects)
+        return found
+
+    def services(self, robot: str) -> dict[str, bool]:
+        alive = self.alive.get(robot, set())
+        return {name: name in alive for name in keys.SERVICES}
+
+    def robots(self) -> list[str]:
+        return sorted(set(self.links) | {r for r, s in self.alive.items() if s})
+
+    def close(self) -> None:
+        self._watch.undeclare()
+        for link in self.links.values():
+            link.close()
+        self.links.clear()

@@ -1,0 +1,60 @@
+"""The e-stop: engaging is always allowed and never waits; a reset needs both sides' acks."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from services.supervisor.deps import (
+    READ,
+    READ_ERRORS,
+    WRITE_ERRORS,
+    Link,
+    RobotId,
+    SupervisorDep,
+    Writer,
+    errors,
+)
+from services.supervisor.models import EStopEngaged, EStopRequest, EStopReset, EStopView
+
+router = APIRouter(tags=["estop"])
+
+
+@router.get(
+    "/robots/{robot}/estop",
+    response_model=EStopView,
+    dependencies=READ,
+    responses={**READ_ERRORS, **errors(404)},
+)
+async def get_estop(link: Link, supervisor: SupervisorDep) -> EStopView:
+    """The supervisor's latch and what the controller and robot side report."""
+    return await supervisor.estop_view(link)
+
+
+@router.post(
+    "/robots/{robot}/estop",
+    response_model=EStopEngaged,
+    responses={**WRITE_ERRORS, **errors(404)},
+)
+def engage_estop(
+    robot: RobotId,
+    supervisor: SupervisorDep,
+    who: Writer,
+    body: EStopRequest | None = None,
+) -> EStopEngaged:
+    """Engage: publishes `EStop(engaged=true)` at once (Zenoh SAFETY QoS: never dropped) and
+    latches it here. Allowed whatever the state of the robot; answers without waiting."""
+    link = supervisor.require_link(robot, create=True)
+    return supervisor.engage_estop(link, who=who, reason=body.reason if body else "")
+
+
+@router.post(
+    "/robots/{robot}/estop/reset",
+    response_model=EStopReset,
+    responses={**WRITE_ERRORS, **errors(404, 409, 503)},
+)
+async def reset_estop(
+    link: Link, supervisor: SupervisorDep, who: Writer, body: EStopRequest | None = None
+) -> EStopReset:
+    """Reset: both the controller and the robot side must acknowledge; if one does not, the
+    e-stop is engaged again so that no side runs while the other is stopped."""
+    return await supervisor.reset_estop(link, who=who, reason=body.reason if body else "")

@@ -1,0 +1,601 @@
+// bioimp operator dashboard: live per-joint plots from the telemetry WebSocket, services,
+// e-stop, gains (with presets and per-field validation errors), limits and the audit log.
+// Plain canvas drawing, no libraries: the page must work with no internet access.
+"use strict";
+
+const API = "/api/v1";
+const JOINTS = ["S0", "S1", "E0", "E1", "W0", "W1", "W2"];
+const CAPACITY = 600; // samples kept per joint: 12 s at the 50 Hz stream rate
+const WINDOW_S = 10; // seconds shown
+const SCALARS = [["pi", "π"], ["delta", "δ (s)"], ["a", "a"], ["b", "b (1/rad)"]];
+const VECTORS = [
+  ["alpha", "α"], ["beta", "β"], ["eta", "η"], ["k_min", "K min"], ["k_max", "K max"],
+  ["q_desired", "q₀ (rad)"], ["qd_desired", "q̇₀ (rad/s)"],
+];
+const COLORS = {};
+
+// Exposed for the browser test and for curious operators (window.bioimpDashboard in devtools).
+const state = {
+  robot: null,
+  revision: null,
+  samples: 0,
+  frames: 0,
+  last: null,
+  services: {},
+  estopEngaged: null,
+  streamOpen: false,
+};
+window.bioimpDashboard = state;
+
+const $ = (id) => document.getElementById(id);
+
+// --- HTTP ----------------------------------------------------------------------------------
+
+function token() {
+  return localStorage.getItem("bioimp.token") || "";
+}
+
+async function api(method, path, body, extraHeaders) {
+  const headers = { Accept: "application/json", ...(extraHeaders || {}) };
+  const t = token();
+  if (t) headers.Authorization = "Bearer " + t;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  let res;
+  try {
+    res = await fetch(API + path, {
+      method,
+      headers,
+      body: body === undefined ? undefined : JSON.stringify(body),
+    });
+  } catch (err) {
+    return { ok: false, status: 0, data: { error: "network", detail: String(err) } };
+  }
+  const text = await res.text();
+  let data = null;
+  if (text) {
+    try { data = JSON.parse(text); } catch (_) { data = { detail: text }; }
+  }
+  return { ok: res.ok, status: res.status, data, etag: res.headers.get("ETag") };
+}
+
+function say(text, kind) {
+  const box = $("message");
+  box.textContent = text;
+  box.className = "message " + (kind || "");
+  box.hidden = false;
+  clearTimeout(say.timer);
+  say.timer = setTimeout(() => { box.hidden = true; }, kind === "error" ? 12000 : 5000);
+}
+
+function describe(result) {
+  const d = result.data || {};
+  let text = `${result.status} ${d.error || ""}: ${d.detail || ""}`;
+  const sides = Object.entries(d.sides || {}).map(([s, v]) => `${s}: ${v}`);
+  if (sides.length) text += ` (${sides.join("; ")})`;
+  return text;
+}
+
+function needToken() {
+  if (token()) return false;
+  say("Enter the write token (top right) first: every change needs it.", "error");
+  $("token").focus();
+  return true;
+}
+
+// --- plots ---------------------------------------------------------------------------------
+
+class Ring {
+  constructor() {
+    this.t = new Float64Array(CAPACITY);
+    this.series = {};
+    for (const k of ["q", "q0", "tau", "u", "k"]) this.series[k] = new Float64Array(CAPACITY);
+    this.head = 0;
+    this.count = 0;
+  }
+  push(t, values) {
+    this.t[this.head] = t;
+    for (const k in this.series) this.series[k][this.head] = values[k];
+    this.head = (this.head + 1) % CAPACITY;
+    this.count = Math.min(this.count + 1, CAPACITY);
+  }
+  *indices() {
+    const start = (this.head - this.count + CAPACITY) % CAPACITY;
+    for (let i = 0; i < this.count; i++) yield (start + i) % CAPACITY;
+  }
+}
+
+const rings = JOINTS.map(() => new Ring());
+const canvases = [];
+const readouts = [];
+let dirty = false;
+
+function buildJoints() {
+  const grid = $("joint-grid");
+  JOINTS.forEach((label, j) => {
+    const card = document.createElement("div");
+    card.className = "joint";
+    card.innerHTML = `
+      <h3><span>${label}</span><span class="name" data-role="name"></span></h3>
+      <div class="readout">
+        <div><span>q </span><b data-role="q">–</b></div>
+        <div><span>q₀ </span><b data-role="q0">–</b></div>
+        <div><span>τ </span><b data-role="tau">–</b></div>
+        <div><span>K </span><b data-role="k">–</b></div>
+        <div><span>u </span><b data-role="u">–</b></div>
+      </div>
+      <canvas data-joint="${j}" aria-label="joint ${label} plots"></canvas>`;
+    grid.appendChild(card);
+    canvases.push(card.querySelector("canvas"));
+    const r = {};
+    card.querySelectorAll("[data-role]").forEach((el) => { r[el.dataset.role] = el; });
+    readouts.push(r);
+  });
+  const style = getComputedStyle(document.documentElement);
+  for (const k of ["q", "q0", "tau", "u", "k"]) COLORS[k] = style.getPropertyValue("--" + k).trim();
+}
+
+function fmt(x, digits) {
+  if (x === undefined || x === null || !isFinite(x)) return "–";
+  return Number(x).toFixed(digits);
+}
+
+function onFrame(frame) {
+  const js = frame.joint_state;
+  const ad = frame.adaptation;
+  if (!js || !ad) return;
+  state.frames += 1;
+  state.last = frame;
+  const t = performance.now() / 1000;
+  for (let j = 0; j < JOINTS.length; j++) {
+    const values = {
+      q: js.position[j],
+      q0: ad.q_desired[j],
+      tau: ad.torque[j],
+      u: ad.feedforward[j],
+      k: ad.stiffness[j],
+    };
+    rings[j].push(t, values);
+    const r = readouts[j];
+    r.name.textContent = js.name[j];
+    r.q.textContent = fmt(values.q, 3);
+    r.q0.textContent = fmt(values.q0, 3);
+    r.tau.textContent = fmt(values.tau, 2);
+    r.k.textContent = fmt(values.k, 1);
+    r.u.textContent = fmt(values.u, 2);
+  }
+  state.samples += 1;
+  dirty = true;
+}
+
+function sizeCanvas(canvas) {
+  const ratio = window.devicePixelRatio || 1;
+  const w = Math.round(canvas.clientWidth * ratio);
+  const h = Math.round(canvas.clientHeight * ratio);
+  if (canvas.width !== w || canvas.height !== h) {
+    canvas.width = w;
+    canvas.height = h;
+  }
+  return ratio;
+}
+
+function range(ring, keys, minSpan) {
+  let lo = Infinity;
+  let hi = -Infinity;
+  for (const i of ring.indices()) {
+    for (const k of keys) {
+      const v = ring.series[k][i];
+      if (v < lo) lo = v;
+      if (v > hi) hi = v;
+    }
+  }
+  if (!isFinite(lo)) { lo = -minSpan / 2; hi = minSpan / 2; }
+  if (hi - lo < minSpan) {
+    const mid = (hi + lo) / 2;
+    lo = mid - minSpan / 2;
+    hi = mid + minSpan / 2;
+  }
+  const pad = (hi - lo) * 0.08;
+  return [lo - pad, hi + pad];
+}
+
+const STRIPS = [
+  { keys: ["q0", "q"], label: "rad", minSpan: 0.02, dashed: { q0: true } },
+  { keys: ["u", "tau"], label: "Nm", minSpan: 0.5, dashed: {} },
+  { keys: ["k"], label: "Nm/rad", minSpan: 1, dashed: {} },
+];
+
+function draw() {
+  requestAnimationFrame(draw);
+  if (!dirty) return;
+  dirty = false;
+  const now = performance.now() / 1000;
+  canvases.forEach((canvas, j) => {
+    const ratio = sizeCanvas(canvas);
+    const ctx = canvas.getContext("2d");
+    const W = canvas.width;
+    const H = canvas.height;
+    ctx.clearRect(0, 0, W, H);
+    const ring = rings[j];
+    const gap = 6 * ratio;
+    const stripH = (H - gap * (STRIPS.length - 1)) / STRIPS.length;
+    const left = 46 * ratio;
+    ctx.font = `${10 * ratio}px system-ui, sans-serif`;
+    STRIPS.forEach((strip, s) => {
+      const top = s * (stripH + gap);
+      const [lo, hi] = range(ring, strip.keys, strip.minSpan);
+      const y = (v) => top + stripH - ((v - lo) / (hi - lo)) * stripH;
+      const x = (t) => left + ((t - (now - WINDOW_S)) / WINDOW_S) * (W - left);
+      ctx.fillStyle = "#f8f9fb";
+      ctx.fillRect(left, top, W - left, stripH);
+      ctx.strokeStyle = "#e3e6ea";
+      ctx.lineWidth = ratio;
+      ctx.strokeRect(left, top, W - left, stripH);
+      if (lo < 0 && hi > 0) {
+        ctx.beginPath();
+        ctx.moveTo(left, y(0));
+        ctx.lineTo(W, y(0));
+        ctx.stroke();
+      }
+      ctx.fillStyle = "#6b7480";
+      ctx.textAlign = "right";
+      ctx.textBaseline = "top";
+      ctx.fillText(hi.toPrecision(3), left - 4 * ratio, top);
+      ctx.textBaseline = "bottom";
+      ctx.fillText(lo.toPrecision(3), left - 4 * ratio, top + stripH);
+      ctx.textBaseline = "middle";
+      ctx.fillText(strip.label, left - 4 * ratio, top + stripH / 2);
+      ctx.save();
+      ctx.beginPath();
+      ctx.rect(left, top, W - left, stripH);
+      ctx.clip();
+      for (const key of strip.keys) {
+        ctx.strokeStyle = COLORS[key];
+        ctx.lineWidth = 1.5 * ratio;
+        ctx.setLineDash(strip.dashed[key] ? [5 * ratio, 4 * ratio] : []);
+        ctx.beginPath();
+        let first = true;
+        for (const i of ring.indices()) {
+          const px = x(ring.t[i]);
+          const py = y(ring.series[key][i]);
+          if (first) { ctx.moveTo(px, py); first = false; } else { ctx.lineTo(px, py); }
+        }
+        ctx.stroke();
+      }
+      ctx.restore();
+    });
+    canvas.dataset.samples = String(ring.count);
+  });
+}
+
+// --- telemetry stream ----------------------------------------------------------------------
+
+let socket = null;
+let framesThisSecond = 0;
+
+function connectStream() {
+  if (!state.robot) return;
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  const t = token();
+  const query = "max_hz=50" + (t ? "&token=" + encodeURIComponent(t) : "");
+  const url = `${scheme}://${location.host}${API}/robots/${encodeURIComponent(state.robot)}/telemetry/stream?${query}`;
+  const ws = new WebSocket(url);
+  socket = ws;
+  ws.onopen = () => { state.streamOpen = true; };
+  ws.onmessage = (event) => {
+    framesThisSecond += 1;
+    onFrame(JSON.parse(event.data));
+  };
+  ws.onclose = () => {
+    state.streamOpen = false;
+    if (socket === ws) setTimeout(connectStream, 1000);
+  };
+}
+
+setInterval(() => {
+  $("stream-info").textContent = state.streamOpen
+    ? `stream: ${framesThisSecond} frames/s`
+    : "stream: reconnecting…";
+  framesThisSecond = 0;
+}, 1000);
+
+// --- status, services, e-stop ----------------------------------------------------------------
+
+function renderServices(services) {
+  const box = $("services");
+  box.innerHTML = "";
+  for (const [name, alive] of Object.entries(services)) {
+    const pill = document.createElement("span");
+    pill.className = "pill" + (alive ? " alive" : "");
+    pill.dataset.service = name;
+    pill.dataset.alive = String(alive);
+    pill.textContent = name;
+    box.appendChild(pill);
+  }
+}
+
+function renderFigures(status) {
+  const parts = [];
+  const c = status.controller;
+  const r = status.robot_side;
+  if (c) {
+    parts.push(`controller ${c.lifecycle} · ${Math.round(c.tick_rate_hz)} Hz · ` +
+      `latency p99 ${Math.round(c.latency.p99_us)} µs · gains r${c.gains_revision}`);
+  }
+  if (r) {
+    let rt = `robot ${r.backend} ${r.mode}`;
+    if (r.real_time_factor !== null && r.real_time_factor !== undefined) rt += ` · RTF ${r.real_time_factor.toFixed(2)}`;
+    parts.push(rt);
+  }
+  $("figures").textContent = parts.join("  |  ") || "no status yet";
+}
+
+function renderEstop(status) {
+  const sides = [];
+  if (status.estop.engaged) sides.push("supervisor");
+  if (status.controller && status.controller.estop_engaged) sides.push("controller");
+  if (status.robot_side && status.robot_side.estop_engaged) sides.push("robot");
+  const engaged = sides.length > 0;
+  state.estopEngaged = engaged;
+  const box = $("estop-state");
+  box.dataset.engaged = String(engaged);
+  box.textContent = engaged ? "E-STOP ENGAGED" : "running";
+  box.title = engaged ? `latched at: ${sides.join(", ")}. ${status.estop.reason || ""}` : "";
+}
+
+async function pollStatus() {
+  if (!state.robot) return;
+  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/status`);
+  if (!res.ok) return;
+  const wasAlive = state.services.controller;
+  state.services = res.data.services;
+  renderServices(res.data.services);
+  renderFigures(res.data);
+  renderEstop(res.data);
+  if (res.data.services.controller && (!wasAlive || state.revision === null)) loadGains();
+  if (res.data.gains_revision !== null && state.revision !== null &&
+      res.data.controller && res.data.controller.gains_revision !== state.revision &&
+      !formTouched) {
+    loadGains();
+  }
+}
+
+async function engageEstop() {
+  if (needToken()) return;
+  const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop`,
+    { reason: "e-stop button on the dashboard" });
+  if (res.ok) { say("E-stop engaged.", "ok"); pollStatus(); } else say("E-stop: " + describe(res), "error");
+}
+
+async function resetEstop() {
+  if (needToken()) return;
+  const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop/reset`,
+    { reason: "reset from the dashboard" });
+  if (res.ok) say("E-stop reset: controller re-arms from K=0, u=0.", "ok");
+  else say("Reset refused: " + describe(res), "error");
+  pollStatus();
+  pollAudit();
+}
+
+// --- gains ---------------------------------------------------------------------------------
+
+let formTouched = false;
+
+function buildGainsForm() {
+  const scalars = $("gains-scalars");
+  for (const [name, label] of SCALARS) {
+    const wrap = document.createElement("label");
+    wrap.innerHTML = `${label}<input class="num" data-field="${name}" inputmode="decimal">` +
+      `<div class="field-error" data-error-for="${name}"></div>`;
+    scalars.appendChild(wrap);
+  }
+  const body = $("gains-vectors");
+  for (const [name, label] of VECTORS) {
+    const row = document.createElement("tr");
+    row.innerHTML = `<th>${label}</th>` + JOINTS.map((_, j) =>
+      `<td><input class="num" data-field="${name}" data-index="${j}" inputmode="decimal"></td>`).join("");
+    body.appendChild(row);
+    const err = document.createElement("tr");
+    err.className = "error-row";
+    err.innerHTML = `<td colspan="8" class="field-error" data-error-for="${name}"></td>`;
+    body.appendChild(err);
+  }
+  $("gains-form").addEventListener("input", () => { formTouched = true; });
+  $("gains-form").addEventListener("submit", (event) => { event.preventDefault(); applyGains(); });
+  $("gains-reload").addEventListener("click", () => loadGains());
+}
+
+function fillGains(gains) {
+  formTouched = false;
+  for (const input of document.querySelectorAll("#gains-form input[data-field]")) {
+    const v = gains[input.dataset.field];
+    const value = input.dataset.index === undefined ? v : (v === null ? null : v[Number(input.dataset.index)]);
+    input.value = value === null || value === undefined ? "" : String(Number(value.toPrecision(6)));
+    input.placeholder = value === null ? "latch" : "";
+  }
+  clearErrors();
+}
+
+function numberOrRaw(text) {
+  const trimmed = text.trim();
+  const n = Number(trimmed);
+  return trimmed !== "" && isFinite(n) ? n : trimmed; // the server names what is wrong
+}
+
+function readGains() {
+  const out = {};
+  for (const [name] of SCALARS) {
+    out[name] = numberOrRaw(document.querySelector(`input[data-field="${name}"]`).value);
+  }
+  for (const [name] of VECTORS) {
+    const inputs = [...document.querySelectorAll(`input[data-field="${name}"][data-index]`)];
+    if (name === "q_desired" && inputs.every((i) => i.value.trim() === "")) {
+      out[name] = null;
+    } else {
+      out[name] = inputs.map((i) => numberOrRaw(i.value));
+    }
+  }
+  return out;
+}
+
+function clearErrors() {
+  document.querySelectorAll("[data-error-for]").forEach((el) => { el.textContent = ""; });
+  document.querySelectorAll("input.invalid").forEach((el) => el.classList.remove("invalid"));
+}
+
+function showErrors(fields) {
+  clearErrors();
+  for (const f of fields) {
+    const [name, index] = f.field.split(".");
+    const slot = document.querySelector(`[data-error-for="${name}"]`) ||
+      document.querySelector('[data-error-for="(body)"]');
+    slot.textContent = slot.textContent ? slot.textContent + "; " + f.message : f.message;
+    const selector = index === undefined
+      ? `input[data-field="${name}"]`
+      : `input[data-field="${name}"][data-index="${index}"]`;
+    document.querySelectorAll(selector).forEach((el) => el.classList.add("invalid"));
+  }
+}
+
+async function loadGains() {
+  if (!state.robot || !state.services.controller) return;
+  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/gains`);
+  if (!res.ok) return;
+  state.revision = res.data.revision;
+  $("gains-rev").textContent = `revision ${res.data.revision}`;
+  fillGains(res.data);
+}
+
+function reportGainsWrite(res, what) {
+  if (res.ok) {
+    state.revision = res.data.revision;
+    $("gains-rev").textContent = `revision ${res.data.revision}`;
+    fillGains(res.data.gains);
+    const seq = res.data.applied_at_state_seq;
+    say(`${what}: controller acknowledged revision ${res.data.revision}` +
+      (seq === null ? "." : ` from state ${seq}.`), "ok");
+  } else if (res.status === 422) {
+    showErrors(res.data.fields || []);
+    say(`${what} refused: fix the fields marked in red.`, "error");
+  } else if (res.status === 409) {
+    say(`${what} refused: ${res.data.detail}. Reloaded the current gains.`, "error");
+    loadGains();
+  } else {
+    say(`${what}: ${describe(res)}`, "error");
+  }
+  pollAudit();
+}
+
+async function applyGains() {
+  if (needToken()) return;
+  const headers = state.revision === null ? {} : { "If-Match": `"${state.revision}"` };
+  const res = await api("PUT", `/robots/${encodeURIComponent(state.robot)}/gains`, readGains(), headers);
+  reportGainsWrite(res, "Gains");
+}
+
+async function applyPreset(name) {
+  if (needToken()) return;
+  const res = await api("POST",
+    `/robots/${encodeURIComponent(state.robot)}/gains/preset/${encodeURIComponent(name)}`);
+  reportGainsWrite(res, `Preset ${name}`);
+}
+
+async function loadPresets() {
+  const res = await api("GET", "/presets");
+  if (!res.ok) return;
+  const box = $("presets");
+  box.innerHTML = "";
+  for (const name of Object.keys(res.data)) {
+    const button = document.createElement("button");
+    button.type = "button";
+    button.dataset.preset = name;
+    button.textContent = `apply ${name}`;
+    button.addEventListener("click", () => applyPreset(name));
+    box.appendChild(button);
+  }
+}
+
+// --- limits and audit ----------------------------------------------------------------------
+
+async function pollLimits() {
+  if (!state.robot) return;
+  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/limits`);
+  if (!res.ok) return;
+  const view = res.data;
+  const shown = view.sides.controller || view.sides.robot || view.accepted;
+  const revs = ["controller", "robot"].map((s) => `${s} ${view.sides[s] ? "r" + view.sides[s].revision : "—"}`);
+  $("limits-rev").textContent = revs.join(" · ") + (view.consistent ? "" : " (not consistent)");
+  const table = $("limits-table");
+  if (!shown) { table.innerHTML = "<tr><td class='muted'>no side answered</td></tr>"; return; }
+  const rows = [["effort_max", "τ max (Nm)", 0], ["position_min", "q min (rad)", 2],
+    ["position_max", "q max (rad)", 2], ["velocity_max", "q̇ max (rad/s)", 1]];
+  table.innerHTML = "<thead><tr><th></th>" + JOINTS.map((j) => `<th>${j}</th>`).join("") + "</tr></thead>" +
+    rows.map(([k, label, d]) => `<tr><th>${label}</th>` +
+      shown[k].map((v) => `<td>${fmt(v, d)}</td>`).join("") + "</tr>").join("");
+  $("limits-extra").textContent =
+    `command timeout ${shown.command_timeout_s * 1000} ms · state timeout ${shown.state_timeout_s * 1000} ms`;
+}
+
+async function pollAudit() {
+  const res = await api("GET", "/audit?limit=12");
+  if (!res.ok) return;
+  const list = $("audit");
+  list.innerHTML = "";
+  for (const e of res.data) {
+    const li = document.createElement("li");
+    const parts = [
+      ["muted", new Date(e.at).toLocaleTimeString()],
+      ["who", e.who],
+      ["", e.action],
+      ["res-" + e.result, e.result],
+      ["muted", e.detail],
+    ];
+    for (const [cls, text] of parts) {
+      const span = document.createElement("span");
+      span.className = cls;
+      span.textContent = text + " ";
+      li.appendChild(span);
+    }
+    list.appendChild(li);
+  }
+}
+
+// --- start ---------------------------------------------------------------------------------
+
+async function chooseRobot() {
+  const res = await api("GET", "/robots");
+  const robots = res.ok ? res.data.map((r) => r.robot) : [];
+  const wanted = new URLSearchParams(location.search).get("robot");
+  const select = $("robot");
+  select.innerHTML = robots.map((r) => `<option>${r}</option>`).join("");
+  state.robot = wanted && robots.includes(wanted) ? wanted
+    : (robots.find((r) => res.data.find((x) => x.robot === r).services.controller) || robots[0] || null);
+  if (state.robot) select.value = state.robot;
+  select.addEventListener("change", () => {
+    location.search = "?robot=" + encodeURIComponent(select.value);
+  });
+}
+
+async function start() {
+  buildJoints();
+  buildGainsForm();
+  const tokenInput = $("token");
+  tokenInput.value = token();
+  tokenInput.addEventListener("change", () => {
+    localStorage.setItem("bioimp.token", tokenInput.value.trim());
+    if (socket) socket.close();
+  });
+  $("estop").addEventListener("click", engageEstop);
+  $("estop-reset").addEventListener("click", resetEstop);
+  await chooseRobot();
+  await loadPresets();
+  await pollStatus();
+  connectStream();
+  pollLimits();
+  pollAudit();
+  setInterval(pollStatus, 1000);
+  setInterval(pollLimits, 3000);
+  setInterval(pollAudit, 3000);
+  requestAnimationFrame(draw);
+}
+
+start();

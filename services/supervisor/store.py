@@ -1,0 +1,178 @@
+"""SQLite in the state dir: accepted gains and limits by revision, and the audit log.
+
+One connection shared by the event loop and worker threads behind a lock; every call is a
+short transaction, so holding the lock never waits on the network.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from schemas.messages import Gains, SafetyLimits
+
+DB_NAME = "supervisor.sqlite3"
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS gains (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    revision INTEGER NOT NULL,
+    body TEXT NOT NULL,
+    source TEXT NOT NULL,
+    at_ns INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS limits (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    revision INTEGER NOT NULL,
+    body TEXT NOT NULL,
+    source TEXT NOT NULL,
+    at_ns INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS audit (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    at_ns INTEGER NOT NULL,
+    who TEXT NOT NULL,
+    robot TEXT NOT NULL,
+    action TEXT NOT NULL,
+    before TEXT,
+    after TEXT,
+    result TEXT NOT NULL,
+    detail TEXT NOT NULL DEFAULT ''
+);
+CREATE INDEX IF NOT EXISTS gains_by_robot ON gains (robot, id);
+CREATE INDEX IF NOT EXISTS limits_by_robot ON limits (robot, id);
+"""
+Table = Literal["gains", "limits"]
+
+
+@dataclass(frozen=True, slots=True)
+class AuditRow:
+    id: int
+    at_ns: int
+    who: str
+    robot: str
+    action: str
+    before: Any
+    after: Any
+    result: str
+    detail: str
+
+
+class Store:
+    def __init__(self, state_dir: Path) -> None:
+        state_dir.mkdir(parents=True, exist_ok=True)
+        self.path = state_dir / DB_NAME
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.executescript(SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # --- accepted gains / limits ------------------------------------------------------
+
+    def _add(self, table: Table, robot: str, revision: int, body: str, source: str) -> int:
+        with self._lock:
+            cur = self._db.execute(
+                f"INSERT INTO {table} (robot, revision, body, source, at_ns) VALUES (?, ?, ?, ?, ?)",
+                (robot, revision, body, source, time.time_ns()),
+            )
+            return int(cur.lastrowid or 0)
+
+    def _latest(self, table: Table, robot: str) -> str | None:
+        with self._lock:
+            row = self._db.execute(
+                f"SELECT body FROM {table} WHERE robot = ? ORDER BY id DESC LIMIT 1", (robot,)
+            ).fetchone()
+        return None if row is None else str(row[0])
+
+    def add_gains(self, robot: str, gains: Gains, source: str) -> int:
+        body = gains.model_copy(update={"expected_revision": None}).model_dump_json()
+        return self._add("gains", robot, gains.revision, body, source)
+
+    def latest_gains(self, robot: str) -> Gains | None:
+        body = self._latest("gains", robot)
+        return None if body is None else Gains.model_validate_json(body)
+
+    def add_limits(self, robot: str, limits: SafetyLimits, source: str) -> int:
+        return self._add("limits", robot, limits.revision, limits.model_dump_json(), source)
+
+    def latest_limits(self, robot: str) -> SafetyLimits | None:
+        body = self._latest("limits", robot)
+        return None if body is None else SafetyLimits.model_validate_json(body)
+
+    # --- audit ------------------------------------------------------------------------
+
+    def audit(
+        self,
+        *,
+        who: str,
+        robot: str,
+        action: str,
+        before: Any,
+        after: Any,
+        result: str,
+        detail: str = "",
+    ) -> int:
+        with self._lock:
+            cur = self._db.execute(
+                "INSERT INTO audit (at_ns, who, robot, action, before, after, result, detail) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    time.time_ns(),
+                    who,
+                    robot,
+                    action,
+                    None if before is None else json.dumps(before),
+                    None if after is None else json.dumps(after),
+                    result,
+                    detail,
+                ),
+            )
+            return int(cur.lastrowid or 0)
+
+    def audit_rows(
+        self, *, limit: int = 100, robot: str | None = None, before_id: int | None = None
+    ) -> list[AuditRow]:
+        """Newest first."""
+        where: list[str] = []
+        args: list[object] = []
+        if robot is not None:
+            where.append("robot = ?")
+            args.append(robot)
+        if before_id is not None:
+            where.append("id < ?")
+            args.append(before_id)
+        sql = "SELECT id, at_ns, who, robot, action, before, after, result, detail FROM audit"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY id DESC LIMIT ?"
+        with self._lock:
+            rows = self._db.execute(sql, (*args, limit)).fetchall()
+        return [
+            AuditRow(
+                id=r[0],
+                at_ns=r[1],
+                who=r[2],
+                robot=r[3],
+                action=r[4],
+                before=None if r[5] is None else json.loads(r[5]),
+                after=None if r[6] is None else json.loads(r[6]),
+                result=r[7],
+                detail=r[8],
+            )
+            for r in rows
+        ]
+
+    def audit_count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT COUNT(*) FROM audit").fetchone()[0])
