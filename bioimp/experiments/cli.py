@@ -1,12 +1,111 @@
-"""Not implemented yet."""
+"""Reproduce the paper's experiments on the simulated arm, with figures and a report.
+
+  bioimp experiment disturbance [--seed N] [--duration S] [--out DIR] [--ablation]
+  bioimp experiment sawing      [--preset sawing] [--gains FILE.json] ...
+
+Launches the real distributed stack as separate processes on a private Zenoh router: the
+recorder, the controller (the experiment's preset), and the sim in lockstep with the
+scenario's simulated partner. When the sim's duration is over everything is stopped, the
+MCAP is analysed and DIR (default runs/<experiment>-<timestamp>/) receives run.mcap, the
+figures (PNG), summary.json and report.md with every claim, its measured value and verdict.
+Exit code 0 when every claim holds, 1 when one fails, 3 when the stack itself failed.
+"""
+
+from __future__ import annotations
 
 import argparse
+import sys
+import threading
+import time
+from pathlib import Path
 
-from bioimp.cli_common import not_implemented
+EXPERIMENTS = ("disturbance", "sawing")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("experiment", choices=EXPERIMENTS, help="which of the paper's tasks")
+    parser.add_argument(
+        "--seed", type=int, default=1, help="seed of the simulated partner (default 1)"
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="simulated seconds (default 25 for disturbance: shaking 2-16 s then relaxation; "
+        "30 for sawing: 14 cycles)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="output directory (default runs/<experiment>-<timestamp>/)",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=EXPERIMENTS,
+        help="gain preset the controller starts with (default: the experiment's own)",
+    )
+    parser.add_argument(
+        "--gains",
+        type=Path,
+        metavar="FILE.json",
+        help="a Gains JSON file, set through the controller's gains queryable before the run "
+        "(e.g. beta = 0 to see the claims fail without adaptation)",
+    )
+    parser.add_argument(
+        "--ablation",
+        action="store_true",
+        help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
+        "compare posture error, stiffness and torque",
+    )
 
 
-run = not_implemented
+def run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from bioimp.experiments.experiment import DEFAULT_DURATION_S, run_experiment
+    from bioimp.experiments.launcher import StackError
+    from bioimp.process import setup_logging, stop_on_signals
+    from schemas.messages import Gains
+
+    setup_logging("info", "experiment")
+    gains = None
+    if args.gains is not None:
+        try:
+            gains = Gains.model_validate_json(args.gains.read_bytes())
+        except (OSError, ValidationError) as exc:
+            print(f"bioimp experiment: cannot use --gains {args.gains}: {exc}", file=sys.stderr)
+            return 2
+    duration = args.duration if args.duration is not None else DEFAULT_DURATION_S[args.experiment]
+    if duration <= 0:
+        print("bioimp experiment: --duration must be > 0", file=sys.stderr)
+        return 2
+    out = args.out or Path("runs") / f"{args.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
+    stop = threading.Event()
+    stop_on_signals(stop)
+    started = time.monotonic()
+    try:
+        summary = run_experiment(
+            args.experiment,
+            seed=args.seed,
+            duration=duration,
+            out_dir=out,
+            preset_name=args.preset or args.experiment,
+            gains=gains,
+            ablation=args.ablation,
+            stop=stop,
+            label=None if args.gains is None else f"gains from {args.gains.name}",
+        )
+    except KeyboardInterrupt:
+        print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)
+        return 130
+    except StackError as exc:
+        print(f"bioimp experiment: the stack failed: {exc}", file=sys.stderr)
+        return 3
+    for claim in summary["claims"]:
+        print(f"  {claim['id']}: {claim['verdict']:4}  {claim['measured']}")
+    print(
+        f"{args.experiment}: {'all claims hold' if summary['passed'] else 'SOME CLAIMS FAIL'}; "
+        f"report {out / 'report.md'} ({time.monotonic() - started:.0f} s)"
+    )
+    return 0 if summary["passed"] else 1

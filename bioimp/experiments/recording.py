@@ -26,6 +26,8 @@ _SUFFIXES = (
 class Recording:
     t: np.ndarray
     """(N,) simulated time of each tick, s."""
+    received: np.ndarray
+    """(N,) when the recorder received each JointState (MCAP log time), s since the first."""
     position: np.ndarray
     """(N, 7) joint angle q, rad."""
     effort: np.ndarray
@@ -61,6 +63,12 @@ class Recording:
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
 
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated over wall time between the first and the last state received."""
+        wall = float(self.received[-1]) if len(self.received) > 1 else 0.0
+        return self.duration / wall if wall > 0 else 0.0
+
 
 def _stream(topic: str) -> str | None:
     for suffix in _SUFFIXES:
@@ -95,7 +103,7 @@ def _gaps(seqs: list[int]) -> int:
 
 
 def load(path: Path, robot: str = "baxter-left") -> Recording:
-    states: dict[int, tuple[float | None, int, list[float], list[float]]] = {}
+    states: dict[int, tuple[float | None, int, list[float], list[float], int]] = {}
     adaptation: dict[int, dict[str, list[float]]] = {}
     scenario: list[dict] = []  # type: ignore[type-arg]
     command_seqs: list[int] = []
@@ -114,6 +122,7 @@ def load(path: Path, robot: str = "baxter-left") -> Recording:
                 msg["stamp_ns"],
                 msg["position"],
                 msg["effort"],
+                message.log_time,
             )
         elif kind == "adaptation":
             adaptation_seqs.append(msg["seq"])
@@ -139,9 +148,11 @@ def load(path: Path, robot: str = "baxter-left") -> Recording:
     def column(name: str) -> np.ndarray:
         return np.array([adaptation[s][name] for s in seqs], dtype=float)
 
+    received = np.array([states[s][4] for s in seqs], dtype=np.int64)
     scenario.sort(key=lambda m: m["sim_time"])
     return Recording(
         t=t,
+        received=(received - received[0]) / 1e9,
         position=np.array([states[s][2] for s in seqs], dtype=float),
         effort=np.array([states[s][3] for s in seqs], dtype=float),
         q_desired=column("q_desired"),

@@ -30,14 +30,10 @@ class RunResult:
     mcap: Path
     gains: Gains
     wall_s: float
-    sim_s: float
+    """The sim process's lifetime (start-up, lockstep run, exit), s."""
     recorder: dict[str, Any] = field(default_factory=dict)
     """The recorder's loss accounting from the file's metadata."""
     exit_codes: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def real_time_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
 
 
 def evaluate(experiment: Experiment, rec: Recording, gains: Gains) -> list[Claim]:
@@ -125,8 +121,8 @@ def build(
             name: {
                 "mcap": run.mcap.name,
                 "wall_s": round(run.wall_s, 2),
-                "sim_s": round(run.sim_s, 3),
-                "real_time_factor": round(run.real_time_factor, 2),
+                "sim_s": round(recordings[name].duration, 3),
+                "real_time_factor": round(recordings[name].real_time_factor, 2),
                 "k_min": run.gains.k_min,
                 "k_max": run.gains.k_max,
                 "beta": run.gains.beta,
@@ -169,8 +165,9 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         "distributed stack (router, sim in lockstep, controller, recorder as separate processes).",
         "",
         f"- **Verdict: {verdict}** ({sum(c.passed for c in claims)}/{len(claims)} pass)",
-        f"- seed {config.get('seed')}, {main['sim_s']:.1f} s simulated in {main['wall_s']:.1f} s "
-        f"wall time (real-time factor {main['real_time_factor']:.2f})",
+        f"- seed {config.get('seed')}, {main['sim_s']:.1f} s simulated at "
+        f"{main['real_time_factor']:.2f}x real time (lockstep; the sim process ran "
+        f"{main['wall_s']:.1f} s including start-up)",
         f"- gains: preset `{config.get('preset')}`"
         + (f", {config['label']}" if config.get("label") else "")
         + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",

@@ -241,11 +241,11 @@ def test_report_embeds_figures_and_lists_every_claim(
     gains = preset("disturbance")
     fixed_low = gains.model_copy(update={"k_max": gains.k_min})
     fixed_high = gains.model_copy(update={"k_min": gains.k_max})
-    runs = {"adaptive": RunResult("adaptive", disturbance_runs["adaptive"], gains, 5.0, 11.0)}
+    runs = {"adaptive": RunResult("adaptive", disturbance_runs["adaptive"], gains, 5.0)}
     for name, variant in (("fixed_k_min", fixed_low), ("fixed_k_max", fixed_high)):
         path = tmp_path / f"{name}.mcap"
         write_run(path, variant, 11.0, disturbance())
-        runs[name] = RunResult(name, path, variant, 5.0, 11.0)
+        runs[name] = RunResult(name, path, variant, 5.0)
     summary = build(tmp_path, "disturbance", {"seed": 1, "preset": "disturbance"}, runs)
 
     assert [c["id"] for c in summary["claims"]] == ["D1", "D2", "D3", "A1"]

@@ -1,0 +1,123 @@
+"""One experiment end to end: run the stack (per ablation variant), analyse, report."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Final, TextIO
+
+from mcap.reader import make_reader
+
+from bioimp.experiments.launcher import StackConfig, run_stack
+from bioimp.experiments.report import Experiment, RunResult, build
+from schemas.messages import Gains
+from schemas.presets import preset
+
+DEFAULT_DURATION_S: Final = {"disturbance": 25.0, "sawing": 30.0}
+"""disturbance: the partner shakes from 2 to 16 s, then 9 s show the relaxation (D2 needs
+release + 4 s + 1 s). sawing: 14 complete 0.5 Hz cycles after the partner starts at 1 s."""
+
+
+def fixed(gains: Gains, stiffness: list[float]) -> Gains:
+    """The same law with K pinned: k_min = k_max = ``stiffness`` (u still learns)."""
+    return gains.model_copy(update={"k_min": list(stiffness), "k_max": list(stiffness)})
+
+
+def variants(gains: Gains, ablation: bool) -> dict[str, Gains]:
+    if not ablation:
+        return {"adaptive": gains}
+    return {
+        "adaptive": gains,
+        "fixed_k_min": fixed(gains, gains.k_min),
+        "fixed_k_max": fixed(gains, gains.k_max),
+    }
+
+
+def recorder_metadata(path: Path) -> dict[str, str]:
+    with path.open("rb") as f:
+        for record in make_reader(f).iter_metadata():
+            if record.name == "bioimp.recorder":
+                return dict(record.metadata)
+    return {}
+
+
+class ProgressBar:
+    """A one-line bar on a terminal; on a pipe, a line per 10 % so logs stay short."""
+
+    def __init__(self, label: str, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        self.label = label
+        self.stream = stream
+        self.width = width
+        self.tty = stream.isatty()
+        self.started = time.monotonic()
+        self._last_decile = -1
+
+    def __call__(self, done: float, total: float) -> None:
+        fraction = min(1.0, done / total) if total > 0 else 1.0
+        elapsed = time.monotonic() - self.started
+        rate = f"{done / elapsed:.1f}x real time" if elapsed > 0 and done > 0 else ""
+        filled = int(round(fraction * self.width))
+        line = (
+            f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "
+            f"{done:5.1f}/{total:.1f} s simulated {rate}"
+        )
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if fraction >= 1.0 else ""))
+            self.stream.flush()
+        elif int(fraction * 10) > self._last_decile:
+            self._last_decile = int(fraction * 10)
+            print(line, file=self.stream, flush=True)
+
+
+def run_experiment(
+    experiment: Experiment,
+    *,
+    seed: int,
+    duration: float,
+    out_dir: Path,
+    preset_name: str,
+    gains: Gains | None,
+    ablation: bool,
+    stop: threading.Event,
+    say: Callable[[str], None] = print,
+    label: str | None = None,
+) -> dict[str, Any]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    base = gains if gains is not None else preset(preset_name)
+    runs: dict[str, RunResult] = {}
+    for name, variant in variants(base, ablation).items():
+        mcap = out_dir / ("run.mcap" if name == "adaptive" else f"run-{name}.mcap")
+        config = StackConfig(
+            scenario=experiment,
+            seed=seed,
+            duration=duration,
+            preset=preset_name,
+            mcap=mcap,
+            log_dir=out_dir / "logs" / name,
+            # The preset as the controller loads it needs no set; anything else goes through
+            # the gains queryable before the first state.
+            gains=None if variant == preset(preset_name) else variant,
+        )
+        say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
+        stack = run_stack(config, stop, ProgressBar(f"{experiment} [{name}]"))
+        runs[name] = RunResult(
+            variant=name,
+            mcap=mcap,
+            gains=variant,
+            wall_s=stack.wall_s,
+            recorder=recorder_metadata(mcap),
+            exit_codes=stack.exit_codes,
+        )
+    say(f"{experiment}: analysing {', '.join(r.mcap.name for r in runs.values())}")
+    config_out = {
+        "seed": seed,
+        "duration_s": duration,
+        "preset": preset_name,
+        "ablation": ablation,
+        "custom_gains": gains is not None,
+        "label": label,
+    }
+    return build(out_dir, experiment, config_out, runs)

@@ -1,0 +1,289 @@
+"""Run the real distributed stack for one experiment: router, recorder, controller, sim.
+
+Each is its own ``bioimp`` process on a private router (a free loopback port, so an
+experiment never talks to a stack that happens to run on this machine), started in the order
+that loses nothing: the recorder's subscription is routed before anything publishes, the
+controller answers the gains queryable before the sim's first state, and the sim runs in
+lockstep until its ``--duration``. Then the controller stops, the recorder writes what it
+still holds and closes the file, and the router goes last.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from bioimp.bus import RejectCounter, alive, open_session, query, subscribe
+from bioimp.settings import ServiceSettings
+from schemas import keys
+from schemas.messages import Ack, Gains
+from schemas.status import RecorderStatus, RobotStatus
+
+log = logging.getLogger("bioimp.experiment")
+
+STARTUP_TIMEOUT_S = 60.0
+"""Router, recorder, controller each up and visible within this (pybullet and imports are slow
+on a loaded 2-core machine; a healthy start takes 1-3 s)."""
+STOP_TIMEOUT_S = 10.0
+"""SIGTERM, then SIGKILL after this; services stop within 1 s by contract."""
+RECORDER_CLOSE_TIMEOUT_S = 120.0
+"""The recorder drains its queue before closing: generous, a backlog is written, not lost."""
+PR_SET_PDEATHSIG = 1
+
+
+class StackError(RuntimeError):
+    """A process of the stack failed to start or died: the run is not an experiment."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:
+    """Children get SIGTERM if the experiment itself is killed, leaving no stack behind."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class Process:
+    """One ``bioimp`` subprocess in its own process group, output to ``log_dir/<name>.log``."""
+
+    def __init__(self, name: str, args: Sequence[str], log_dir: Path) -> None:
+        self.name = name
+        self.args = list(args)
+        self.log_path = log_dir / f"{name}.log"
+        self._log: IO[bytes] = self.log_path.open("wb")
+        self.popen = subprocess.Popen(
+            [sys.executable, "-m", "bioimp.cli", *args],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,  # Ctrl-C reaches the experiment only; it stops us in order
+            preexec_fn=_die_with_parent,
+        )
+        self.started = time.monotonic()
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def tail(self, lines: int = 25) -> str:
+        return "\n".join(self.output().splitlines()[-lines:])
+
+    def stop(self, timeout: float = STOP_TIMEOUT_S) -> int:
+        if self.alive():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.popen.pid, signal.SIGTERM)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.0f s: killing it", self.name, timeout)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(5)
+        self._log.close()
+        return int(self.popen.returncode)
+
+
+@dataclass
+class StackRun:
+    mcap: Path
+    wall_s: float
+    """From the sim's start to its exit, s."""
+    exit_codes: dict[str, int] = field(default_factory=dict)
+    gains_ack: Ack | None = None
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    scenario: str
+    seed: int
+    duration: float
+    preset: str
+    mcap: Path
+    log_dir: Path
+    gains: Gains | None = None
+    """Applied through the gains queryable before the sim starts (None: the preset as is)."""
+    robot: str = keys.DEFAULT_ROBOT
+
+
+Progress = Callable[[float, float], None]
+"""Called with (simulated seconds done, simulated seconds planned)."""
+
+
+def _wait(
+    what: str,
+    condition: Callable[[], object],
+    procs: Sequence[Process],
+    stop: threading.Event,
+    timeout: float = STARTUP_TIMEOUT_S,
+) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        for proc in procs:
+            if not proc.alive():
+                raise StackError(
+                    f"{proc.name} exited ({proc.popen.returncode}) while waiting for "
+                    f"{what}:\n{proc.tail()}"
+                )
+        if stop.is_set():
+            raise KeyboardInterrupt
+        if time.monotonic() > deadline:
+            raise StackError(f"timed out after {timeout:.0f} s waiting for {what}")
+        stop.wait(0.05)
+
+
+def run_stack(
+    config: StackConfig, stop: threading.Event, progress: Progress | None = None
+) -> StackRun:
+    """Run the stack once; raises StackError if any part fails, KeyboardInterrupt on ``stop``."""
+    config.log_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    connect = ["--connect", endpoint, "--robot", config.robot]
+    started: list[Process] = []
+
+    def start(name: str, *args: str) -> Process:
+        proc = Process(name, args, config.log_dir)
+        started.append(proc)
+        return proc
+
+    exit_codes: dict[str, int] = {}
+    try:
+        router = start("router", "router", "--listen", endpoint)
+        _wait("the router", lambda: "router ready" in router.output(), started, stop)
+        with open_session(ServiceSettings(connect=[endpoint]), stop=stop, wait_s=10) as session:
+            recorder_status: list[RecorderStatus] = []
+            robot_status: list[RobotStatus] = []
+            rejects = RejectCounter("experiment")
+            subs = [
+                subscribe(
+                    session,
+                    keys.status(config.robot, "recorder"),
+                    RecorderStatus,
+                    lambda m, _s: recorder_status.append(m),
+                    rejects,
+                ),
+                subscribe(
+                    session,
+                    keys.status(config.robot, "robot"),
+                    RobotStatus,
+                    lambda m, _s: robot_status.append(m),
+                    rejects,
+                ),
+            ]
+
+            def token(service: keys.ServiceName) -> Callable[[], bool]:
+                return lambda: bool(alive(session, keys.health(config.robot, service), 0.5))
+
+            recorder = start("recorder", "record", "--out", str(config.mcap), *connect)
+            _wait("the recorder's subscription", token("recorder"), started, stop)
+            controller = start(
+                "controller", "controller", "--preset", config.preset, "--no-realtime", *connect
+            )
+            _wait("the controller", token("controller"), started, stop)
+            ack = None
+            if config.gains is not None:
+                ack = _set_gains(session, config, started, stop)
+
+            sim = start(
+                "sim",
+                "sim",
+                "--clock",
+                "lockstep",
+                "--scenario",
+                config.scenario,
+                "--duration",
+                f"{config.duration:g}",
+                "--seed",
+                str(config.seed),
+                *connect,
+            )
+            sim_start = time.monotonic()
+            others = [p for p in started if p is not sim]
+            while sim.alive():
+                _check_alive(others)
+                if stop.is_set():
+                    raise KeyboardInterrupt
+                if progress is not None and robot_status and robot_status[-1].sim_time is not None:
+                    progress(min(robot_status[-1].sim_time, config.duration), config.duration)
+                stop.wait(0.1)
+            wall = time.monotonic() - sim_start
+            exit_codes["sim"] = sim.stop()
+            if exit_codes["sim"] != 0:
+                raise StackError(f"the sim exited with {exit_codes['sim']}:\n{sim.tail()}")
+            if progress is not None:
+                progress(config.duration, config.duration)
+            exit_codes["controller"] = controller.stop()
+
+            # Everything the sim and controller sent has reached the router before they exited;
+            # a recorder status published after that with an empty queue has written it all.
+            seen = len(recorder_status)
+            _wait(
+                "the recorder to catch up",
+                lambda: len(recorder_status) > seen + 1 and recorder_status[-1].queue_depth == 0,
+                [recorder, router],
+                stop,
+                timeout=RECORDER_CLOSE_TIMEOUT_S,
+            )
+            for sub in subs:
+                sub.undeclare()
+        exit_codes["recorder"] = recorder.stop(RECORDER_CLOSE_TIMEOUT_S)
+        exit_codes["router"] = router.stop()
+        if exit_codes["recorder"] != 0:
+            raise StackError(
+                f"the recorder exited with {exit_codes['recorder']}:\n{recorder.tail()}"
+            )
+        return StackRun(config.mcap, wall, exit_codes, ack)
+    finally:
+        for proc in reversed(started):  # robot side first: never a commanded arm without a sim
+            if proc.alive():
+                proc.stop(RECORDER_CLOSE_TIMEOUT_S if proc.name == "recorder" else STOP_TIMEOUT_S)
+
+
+def _check_alive(procs: Sequence[Process]) -> None:
+    for proc in procs:
+        if not proc.alive():
+            raise StackError(
+                f"{proc.name} died ({proc.popen.returncode}) during the run:\n{proc.tail()}"
+            )
+
+
+def _set_gains(
+    session,
+    config: StackConfig,
+    procs: Sequence[Process],  # type: ignore[no-untyped-def]
+    stop: threading.Event,
+) -> Ack:
+    """Set the gains through the contract's queryable, the way an operator would."""
+    assert config.gains is not None
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while True:
+        replies = query(session, keys.gains(config.robot), Ack, config.gains, timeout=2.0)
+        for reply in replies:
+            if reply.value is not None:
+                return reply.value
+            if reply.error is not None and reply.error.error != "refused":
+                raise StackError(f"the controller refused the gains: {reply.error.detail}")
+        _check_alive(procs)
+        if stop.is_set():
+            raise KeyboardInterrupt
+        if time.monotonic() > deadline:
+            raise StackError("no controller answered the gains set")
