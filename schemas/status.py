@@ -48,8 +48,17 @@ class RobotStatus(Message):
     sim_time: NonNegative | None = None
     real_time_factor: NonNegative | None = None
     lateness: Summary = Field(description="Realtime: step start after its deadline.")
-    missed_commands: int = Field(ge=0)
-    watchdog_trips: int = Field(ge=0)
+    deadline_misses: int = Field(
+        default=0, ge=0, description="Realtime: 1 ms deadlines skipped because a step ran late."
+    )
+    missed_commands: int = Field(
+        ge=0, description="Steps taken without a fresh command (lockstep: waits that timed out)."
+    )
+    watchdog_trips: int = Field(ge=0, description="Entries into safe mode by the watchdog.")
+    limit_ticks: dict[str, int] = Field(
+        default_factory=dict,
+        description="Steps on which joint-limit handling acted, by kind (position, velocity).",
+    )
     rejected: dict[str, int] = Field(description="Rejected commands/inputs by reason since start.")
     limits_revision: int = Field(ge=0)
     estop_engaged: bool

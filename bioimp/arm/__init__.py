@@ -21,7 +21,7 @@ API (stable):
     ``calculateInverseDynamics(q, 0, 0)``: the torque that holds the arm at ``q``),
     ``mass_matrix(q)`` (7x7), ``passive_torques(qd)`` (the joints' viscous damping, to be
     added by the caller), ``apply_torques(tau)`` (TORQUE_CONTROL for the next step only: call
-    every step before ``stepSimulation``), ``link_pose(name)``, ``link_twist(name)``,
+    every step before ``stepSimulation``), ``link_pose(name)``, ``link_state(name)`` (pose and velocity),
     ``apply_force(name, force, point)``, ``apply_torque(name, torque)``, ``link_mass(name)``.
 ``link_frames(q)``
     Independent numpy forward kinematics of the figures: link name → (position, rotation).

@@ -16,6 +16,14 @@ from bioimp.arm.urdf import urdf_text
 DT = 0.001
 """s, the physics step: one control tick."""
 GRAVITY = 9.81
+Vector = Sequence[float] | np.ndarray
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (numpy's general one costs ~10x more per call)."""
+    return np.array(
+        (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    )
 
 
 def connect(gui: bool = False) -> int:
@@ -58,7 +66,7 @@ class ArmHandle:
         states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
-    def reset(self, q: Sequence[float], qd: Sequence[float] | None = None) -> None:
+    def reset(self, q: Vector, qd: Vector | None = None) -> None:
         """Teleport the joints (no dynamics), e.g. to start at the neutral pose."""
         velocities = [0.0] * len(self.joints) if qd is None else qd
         for index, angle, rate in zip(self.joints, q, velocities, strict=True):
@@ -66,7 +74,7 @@ class ArmHandle:
                 self.body, index, float(angle), float(rate), physicsClientId=self.client
             )
 
-    def gravity_torques(self, q: Sequence[float]) -> np.ndarray:
+    def gravity_torques(self, q: Vector) -> np.ndarray:
         """Nm, the joint torques that hold the arm (and tool) static at ``q`` against gravity."""
         zeros = [0.0] * len(self.joints)
         tau = pb.calculateInverseDynamics(
@@ -74,7 +82,7 @@ class ArmHandle:
         )
         return np.array(tau)
 
-    def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
+    def mass_matrix(self, q: Vector) -> np.ndarray:
         """kg m^2, the 7x7 joint-space inertia matrix at ``q``."""
         return np.array(
             pb.calculateMassMatrix(self.body, [float(a) for a in q], physicsClientId=self.client)
@@ -84,7 +92,7 @@ class ArmHandle:
         """Nm, joint damping at velocity ``qd`` (the joints' own losses, not a motor's)."""
         return -self.damping * qd
 
-    def apply_torques(self, tau: Sequence[float]) -> None:
+    def apply_torques(self, tau: Vector) -> None:
         """Joint torques for the next ``stepSimulation`` only: re-apply them every step."""
         pb.setJointMotorControlArray(
             self.body,
@@ -107,8 +115,9 @@ class ArmHandle:
         rotation = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
         return np.array(pos), rotation
 
-    def link_twist(self, link: str) -> tuple[np.ndarray, np.ndarray]:
-        """World linear velocity (m/s) of the link frame's origin and angular velocity (rad/s)."""
+    def link_state(self, link: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """World pose and velocity of a link's URDF frame in one query: position (m), 3x3
+        rotation, linear velocity of the frame origin (m/s), angular velocity (rad/s)."""
         s = pb.getLinkState(
             self.body,
             self.links[link],
@@ -119,9 +128,10 @@ class ArmHandle:
         # Bullet reports the COM's linear velocity; move it to the URDF frame origin.
         com, frame = np.array(s[0]), np.array(s[4])
         v_com, omega = np.array(s[6]), np.array(s[7])
-        return v_com + np.cross(omega, frame - com), omega
+        rotation = np.array(pb.getMatrixFromQuaternion(s[5])).reshape(3, 3)
+        return frame, rotation, v_com + cross(omega, frame - com), omega
 
-    def apply_force(self, link: str, force: Sequence[float], point: Sequence[float]) -> None:
+    def apply_force(self, link: str, force: Vector, point: Vector) -> None:
         """A world-frame force (N) at a world point for the next step only."""
         pb.applyExternalForce(
             self.body,
@@ -132,7 +142,7 @@ class ArmHandle:
             physicsClientId=self.client,
         )
 
-    def apply_torque(self, link: str, torque: Sequence[float]) -> None:
+    def apply_torque(self, link: str, torque: Vector) -> None:
         """A world-frame torque (Nm) on a link for the next step only."""
         pb.applyExternalTorque(
             self.body,
@@ -148,7 +158,7 @@ class ArmHandle:
         )
 
 
-def load(client: int, tool: str = "gripper", q: Sequence[float] | None = None) -> ArmHandle:
+def load(client: int, tool: str = "gripper", q: Vector | None = None) -> ArmHandle:
     """Load the arm with ``tool`` into ``client``, fixed base at the world origin.
 
     Torque-control setup: the default velocity motors are disabled (force 0), Bullet's own

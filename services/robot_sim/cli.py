@@ -1,6 +1,85 @@
-"""Not implemented yet."""
+"""Simulate Baxter's left arm under joint-torque control, with a simulated human partner.
 
-from bioimp.cli_common import add_service_arguments, not_implemented
+Publishes bioimp/{robot}/joint_state (1 kHz of simulated time) and bioimp/{robot}/scenario,
+consumes bioimp/{robot}/joint_command, and behaves like Baxter's robot side: built-in gravity
+compensation on its own channel, torque saturation to the safety limits, joint-limit handling,
+a command watchdog that falls back to a damped posture hold, and a latched e-stop. Serves the
+limits and e-stop queryables, takes perturbations on bioimp/{robot}/scenario/perturb, and
+publishes bioimp/{robot}/status/robot once per second. See docs/robot_sim.md.
+"""
 
-add_arguments = add_service_arguments
-run = not_implemented
+from __future__ import annotations
+
+import argparse
+import threading
+
+from bioimp.cli_common import add_service_arguments, settings_from_args
+from bioimp.process import setup_logging, stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--scenario",
+        choices=["none", "disturbance", "sawing"],
+        help="the human partner: disturbance shakes the wrist from 2 s to 16 s (run >= 25 s); "
+        "sawing puts a saw in a guide and pulls it every cycle; none (default)",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=["lockstep", "realtime"],
+        help="realtime (default): step at 1 kHz on the wall clock with the freshest command; "
+        "lockstep: publish state n, wait for the command answering n, then step "
+        "(deterministic, as fast as the controller answers)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="stop (exit 0) after S seconds of simulated time (default: run until stopped)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        metavar="N",
+        help="seed of the partner's randomness; same seed, same lockstep run (default 0)",
+    )
+    parser.add_argument(
+        "--gui",
+        action="store_true",
+        default=None,
+        help="open pybullet's window (drag the arm with the mouse); default headless DIRECT",
+    )
+    parser.add_argument(
+        "--no-gravity-compensation",
+        dest="gravity_compensation",
+        action="store_false",
+        default=None,
+        help="turn the built-in gravity compensation off (on by default, as on Baxter): the "
+        "controller then carries the arm's weight within the torque caps",
+    )
+    parser.add_argument(
+        "--saw-frequency",
+        type=float,
+        metavar="HZ",
+        help="sawing cycles per second, 0.05-5 (default 0.5)",
+    )
+    parser.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        metavar="S",
+        help="lockstep: how long to wait for a state's command before it counts as missed "
+        "(the watchdog then applies); default 0.25",
+    )
+    add_service_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here: the CLI parser loads every subcommand module; these pull in pybullet.
+    from .service import main
+    from .settings import SimSettings
+
+    settings = settings_from_args(SimSettings, args)
+    setup_logging(settings.log_level, "sim")
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return main(settings, stop)

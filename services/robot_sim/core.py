@@ -1,0 +1,237 @@
+"""The simulated robot side, without any transport: physics, partner, Baxter's own rules.
+
+``ArmSim.step(command)`` advances the simulation by one 1 ms tick. ``command`` is seven joint
+torques (Nm) for this tick, or None when no fresh command arrived. Per tick:
+
+1. Mode. A fresh command puts the sim in ``torque`` mode (unless the e-stop is latched). No
+   fresh command for ``command_timeout_s`` (counted in ticks: the timeout-th consecutive tick
+   without one) trips the watchdog into ``safe`` mode; until then the last command is held,
+   as Baxter holds its last torque command. The e-stop latches ``estop`` mode at once.
+2. Command channel. ``torque``: the command. ``safe``/``estop``: a hold of the posture
+   latched on entry, tau = Kp (q_hold - q) - Kd q_dot, Kd critically damping each joint's
+   inertia at q_hold (plus the gravity torque when the gravity channel is off, as Baxter's
+   position hold does). Then joint-limit handling: past position_min/max the part of the
+   command pushing further out is dropped and a spring-damper (the hold gains) pushes back;
+   above velocity_max a brake -Kv (|q_dot| - v_max) acts. Then saturation to
+   SafetyLimits.effort_max (never above the hard caps 50 Nm S0-E1, 15 Nm W0-W2).
+3. Gravity channel (on by default, like Baxter's built-in compensation): the model's holding
+   torque g(q) at the measured q, added after the saturation. It is not capped by
+   effort_max: on the real arm this channel is the robot's own (KDL gravity model plus the
+   S1 gravity-offload spring, whose load the 50 Nm S1 motor limit does not see), and g at S1
+   reaches ~50 Nm at the neutral pose, ~57 Nm arm straight out, so capping it would drop
+   the arm. The controller can never reach it: its torques go through step 2's cap.
+4. Applied motor torque = command channel + gravity channel. This is ``effort``, the measured
+   torque reported in JointState. Not included: the joints' own viscous damping (0.7 Nm
+   s/rad, the figures' value, applied too), the hard joint-stop reactions, the partner's and
+   perturbations' forces.
+5. Partner and perturbation forces, then one ``stepSimulation``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Final, Literal
+
+import numpy as np
+import pybullet as pb
+
+from bioimp.arm import DT, ArmHandle, connect, load
+from schemas.messages import SafetyLimits
+from schemas.robot import EFFORT_LIMIT, N_JOINTS, NEUTRAL_POSE
+from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
+
+Mode = Literal["torque", "safe", "estop"]
+
+HOLD_STIFFNESS: Final = np.array([400.0, 400.0, 150.0, 150.0, 40.0, 40.0, 15.0])
+"""Nm/rad, safe-mode hold and joint-limit wall stiffness (a position hold that keeps the
+arm within ~0.1 rad of the posture under a person's push, inside the torque caps)."""
+HOLD_DAMPING_RATIO: Final = 1.0
+BRAKE_TIME_S: Final = 0.01
+"""Overspeed brake: Kv = M_ii / BRAKE_TIME_S removes an overspeed in about 10 ms."""
+
+
+@dataclass(frozen=True, slots=True)
+class Perturbing:
+    link: str
+    force: np.ndarray
+    torque: np.ndarray
+    until_step: int
+
+
+class ArmSim:
+    """One simulated Baxter left arm with its partner. Not thread-safe: callers serialise."""
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "none",
+        *,
+        seed: int = 0,
+        gravity_compensation: bool = True,
+        limits: SafetyLimits | None = None,
+        saw_frequency_hz: float = 0.5,
+        start: Sequence[float] = NEUTRAL_POSE,
+        gui: bool = False,
+    ) -> None:
+        self.scenario = (
+            scenario
+            if isinstance(scenario, Scenario)
+            else make_scenario(scenario, seed, saw_frequency_hz)
+        )
+        self.client = connect(gui=gui)
+        self.arm: ArmHandle = load(self.client, self.scenario.tool, start)
+        self.scenario.setup(self.arm)
+        self.gravity_compensation = gravity_compensation
+        self.limits = limits or SafetyLimits()
+        self.steps = 0
+        self.mode: Mode = "safe"
+        self.estop_reason = ""
+        self.estop_source = ""
+        self.missed_commands = 0
+        self.watchdog_trips = 0
+        self.limit_ticks = {"position": 0, "velocity": 0}
+        self.perturbation: Perturbing | None = None
+        self.partner = PartnerSample("idle", np.zeros(3), np.zeros(3), "")
+        self._since_command = 0
+        self._last_command = np.zeros(N_JOINTS)
+        self._brake_gain = np.diag(self.arm.mass_matrix(start)) / BRAKE_TIME_S
+        self.q, self.qd = self.arm.state()
+        self._hold(self.q)
+        self.effort = self._gravity(self.q)
+
+    # --- inputs -------------------------------------------------------------------------
+
+    @property
+    def sim_time(self) -> float:
+        return self.steps * DT
+
+    @property
+    def estop_engaged(self) -> bool:
+        return self.mode == "estop"
+
+    @property
+    def timeout_ticks(self) -> int:
+        return max(1, math.ceil(self.limits.command_timeout_s / DT - 1e-9))
+
+    def set_limits(self, limits: SafetyLimits) -> None:
+        self.limits = limits
+
+    def engage_estop(self, reason: str = "", source: str = "") -> None:
+        if self.mode != "estop":
+            if self.mode == "torque":
+                self._hold(self.q)
+            self.mode = "estop"
+        self.estop_reason, self.estop_source = reason, source
+
+    def reset_estop(self) -> None:
+        """Unlatch: the arm stays in safe hold until fresh commands arrive."""
+        if self.mode == "estop":
+            self.mode = "safe"
+            self._since_command = 0
+        self.estop_reason = self.estop_source = ""
+
+    def perturb(
+        self, link: str, force: Sequence[float], torque: Sequence[float], duration_s: float
+    ) -> bool:
+        """A world-frame wrench at ``link``'s origin for ``duration_s`` of sim time."""
+        if link not in self.arm.links or self.arm.links[link] < 0:
+            return False
+        steps = max(1, round(duration_s / DT))
+        self.perturbation = Perturbing(
+            link, np.asarray(force, float), np.asarray(torque, float), self.steps + steps
+        )
+        return True
+
+    @property
+    def perturbation_active(self) -> bool:
+        return self.perturbation is not None and self.steps < self.perturbation.until_step
+
+    # --- the tick -----------------------------------------------------------------------
+
+    def step(self, command: Sequence[float] | np.ndarray | None) -> None:
+        tau_command = self._command_channel(self._accept(command))
+        applied = tau_command + self._gravity(self.q)
+        self.arm.apply_torques(applied + self.arm.passive_torques(self.qd))
+        self.partner = self.scenario.apply(self.steps, self.arm)
+        self._apply_perturbation()
+        pb.stepSimulation(physicsClientId=self.client)
+        self.steps += 1
+        self.effort = applied
+        self.q, self.qd = self.arm.state()
+
+    def _accept(self, command: Sequence[float] | np.ndarray | None) -> np.ndarray | None:
+        """The command as an array, or None if missing (malformed ones count as missing)."""
+        if command is None:
+            return None
+        array = np.asarray(command, dtype=float)
+        if array.shape != (N_JOINTS,) or not np.all(np.isfinite(array)):
+            return None
+        return array
+
+    def _command_channel(self, command: np.ndarray | None) -> np.ndarray:
+        if command is not None:
+            self._since_command = 0
+            self._last_command = command
+            if self.mode == "safe":
+                self.mode = "torque"
+        else:
+            self.missed_commands += 1
+            self._since_command += 1
+            if self.mode == "torque" and self._since_command >= self.timeout_ticks:
+                self.watchdog_trips += 1
+                self.mode = "safe"
+                self._hold(self.q)
+        if self.mode == "torque":
+            tau = self._last_command.copy()
+        else:
+            tau = self._hold_stiffness * (self._q_hold - self.q) - self._hold_damping * self.qd
+            if not self.gravity_compensation:
+                tau += self.arm.gravity_torques(self.q)
+        tau = self._joint_limits(tau)
+        cap = np.minimum(np.asarray(self.limits.effort_max), EFFORT_LIMIT)
+        return np.clip(tau, -cap, cap)
+
+    def _hold(self, q: np.ndarray) -> None:
+        self._q_hold = np.clip(q, self.limits.position_min, self.limits.position_max)
+        inertia = np.diag(self.arm.mass_matrix(self._q_hold))
+        self._hold_stiffness = HOLD_STIFFNESS
+        self._hold_damping = 2.0 * HOLD_DAMPING_RATIO * np.sqrt(HOLD_STIFFNESS * inertia)
+
+    def _joint_limits(self, tau: np.ndarray) -> np.ndarray:
+        low = self.q < np.asarray(self.limits.position_min)
+        high = self.q > np.asarray(self.limits.position_max)
+        if low.any() or high.any():
+            self.limit_ticks["position"] += 1
+            tau = np.where(low, np.maximum(tau, 0.0), tau)
+            tau = np.where(high, np.minimum(tau, 0.0), tau)
+            target = np.clip(self.q, self.limits.position_min, self.limits.position_max)
+            wall = HOLD_STIFFNESS * (target - self.q) - self._hold_damping * self.qd
+            tau = np.where(low | high, tau + wall, tau)
+        over = np.abs(self.qd) - np.asarray(self.limits.velocity_max)
+        if (over > 0).any():
+            self.limit_ticks["velocity"] += 1
+            tau = tau - np.where(over > 0, self._brake_gain * over * np.sign(self.qd), 0.0)
+        return tau
+
+    def _gravity(self, q: np.ndarray) -> np.ndarray:
+        if not self.gravity_compensation:
+            return np.zeros(N_JOINTS)
+        return self.arm.gravity_torques(q)
+
+    def _apply_perturbation(self) -> None:
+        p = self.perturbation
+        if p is None:
+            return
+        if self.steps >= p.until_step:
+            self.perturbation = None
+            return
+        position, _ = self.arm.link_pose(p.link)
+        self.arm.apply_force(p.link, p.force, position)
+        if np.any(p.torque):
+            self.arm.apply_torque(p.link, p.torque)
+
+    def close(self) -> None:
+        with contextlib.suppress(pb.error):
+            pb.disconnect(physicsClientId=self.client)

@@ -1,0 +1,242 @@
+"""The simulated human partner: seeded, deterministic scenario plugins.
+
+Each plugin applies its forces to the arm once per physics step (pybullet clears external
+forces after every step) and returns what it did, for ScenarioState. Forces depend only on
+the seed, the step number and the simulated state, never on wall-clock time.
+
+disturbance (Fig. 3 of the paper)
+    From 2 s to 16 s the partner grips the wrist and shakes the arm: per world axis a sum of
+    12 sinusoids with seeded frequencies in 0.2-1.5 Hz and phases (smooth, band-limited,
+    direction-changing), 10 N RMS per axis, magnitude limited to 40 N (a firm one-handed
+    shake), faded in and out over 0.5 s with a raised cosine. Zero before and after.
+sawing (Figs. 4-5)
+    The saw on the hand sits in a guide block on a table whose slot runs along the blade as it
+    lies at the start pose: horizontal, along the arm's reach, so sawing moves the arm in its
+    pitch plane (S1, E1, W1). The guide is a stiff spring-damper on three blade points (two
+    on the blade's line, held laterally and vertically; one on its back, held laterally),
+    which leaves the saw one free direction: its cut line. The cut resists sliding with
+    viscous plus smoothed Coulomb friction. From 1 s on the partner, holding the far handle,
+    pulls along the line during the first half of every cycle (a half-sine of 60 N +-15 %,
+    seeded per cycle) and is compliant (no force) during the second half, so the robot has to
+    pull the saw back itself.
+none
+    No partner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import pybullet as pb
+
+from bioimp.arm import DT, ArmHandle
+from bioimp.arm.bullet import cross
+from bioimp.arm.tools import SAW_BLADE_LENGTH, SAW_BLADE_START, SAW_BLADE_WIDTH
+
+SCENARIOS: Final = ("none", "disturbance", "sawing")
+ZERO3: Final = np.zeros(3)
+
+
+@dataclass(frozen=True, slots=True)
+class PartnerSample:
+    """What the partner did during one step (world frame)."""
+
+    phase: str
+    force: np.ndarray
+    point: np.ndarray
+    link: str
+    saw_position: float | None = None
+    cycle: int | None = None
+
+
+class Scenario:
+    name = "none"
+    tool = "gripper"
+
+    def setup(self, arm: ArmHandle) -> None:
+        """Build the scene once the arm stands at its start pose."""
+
+    def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
+        """Apply this step's forces to the arm; ``step`` counts from 0 at sim time 0."""
+        return PartnerSample("idle", ZERO3, ZERO3, "")
+
+
+class Disturbance(Scenario):
+    name = "disturbance"
+    link = "left_wrist"
+    start_s, stop_s, fade_s = 2.0, 16.0, 0.5
+    rms_per_axis_n, max_n = 10.0, 40.0
+    components = 12
+
+    def __init__(self, seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        self.freq = rng.uniform(0.2, 1.5, size=(3, self.components)) * 2.0 * math.pi
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.components))
+        # A sum of n unit sinusoids has RMS sqrt(n/2).
+        self.gain = self.rms_per_axis_n / math.sqrt(self.components / 2.0)
+
+    def envelope(self, t: float) -> float:
+        if t <= self.start_s or t >= self.stop_s:
+            return 0.0
+        edge = min(t - self.start_s, self.stop_s - t)
+        if edge >= self.fade_s:
+            return 1.0
+        return 0.5 - 0.5 * math.cos(math.pi * edge / self.fade_s)
+
+    def force_at(self, t: float) -> np.ndarray:
+        scale = self.envelope(t)
+        if scale == 0.0:
+            return ZERO3
+        force = self.gain * np.sin(self.freq * t + self.phase).sum(axis=1)
+        magnitude = float(np.linalg.norm(force))
+        if magnitude > self.max_n:
+            force = force * (self.max_n / magnitude)
+        return scale * force
+
+    def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
+        t = step * DT
+        force = self.force_at(t)
+        point, _ = arm.link_pose(self.link)
+        if force is not ZERO3:
+            arm.apply_force(self.link, force, point)
+        phase = "idle" if t <= self.start_s else "shaking" if t < self.stop_s else "released"
+        return PartnerSample(phase, force, point, self.link)
+
+
+class Sawing(Scenario):
+    name = "sawing"
+    tool = "saw"
+    link = "saw"
+    start_s = 1.0
+    pull_n, pull_spread = 60.0, 0.15
+    guide_stiffness = 20000.0
+    """N/m per blade point: the slot holds the blade to ~1 mm against the arm's pushes."""
+    guide_damping = 150.0
+    """N s/m per blade point."""
+    cut_viscous = 15.0
+    """N s/m along the cut."""
+    cut_coulomb, coulomb_speed = 8.0, 0.01
+    """N, and the speed (m/s) over which the Coulomb friction is smoothed (tanh)."""
+
+    # Blade points in the saw frame (+X along the blade, +Z its width, origin at the handle).
+    line_points = (
+        np.array([SAW_BLADE_START + 0.2 * SAW_BLADE_LENGTH, 0.0, 0.0]),
+        np.array([SAW_BLADE_START + 0.7 * SAW_BLADE_LENGTH, 0.0, 0.0]),
+    )
+    back_point = np.array([SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.4 * SAW_BLADE_WIDTH])
+    cut_point = np.array([SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.0])
+    handle_point = np.array([SAW_BLADE_START + SAW_BLADE_LENGTH, 0.0, 0.0])
+    """The partner's handle, the blade's far end."""
+
+    def __init__(self, seed: int, frequency_hz: float = 0.5) -> None:
+        if not 0.05 <= frequency_hz <= 5.0:
+            raise ValueError(f"saw frequency {frequency_hz} Hz must be within 0.05-5 Hz")
+        self.rng = np.random.default_rng(seed)
+        self.period_steps = max(2, round(1.0 / (frequency_hz * DT)))
+        self.amplitudes: list[float] = []
+        self.origin = ZERO3
+        self.direction = np.array([1.0, 0.0, 0.0])
+        self.lateral = np.array([0.0, 1.0, 0.0])
+
+    @property
+    def frequency_hz(self) -> float:
+        return 1.0 / (self.period_steps * DT)
+
+    def setup(self, arm: ArmHandle) -> None:
+        position, rotation = arm.link_pose(self.link)
+        self.direction = rotation[:, 0].copy()
+        self.lateral = rotation[:, 1].copy()
+        self.origin = position + rotation @ self.cut_point
+        self._scene(arm.client)
+
+    def _scene(self, client: int) -> None:
+        """Visual-only guide block and table (the guide's physics is in ``apply``)."""
+        yaw = math.atan2(self.direction[1], self.direction[0])
+        orientation = pb.getQuaternionFromEuler((0.0, 0.0, yaw))
+        block_half, table_half = (0.08, 0.06, 0.06), (0.4, 0.4, 0.02)
+        block_top = self.origin[2] - 0.02
+        block = (self.origin[0], self.origin[1], block_top - block_half[2])
+        table = (block[0], block[1], block_top - 2 * block_half[2] - table_half[2])
+        for half, centre, colour in (
+            (block_half, block, (0.6, 0.42, 0.2, 1.0)),
+            (table_half, table, (0.35, 0.25, 0.15, 1.0)),
+        ):
+            shape = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=half, rgbaColor=colour, physicsClientId=client
+            )
+            pb.createMultiBody(
+                baseMass=0.0,
+                baseVisualShapeIndex=shape,
+                basePosition=centre,
+                baseOrientation=orientation,
+                physicsClientId=client,
+            )
+
+    def _guide(
+        self,
+        arm: ArmHandle,
+        position: np.ndarray,
+        rotation: np.ndarray,
+        v: np.ndarray,
+        omega: np.ndarray,
+        point_in_saw: np.ndarray,
+        vertical: bool,
+    ) -> None:
+        point = position + rotation @ point_in_saw
+        velocity = v + cross(omega, point - position)
+        offset = point - self.origin
+        offset = offset - (offset @ self.direction) * self.direction
+        velocity = velocity - (velocity @ self.direction) * self.direction
+        force = -self.guide_stiffness * offset - self.guide_damping * velocity
+        if not vertical:
+            force = (force @ self.lateral) * self.lateral
+        arm.apply_force(self.link, force, point)
+
+    def amplitude(self, cycle: int) -> float:
+        while len(self.amplitudes) <= cycle:
+            spread = self.rng.uniform(-self.pull_spread, self.pull_spread)
+            self.amplitudes.append(self.pull_n * (1.0 + spread))
+        return self.amplitudes[cycle]
+
+    def partner_force(self, step: int) -> tuple[str, float, int]:
+        """(phase, pull along the cut line in N, completed cycles) at ``step``."""
+        start = round(self.start_s / DT)
+        if step < start:
+            return "idle", 0.0, 0
+        cycle, within = divmod(step - start, self.period_steps)
+        half = self.period_steps / 2.0
+        if within < half:
+            return "pull", self.amplitude(cycle) * math.sin(math.pi * within / half), cycle
+        return "relax", 0.0, cycle
+
+    def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
+        position, rotation, v, omega = arm.link_state(self.link)
+        for point in self.line_points:
+            self._guide(arm, position, rotation, v, omega, point, vertical=True)
+        self._guide(arm, position, rotation, v, omega, self.back_point, vertical=False)
+        cut = position + rotation @ self.cut_point
+        speed = float((v + cross(omega, cut - position)) @ self.direction)
+        friction = self.cut_viscous * speed + self.cut_coulomb * math.tanh(
+            speed / self.coulomb_speed
+        )
+        arm.apply_force(self.link, -friction * self.direction, cut)
+        phase, pull, cycle = self.partner_force(step)
+        handle = position + rotation @ self.handle_point
+        force = pull * self.direction
+        if pull != 0.0:
+            arm.apply_force(self.link, force, handle)
+        saw_position = float((cut - self.origin) @ self.direction)
+        return PartnerSample(phase, force, handle, self.link, saw_position, cycle)
+
+
+def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5) -> Scenario:
+    if name == "none":
+        return Scenario()
+    if name == "disturbance":
+        return Disturbance(seed)
+    if name == "sawing":
+        return Sawing(seed, saw_frequency_hz)
+    raise ValueError(f"unknown scenario {name!r}; choose one of {SCENARIOS}")

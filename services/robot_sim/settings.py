@@ -1,0 +1,38 @@
+"""Simulator settings (env prefix BIOIMP_, CLI flags override)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from bioimp.settings import ServiceSettings
+
+
+class SimSettings(ServiceSettings):
+    scenario: Literal["none", "disturbance", "sawing"] = Field(
+        default="none", description="The simulated human partner."
+    )
+    clock: Literal["lockstep", "realtime"] = Field(
+        default="realtime",
+        description="realtime: 1 kHz on the wall clock; lockstep: step once per answered state.",
+    )
+    duration: float | None = Field(
+        default=None, gt=0.0, description="Stop after this much simulated time, s (default: run)."
+    )
+    seed: int = Field(
+        default=0, ge=0, le=2**32 - 1, description="Seed of the partner's randomness."
+    )
+    gui: bool = Field(default=False, description="Open pybullet's window (default DIRECT).")
+    gravity_compensation: bool = Field(
+        default=True, description="Add the model's gravity torque on its own channel, like Baxter."
+    )
+    saw_frequency: float = Field(
+        default=0.5, ge=0.05, le=5.0, description="Sawing cycles per second, Hz."
+    )
+    lockstep_timeout: float = Field(
+        default=0.25,
+        gt=0.0,
+        le=10.0,
+        description="Lockstep: wall-clock wait for the command of a state before it counts as missed, s.",
+    )
