@@ -55,6 +55,10 @@ class Service:
     stage: int = 0
     env: dict[str, str] | None = None
     restart: bool = True
+    fatal_exit_codes: frozenset[int] = frozenset({USAGE_ERROR})
+    """Exit codes that restarting cannot fix (a bad command line, a missing dependency)."""
+    restart_argv: Callable[[int], list[str]] | None = None
+    """The command line of start number n >= 2, when a restart must differ (a new file)."""
     popen: subprocess.Popen[bytes] | None = field(default=None, repr=False)
     started_at: float = 0.0
     starts: int = 0
@@ -144,7 +148,7 @@ class Launcher:
     def run(self, stop: threading.Event) -> int:
         """Start everything, supervise until ``stop`` is set or a service cannot run, stop all.
 
-        Returns 0, or the usage error code of a service whose command line is wrong.
+        Returns 0, or the exit code of a service that cannot run (see ``fatal_exit_codes``).
         """
         try:
             for service in self.services:
@@ -164,11 +168,15 @@ class Launcher:
 
     def _start(self, service: Service) -> None:
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        number = service.starts + 1
+        argv = service.argv
+        if number > 1 and service.restart_argv is not None:
+            argv = service.restart_argv(number)
         with self.log_path(service).open("ab") as log:
-            log.write(f"--- start {service.starts + 1}: {' '.join(service.argv)}\n".encode())
+            log.write(f"--- start {number}: {' '.join(argv)}\n".encode())
             log.flush()
             service.popen = subprocess.Popen(
-                service.argv,
+                argv,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -196,12 +204,12 @@ class Launcher:
             ran_s = now - service.started_at
             last = self._last_log_line(service)
             detail = f" — last output: {last}" if last else ""
-            if code == USAGE_ERROR or not service.restart:
+            if code in service.fatal_exit_codes or not service.restart:
                 self.say(
                     f"{service.name}: exited ({describe_exit(code)}) after {ran_s:.1f} s{detail}; "
                     f"not restarting, see {self.log_path(service)}"
                 )
-                self.exit_code = USAGE_ERROR if code == USAGE_ERROR else 1
+                self.exit_code = code if code in service.fatal_exit_codes else 1
                 return
             service.crashes_in_a_row = (
                 1 if ran_s >= self.backoff.stable_s else service.crashes_in_a_row + 1

@@ -17,16 +17,18 @@ mode on the way down), then the controller, supervisor, recorder and router, all
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import socket
+import subprocess
 import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bioimp.launcher import Backoff, Launcher, Service
+from bioimp.launcher import USAGE_ERROR, Backoff, Launcher, Service
 from bioimp.settings import DEFAULT_ROUTER
 from schemas.keys import DEFAULT_ROBOT, check_robot_id
 
@@ -56,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="sim",
         help="robot side: sim (pybullet, realtime) or gateway (a real Baxter over ROS 1; "
         "set ROS_MASTER_URI); nothing else changes (default sim)",
+    )
+    parser.add_argument(
+        "--ros-python",
+        metavar="PYTHON",
+        help="with --backend gateway: a Python that can import rospy (default: this one if it "
+        "can, else the project's .venv-ros/bin/python made by ./dev)",
     )
     parser.add_argument("--record", metavar="FILE", help="also record bioimp/** into this MCAP")
     parser.add_argument("--port", type=int, default=8000, help="dashboard/API port (default 8000)")
@@ -95,9 +103,30 @@ class Plan:
     expected_health: tuple[str, ...]
 
 
-def bioimp_command(*args: str) -> list[str]:
+EXIT_NO_ROS = 3
+"""The gateway's exit code when its Python has no rospy: no restart fixes that."""
+PROJECT = Path(__file__).resolve().parents[1]
+
+
+def bioimp_command(*args: str, python: str | None = None) -> list[str]:
     """Run a bioimp subcommand with this very interpreter (the same environment as `up`)."""
-    return [sys.executable, "-m", "bioimp.cli", *args]
+    return [python or sys.executable, "-m", "bioimp.cli", *args]
+
+
+def has_rospy(python: str) -> bool:
+    probe = "import rospy, sensor_msgs.msg, std_msgs.msg"
+    try:
+        return (
+            subprocess.run([python, "-c", probe], capture_output=True, timeout=30).returncode == 0
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+def ros_python(explicit: str | None) -> str | None:
+    """The interpreter for the gateway: one that imports rospy (Debian's, via .venv-ros)."""
+    candidates = [explicit] if explicit else [sys.executable, str(PROJECT / ".venv-ros/bin/python")]
+    return next((c for c in candidates if Path(c).exists() and has_rospy(c)), None)
 
 
 def plan(args: argparse.Namespace) -> Plan:
@@ -106,14 +135,20 @@ def plan(args: argparse.Namespace) -> Plan:
     state_dir: Path = (args.state_dir or default_state_dir()).expanduser().resolve()
     supervisor_dir = state_dir / "supervisor"
     common = ["--robot", robot, "--connect", args.router, "--log-level", args.log_level]
-    robot_side = (
-        ["sim", "--clock", "realtime", "--scenario", args.scenario]
-        if args.backend == "sim"
-        else ["gateway"]
-    )
+    if args.backend == "sim":
+        robot_side = Service(
+            "robot",
+            bioimp_command("sim", "--clock", "realtime", "--scenario", args.scenario, *common),
+        )
+    else:
+        robot_side = Service(
+            "robot",
+            bioimp_command("gateway", *common, python=args.ros_python or sys.executable),
+            fatal_exit_codes=frozenset({USAGE_ERROR, EXIT_NO_ROS}),
+        )
     services = [
         Service("router", bioimp_command("router", "--listen", args.router)),
-        Service("robot", bioimp_command(*robot_side, *common)),
+        robot_side,
         Service(
             "controller",
             bioimp_command("controller", "--preset", PRESET_OF_SCENARIO[args.scenario], *common),
@@ -129,8 +164,18 @@ def plan(args: argparse.Namespace) -> Plan:
         ),
     ]
     if args.record:
-        out = str(Path(args.record).expanduser().resolve())
-        services.append(Service("recorder", bioimp_command("record", "--out", out, *common)))
+        out = Path(args.record).expanduser().resolve()
+
+        def recorder(path: Path) -> list[str]:
+            return bioimp_command("record", "--out", str(path), *common)
+
+        services.append(
+            Service(
+                "recorder",
+                recorder(out),
+                restart_argv=lambda n: recorder(numbered(out, n)),
+            )
+        )
     for service in services:
         service.stage = SHUTDOWN_STAGES[service.name]
     host = "127.0.0.1" if args.host in ("0.0.0.0", "::", "") else args.host
@@ -141,6 +186,11 @@ def plan(args: argparse.Namespace) -> Plan:
         token_path=supervisor_dir / TOKEN_FILE,
         expected_health=tuple(s.name for s in services if s.name != "router"),
     )
+
+
+def numbered(path: Path, start: int) -> Path:
+    """run.mcap, then run-2.mcap, run-3.mcap ...: a restarted recorder keeps what was written."""
+    return path.with_name(f"{path.stem}-{start}{path.suffix}")
 
 
 def port_taken(host: str, port: int) -> bool:
@@ -237,6 +287,8 @@ class HealthWatch:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The health watch reports the router itself; the session's retry warnings are noise here.
+    logging.getLogger("bioimp.bus").setLevel(logging.ERROR)
     console = Console()
     try:
         the_plan = plan(args)
@@ -261,12 +313,29 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
 
+    if args.backend == "gateway":
+        python = ros_python(args.ros_python)
+        if python is None:
+            print(
+                "bioimp up: --backend gateway needs a Python with ROS 1 (rospy); none found "
+                f"(tried {args.ros_python or sys.executable} and {PROJECT / '.venv-ros'}). "
+                "Run `./dev up --backend gateway` (it makes .venv-ros where Debian's "
+                "python3-rospy is installed) or pass --ros-python; see docs/gateway.md.",
+                file=sys.stderr,
+            )
+            return EXIT_NO_ROS
+        args.ros_python = python
+        the_plan = plan(args)
+
     log_dir = the_plan.state_dir / "logs"
     preset = PRESET_OF_SCENARIO[args.scenario]
     console.say(
         f"bioimp up: robot {args.robot}, backend {args.backend}, scenario {args.scenario}, "
-        f"preset {preset}{f', recording to {args.record}' if args.record else ''}"
+        f"preset {preset}"
     )
+    if args.record:
+        out = Path(args.record)
+        console.say(f"  recording: {out} (after a recorder restart: {numbered(out, 2).name}, ...)")
     console.say(f"  dashboard: {the_plan.dashboard_url}")
     console.say(
         f"  API token: {the_plan.token_path} (the supervisor writes it on first start; "

@@ -1,0 +1,157 @@
+"""`bioimp up` as a subprocess: the whole live stack, one command, and nothing left behind."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+from collections.abc import Callable
+from pathlib import Path
+
+import httpx
+import zenoh
+
+from bioimp.bus import RejectCounter, open_session, query, subscribe
+from bioimp.settings import ServiceSettings
+from bioimp.up import add_arguments, plan
+from schemas import keys
+from schemas.messages import Gains
+from schemas.presets import preset
+from schemas.status import ControllerStatus, RobotStatus
+from tests.support import Proc, free_port, wait_until
+
+ROBOT = "baxter-left"
+
+
+def parse_up(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def started_pids(output: str) -> dict[str, int]:
+    """The newest pid of every service, from the launcher's `name: (re)started (pid N)` lines."""
+    return {
+        name: int(pid)
+        for name, pid in re.findall(r"^(\w+): (?:re)?started \(pid (\d+)\)", output, re.M)
+    }
+
+
+def gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def controller_gains(session: zenoh.Session) -> Gains | None:
+    replies = query(session, keys.gains(ROBOT), Gains, timeout=1.0)
+    return next((r.value for r in replies if r.value is not None), None)
+
+
+def same_gains(actual: Gains | None, expected: Gains) -> bool:
+    ignore = {"revision", "expected_revision"}
+    return actual is not None and actual.model_dump(exclude=ignore) == expected.model_dump(
+        exclude=ignore
+    )
+
+
+def test_the_backend_swaps_the_robot_side_and_nothing_else() -> None:
+    sim = plan(parse_up("--state-dir", "/tmp/x"))
+    gateway = plan(parse_up("--state-dir", "/tmp/x", "--backend", "gateway"))
+    assert [s.name for s in sim.services] == [s.name for s in gateway.services]
+    for a, b in zip(sim.services, gateway.services, strict=True):
+        assert (a.argv == b.argv) == (a.name != "robot"), a.name
+    robot_argv = next(s.argv for s in sim.services if s.name == "robot")
+    assert robot_argv[3:8] == ["sim", "--clock", "realtime", "--scenario", "sawing"]
+    presets = {
+        scenario: next(
+            s.argv
+            for s in plan(parse_up("--scenario", scenario)).services
+            if s.name == "controller"
+        )
+        for scenario in ("none", "disturbance", "sawing")
+    }
+    assert {k: v[v.index("--preset") + 1] for k, v in presets.items()} == {
+        "none": "sawing",
+        "disturbance": "disturbance",
+        "sawing": "sawing",
+    }
+    assert "recorder" in [s.name for s in plan(parse_up("--record", "/tmp/x/run.mcap")).services]
+
+
+def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    router = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    state = tmp_path / "state"
+    up = procs(
+        "up", "--router", router, "--port", str(port), "--state-dir", str(state),
+        "--record", str(tmp_path / "run.mcap"), name="up",
+    )  # fmt: skip
+
+    # All services healthy, and the dashboard answers.
+    up.wait_output("All services healthy", timeout=90)
+    assert f"http://127.0.0.1:{port}/" in up.output
+    assert str(state / "supervisor" / "tokens") in up.output
+    page = httpx.get(f"http://127.0.0.1:{port}/", timeout=10)
+    assert page.status_code == 200 and "<html" in page.text.lower()
+
+    with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
+        # The loop is closed: the controller commands and the sim applies torques.
+        statuses: dict[str, ControllerStatus | RobotStatus] = {}
+        rejects = RejectCounter("test")
+        subscribers = [
+            subscribe(session, keys.status(ROBOT, "controller"), ControllerStatus,
+                      lambda m, _s: statuses.__setitem__("controller", m), rejects),
+            subscribe(session, keys.status(ROBOT, "robot"), RobotStatus,
+                      lambda m, _s: statuses.__setitem__("robot", m), rejects),
+        ]  # fmt: skip
+        wait_until(
+            lambda: (
+                getattr(statuses.get("controller"), "commands", 0) > 0
+                and getattr(statuses.get("robot"), "mode", None) == "torque"
+            ),
+            30,
+            "controller commanding and the sim in torque mode",
+        )
+
+        # A preset applied over HTTP takes effect on the controller (asked over Zenoh).
+        assert same_gains(controller_gains(session), preset("sawing"))
+        token = (state / "supervisor" / "tokens").read_text().split()[-1].split(":", 1)[1]
+        applied = httpx.post(
+            f"http://127.0.0.1:{port}/api/v1/robots/{ROBOT}/gains/preset/disturbance",
+            headers={"Authorization": f"Bearer {token}"},
+            timeout=10,
+        )
+        assert applied.status_code == 200, applied.text
+        gains = controller_gains(session)
+        assert same_gains(gains, preset("disturbance")) and gains is not None
+        assert gains.revision == applied.json()["revision"]
+
+        # kill -9 the controller: restarted by `up`, its gains restored by the supervisor.
+        controller = started_pids(up.output)["controller"]
+        os.kill(controller, signal.SIGKILL)
+        wait_until(lambda: "controller: restarted" in up.output, 30, "controller restarted")
+        assert "controller: exited (killed by SIGKILL)" in up.output
+        wait_until(
+            lambda: same_gains(controller_gains(session), preset("disturbance")),
+            30,
+            "the restarted controller to get the disturbance gains back",
+        )
+        for subscriber in subscribers:
+            subscriber.undeclare()
+
+    # Ctrl-C: everything stops, robot side first, and no process is left.
+    pids = started_pids(up.output)
+    assert set(pids) == {"router", "robot", "controller", "supervisor", "recorder"}
+    up.signal(signal.SIGINT)
+    up.popen.wait(timeout=15)
+    assert up.popen.returncode == 0, up.output[-3000:]
+    stopped = re.findall(r"^(\w+): stopped", up.output, re.M)
+    assert stopped == ["robot", "controller", "supervisor", "recorder", "router"], up.output
+    assert all(gone(pid) for pid in pids.values()), up.output[-3000:]
+    assert (tmp_path / "run.mcap").stat().st_size > 0
