@@ -27,6 +27,7 @@ from schemas.messages import ErrorReply, Message
 log = logging.getLogger("bioimp.bus")
 M = TypeVar("M", bound=BaseModel)
 S = TypeVar("S", bound=Message)
+T = TypeVar("T")
 
 
 # --- configuration -----------------------------------------------------------------------
@@ -207,16 +208,19 @@ def subscribe(
     return session.declare_subscriber(key, callback)
 
 
-class Latest(Generic[M]):
-    """A one-slot mailbox: the newest value wins, so no queue builds behind a slow consumer."""
+class Latest(Generic[T]):
+    """A one-slot mailbox: the newest value wins, so no queue builds behind a slow consumer.
+
+    Holds any value (the controller also hands over ``Rejected`` so it can count them in order).
+    """
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
-        self._value: M | None = None
+        self._value: T | None = None
         self._fresh = False
         self.overwritten = 0
 
-    def put(self, value: M) -> None:
+    def put(self, value: T) -> None:
         with self._cond:
             if self._fresh:
                 self.overwritten += 1
@@ -224,7 +228,7 @@ class Latest(Generic[M]):
             self._fresh = True
             self._cond.notify()
 
-    def take(self, timeout: float | None = None) -> M | None:
+    def take(self, timeout: float | None = None) -> T | None:
         """Wait for a value not taken yet; None on timeout."""
         with self._cond:
             if not self._fresh and not self._cond.wait_for(lambda: self._fresh, timeout):
@@ -232,7 +236,7 @@ class Latest(Generic[M]):
             self._fresh = False
             return self._value
 
-    def peek(self) -> M | None:
+    def peek(self) -> T | None:
         with self._cond:
             return self._value
 

@@ -20,16 +20,24 @@ class Summary(Model):
 
 class ControllerStatus(Message):
     lifecycle: Literal["inactive", "active", "faulted"]
+    lifecycle_reason: str = Field(default="", max_length=200, description="Why it is in it.")
     estop_engaged: bool
     clock: Literal["state", "internal"]
     scheduler: str = Field(max_length=200, description="What real-time setup the process got.")
-    ticks: int = Field(ge=0, description="Ticks since start.")
+    ticks: int = Field(
+        ge=0, description="Ticks since start: states handled (state clock) or timer ticks."
+    )
     commands: int = Field(ge=0, description="JointCommands published since start.")
     tick_rate_hz: NonNegative = Field(description="Ticks per second over the last period.")
-    compute: Summary = Field(description="law.step + saturation time per tick.")
+    compute: Summary = Field(description="Per tick: state checks, law.step and saturation.")
     latency: Summary = Field(description="State stamp_ns to command publish, across processes.")
     jitter: Summary = Field(description="Internal clock: |actual - planned| tick start.")
-    deadline_misses: int = Field(ge=0)
+    deadline_misses: int = Field(
+        ge=0, description="Internal clock: deadlines skipped; state clock: ticks over one period."
+    )
+    states_skipped: int = Field(
+        default=0, ge=0, description="States replaced in the hand-off before the loop took them."
+    )
     rejected: dict[str, int] = Field(description="Rejected inputs by reason since start.")
     gains_revision: int = Field(ge=0)
     limits_revision: int = Field(ge=0)

@@ -1,6 +1,79 @@
-"""Not implemented yet."""
+"""Run the biomimetic impedance-adaptation law (the paper's Algorithm 1) against any robot side.
 
-from bioimp.cli_common import add_service_arguments, not_implemented
+Subscribes to bioimp/{robot}/joint_state, answers with bioimp/{robot}/joint_command (joint
+torque) and bioimp/{robot}/adaptation (e, eps, gamma, u, K, D, tau); serves the gains, limits
+and e-stop queryables; publishes bioimp/{robot}/status/controller once per second. It cannot
+tell a simulator from a real arm. See docs/controller.md.
+"""
 
-add_arguments = add_service_arguments
-run = not_implemented
+from __future__ import annotations
+
+import argparse
+import threading
+
+from bioimp.cli_common import add_service_arguments, settings_from_args
+from bioimp.process import setup_logging, stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--preset",
+        choices=["disturbance", "sawing"],
+        help="gain preset to start from, the paper's values (default disturbance)",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=["state", "internal"],
+        help="state: one tick per JointState received, answered at once (default; lockstep "
+        "and realtime sim); internal: own drift-free timer at --rate using the freshest state "
+        "(for a robot publishing slower, e.g. a real Baxter at 100 Hz)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="internal clock rate; with the state clock, a tick taking longer than one period "
+        "counts as a deadline miss (default 1000)",
+    )
+    parser.add_argument(
+        "--fault-after",
+        type=int,
+        metavar="N",
+        help="bad states in a row (stale, seq backwards, NaN, wrong length, malformed) before "
+        "the lifecycle goes faulted (default 10)",
+    )
+    parser.add_argument(
+        "--latch-posture",
+        action="store_true",
+        default=None,
+        help="hold the posture found at activation (q_desired null) instead of the preset's "
+        "neutral pose: the safe choice on a real arm",
+    )
+    parser.add_argument(
+        "--no-realtime",
+        dest="realtime",
+        action="store_false",
+        default=None,
+        help="do not ask for SCHED_FIFO, mlockall and a frozen GC (default: ask, fall back "
+        "cleanly if refused; status.scheduler says what was obtained)",
+    )
+    parser.add_argument(
+        "--status-period",
+        dest="status_period_s",
+        type=float,
+        metavar="S",
+        help="seconds between two status messages (default 1: the contract's 1 Hz)",
+    )
+    add_service_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here: the CLI parser loads every subcommand module, and these pull in Zenoh.
+    from .service import main
+    from .settings import ControllerSettings
+
+    settings = settings_from_args(ControllerSettings, args)
+    setup_logging(settings.log_level, "controller")
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return main(settings, stop)

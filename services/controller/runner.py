@@ -1,0 +1,293 @@
+"""The control runner around the law: lifecycle, input checks, saturation, atomic changes.
+
+ros2_control style: ``update(item, now_ns) -> torque | None`` is one control tick. It has no
+I/O and no clock of its own (the caller passes ``now_ns``), so the service drives it from
+either clock and tests drive it directly. It never learns what produced the state.
+
+Lifecycle:
+
+- ``inactive``: no fresh state yet, the held state aged past ``state_timeout_s``, or e-stop.
+- ``active``: a good state was admitted; every tick commands.
+- ``faulted``: ``fault_after`` bad inputs in a row (stale, seq backwards, rejected by the
+  decoder, non-finite torque); commands nothing until the next good state.
+
+Leaving ``active`` forgets the seq baseline, so a restarted robot (seq back at 0) is accepted
+again once it sends fresh state. K and u are only reset at start and by an e-stop reset
+(re-arm from K⁰ = 0, u⁰ = 0); a posture latched from the robot (gains without q_desired) is
+latched at the first activation after either.
+
+Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage`` and
+``reset_estop`` may be called from any thread; they hand requests to the loop, which applies
+them at the top of a tick, so a change never lands in the middle of one.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Literal
+
+from bioimp.bus import RejectCounter
+from schemas.codec import Rejected
+from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
+from schemas.robot import EFFORT_LIMIT
+
+from .law import BiomimeticLaw, LawOutput
+
+log = logging.getLogger("bioimp.controller")
+Lifecycle = Literal["inactive", "active", "faulted"]
+
+
+@dataclass(eq=False)
+class Change:
+    """A gains or limits change on its way from a query thread to the loop."""
+
+    value: Gains | SafetyLimits
+    applied: bool = False
+    state_seq: int | None = None
+    """seq of the first state the loop handled with this change in force."""
+    handled: threading.Event = field(default_factory=threading.Event)
+
+
+class Runner:
+    """Not thread-safe except for the request methods listed in the module docstring."""
+
+    def __init__(
+        self,
+        gains: Gains,
+        limits: SafetyLimits,
+        rejects: RejectCounter,
+        *,
+        fault_after: int = 10,
+        reuse_state: bool = False,
+    ) -> None:
+        """``reuse_state``: the internal clock's mode; each tick steps the law with the
+        freshest admitted state, reusing it until it is older than ``state_timeout_s``."""
+        self._law = BiomimeticLaw(gains)
+        self.gains = gains
+        self.limits = limits
+        self._rejects = rejects
+        self._fault_after = fault_after
+        self._reuse = reuse_state
+        self._set_limits(limits)
+
+        self.lifecycle: Lifecycle = "inactive"
+        self.lifecycle_reason = "no state yet"
+        self.estop_engaged = False
+        self.estop_reason = ""
+        self.estop_source = ""
+
+        self.output: LawOutput | None = None
+        """The law's output of the last tick that stepped it (for AdaptationState)."""
+        self.torque: list[float] | None = None
+        self.state_seq = 0
+        """seq of the state the last returned torque answers."""
+        self.state_stamp_ns = 0
+        self.stepped = False
+        """Whether the last ``update`` stepped the law (False when it re-answered a repeat)."""
+        self.last_state_seq: int | None = None
+        """seq of the last JointState received, whatever became of it (for status)."""
+
+        self._held: JointState | None = None
+        self._baseline_seq: int | None = None
+        self._bad_in_row = 0
+
+        self._lock = threading.Lock()
+        self._requests = False
+        self._pending: list[Change] = []
+        self._rearm = False
+        self._awaiting: list[Change] = []
+
+    # --- the tick --------------------------------------------------------------------------
+
+    def update(self, item: JointState | Rejected | None, now_ns: int) -> list[float] | None:
+        """One control tick. ``item``: a state just received, a rejected one, or None (nothing
+        new). Returns the saturated torque to command, or None to command nothing."""
+        self.stepped = False
+        if isinstance(item, JointState):
+            self.last_state_seq = item.seq
+        engaged = self.estop_engaged  # read before the requests: a reset queues its re-arm first
+        if self._requests:
+            self._apply_requests()
+        if engaged or self.estop_engaged:
+            if self.lifecycle != "inactive" or self._held is not None:
+                self._stand_down("inactive", f"e-stop engaged: {self.estop_reason}")
+            return None
+
+        if item is not None:
+            admitted = self._admit(item, now_ns)
+            if admitted == "repeat":
+                return self.torque
+            if admitted == "bad" and not self._reuse:
+                return None
+        elif not self._reuse:
+            self._age_out(now_ns)
+            return None
+
+        held = self._held
+        if self.lifecycle != "active" or held is None:
+            return None
+        if now_ns - held.stamp_ns > self._timeout_ns:
+            self._age_out(now_ns)
+            return None
+        return self._step(held)
+
+    def _admit(self, item: JointState | Rejected, now_ns: int) -> Literal["good", "bad", "repeat"]:
+        if isinstance(item, Rejected):
+            self._bad(item.reason, item.detail)
+            return "bad"
+        age_ns = now_ns - item.stamp_ns
+        if age_ns > self._timeout_ns:
+            self._bad("stale", f"state seq {item.seq} is {age_ns / 1e6:.1f} ms old")
+            return "bad"
+        baseline = self._baseline_seq
+        if baseline is not None and item.seq <= baseline:
+            if item.seq == baseline and self.lifecycle == "active":
+                if self._reuse:
+                    self._held = item  # the same state re-sent: fresher, same seq
+                    return "good"
+                # A lockstep robot may re-send a state whose command was lost: answer it
+                # again without stepping the law a second time for the same sample.
+                return "repeat" if self.torque is not None else "bad"
+            self._bad("seq_backwards", f"state seq {item.seq} after {baseline}")
+            return "bad"
+        self._bad_in_row = 0
+        self._baseline_seq = item.seq
+        self._held = item
+        if self.lifecycle != "active":
+            if self._law.q_desired is None:
+                self._law.latch(item.position)
+            self._set_lifecycle("active", f"fresh state from seq {item.seq}")
+        return "good"
+
+    def _step(self, state: JointState) -> list[float] | None:
+        out = self._law.step(state.position, state.velocity)
+        torque: list[float] = []
+        isfinite = math.isfinite
+        for tau, cap in zip(out.torque, self._caps, strict=True):
+            if not isfinite(tau):
+                self._rejects.reject("nonfinite_torque", f"law output {out.torque}")
+                self._law.reset()  # K, u are no longer meaningful: re-arm when state is good
+                self._stand_down("faulted", "the law produced a non-finite torque")
+                return None
+            torque.append(cap if tau > cap else (-cap if tau < -cap else tau))
+        self.output = out
+        self.torque = torque
+        self.state_seq = state.seq
+        self.state_stamp_ns = state.stamp_ns
+        self.stepped = True
+        if self._awaiting:
+            for change in self._awaiting:
+                change.state_seq = state.seq
+                change.handled.set()
+            self._awaiting.clear()
+        return torque
+
+    def _bad(self, reason: str, detail: str) -> None:
+        self._rejects.reject(reason, detail)
+        self._bad_in_row += 1
+        if self._bad_in_row >= self._fault_after and self.lifecycle != "faulted":
+            self._stand_down("faulted", f"{self._bad_in_row} bad states in a row (last: {reason})")
+
+    def _age_out(self, now_ns: int) -> None:
+        held = self._held
+        if held is not None and now_ns - held.stamp_ns > self._timeout_ns:
+            if self.lifecycle == "active":
+                self._stand_down("inactive", f"no fresh state since seq {held.seq}")
+            else:
+                self._held = None
+
+    def _stand_down(self, lifecycle: Lifecycle, reason: str) -> None:
+        self._held = None
+        self._baseline_seq = None
+        self.torque = None
+        self._set_lifecycle(lifecycle, reason)
+
+    def _set_lifecycle(self, lifecycle: Lifecycle, reason: str) -> None:
+        if lifecycle != self.lifecycle:
+            log.info("lifecycle %s -> %s: %s", self.lifecycle, lifecycle, reason)
+        self.lifecycle = lifecycle
+        self.lifecycle_reason = reason
+
+    # --- changes between ticks -------------------------------------------------------------
+
+    def _apply_requests(self) -> None:
+        with self._lock:
+            changes, self._pending = self._pending, []
+            rearm, self._rearm = self._rearm, False
+            self._requests = False
+            for change in changes:
+                change.applied = True
+        if rearm:
+            self._law.reset()
+            log.info("re-armed from K0 = 0, u0 = 0")
+        for change in changes:
+            if isinstance(change.value, Gains):
+                self._law.configure(change.value)
+                self.gains = change.value
+            else:
+                self._set_limits(change.value)
+            self._awaiting.append(change)
+
+    def _set_limits(self, limits: SafetyLimits) -> None:
+        self.limits = limits
+        # SafetyLimits already refuses values above the hard caps; min() keeps that true here
+        # even for a model built without validation.
+        self._caps = tuple(
+            min(m, cap) for m, cap in zip(limits.effort_max, EFFORT_LIMIT, strict=True)
+        )
+        self._timeout_ns = int(limits.state_timeout_s * 1e9)
+
+    def submit_gains(self, gains: Gains) -> Change | ErrorReply:
+        """Queue new gains for the next tick (revision = current + 1), or refuse them.
+
+        Gains sets are served one at a time, so the revision checked here cannot move before
+        the loop applies or the caller withdraws the change.
+        """
+        current = self.gains.revision
+        if gains.expected_revision is not None and gains.expected_revision != current:
+            return ErrorReply(
+                error="revision_conflict",
+                detail=f"expected_revision {gains.expected_revision} but the current revision is {current}",
+                side="controller",
+            )
+        value = gains.model_copy(update={"revision": current + 1, "expected_revision": None})
+        return self._submit(Change(value))
+
+    def submit_limits(self, limits: SafetyLimits) -> Change:
+        """Queue new limits for the next tick; the revision is the one proposed in them."""
+        return self._submit(Change(limits))
+
+    def _submit(self, change: Change) -> Change:
+        with self._lock:
+            self._pending.append(change)
+            self._requests = True
+        return change
+
+    def withdraw(self, change: Change) -> bool:
+        """Take back a change the loop has not applied yet; False if it already applied it."""
+        with self._lock:
+            if change.applied:
+                return False
+            self._pending.remove(change)
+            return True
+
+    def engage(self, reason: str, source: str) -> None:
+        """Latch the e-stop: from now on no tick commands (checked again before publishing)."""
+        with self._lock:
+            self.estop_reason, self.estop_source = reason, source
+            self.estop_engaged = True
+
+    def reset_estop(self, reason: str, source: str) -> bool:
+        """Release a latched e-stop and re-arm from K⁰, u⁰; a reset when not engaged is a
+        no-op (False), so a periodic 'not engaged' sample never wipes what the law learned."""
+        with self._lock:
+            if not self.estop_engaged:
+                return False
+            self._rearm = True
+            self._requests = True
+            self.estop_reason, self.estop_source = reason, source
+            self.estop_engaged = False  # last: the loop reads this flag before the requests
+        return True

@@ -1,0 +1,401 @@
+"""The controller process: Zenoh in and out around the Runner, one loop thread, 1 Hz status.
+
+Threads:
+
+- Zenoh's receive thread decodes each JointState (or a Rejected) and drops it in a one-slot
+  mailbox (``bus.Latest``): the newest wins, so no queue builds behind a slow tick.
+- The loop thread takes from the mailbox and runs ``Runner.update``; with the state clock at
+  once per state, with the internal clock on a drift-free deadline timer using the freshest
+  state. It is the only thread that touches the law.
+- Query handlers (gains, limits, e-stop) run on the helper's serve threads; a set hands its
+  change to the loop and waits, bounded, until the loop applied it and handled a state.
+- The main thread publishes status once per second.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+
+from bioimp import bus
+from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCounter
+from bioimp.realtime import DeadlineTimer, acquire_realtime
+from bioimp.timing import Window
+from schemas import keys
+from schemas.codec import Rejected, decode
+from schemas.messages import (
+    Ack,
+    AdaptationState,
+    ErrorReply,
+    EStop,
+    EStopReport,
+    Gains,
+    JointCommand,
+    JointState,
+    LimitsReport,
+    SafetyLimits,
+)
+from schemas.presets import preset
+from schemas.status import ControllerStatus
+
+from .runner import Change, Runner
+from .settings import ControllerSettings
+
+log = logging.getLogger("bioimp.controller")
+
+IDLE_WAKE_S = 0.01
+"""State clock: how often the loop wakes without a state (to apply changes and age out)."""
+STARTUP_ESTOP_QUERY_S = 0.5
+
+
+class ControlLoop:
+    """The loop thread: takes states, ticks the runner, publishes command and telemetry."""
+
+    def __init__(
+        self,
+        settings: ControllerSettings,
+        runner: Runner,
+        mailbox: Latest[JointState | Rejected],
+        commands: Publisher[JointCommand],
+        adaptation: Publisher[AdaptationState],
+        stop: threading.Event,
+    ) -> None:
+        self._settings = settings
+        self._runner = runner
+        self._mailbox = mailbox
+        self._commands = commands
+        self._adaptation = adaptation
+        self._stop = stop
+        self.period_ns = int(1e9 / settings.rate)
+        self.compute = Window()
+        """Runner.update per tick: judging the state, law.step and saturation."""
+        self.latency = Window()
+        """State stamp_ns (robot side) to command published (here), across processes."""
+        self.jitter = Window()
+        """Internal clock: how late each tick started after its absolute deadline."""
+        self.ticks = 0
+        self.commands_sent = 0
+        self.overruns = 0
+        self.timer: DeadlineTimer | None = None
+        self.scheduler = "starting"
+        self.started = threading.Event()
+        """Set once the real-time setup is done (mlockall of a few hundred MB takes a while)."""
+        self.thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+
+    @property
+    def deadline_misses(self) -> int:
+        skipped = self.timer.missed if self.timer is not None else 0
+        return self.overruns + skipped
+
+    def _run(self) -> None:
+        # Called on this thread: SCHED_FIFO applies to the calling thread only.
+        if self._settings.realtime:
+            self.scheduler = acquire_realtime()
+        else:
+            self.scheduler = "SCHED_OTHER (realtime not requested)"
+        log.info("control loop: %s clock, %s", self._settings.clock, self.scheduler)
+        self.started.set()
+        try:
+            if self._settings.clock == "state":
+                self._run_state_clock()
+            else:
+                self._run_internal_clock()
+        except Exception:
+            log.exception("control loop failed; commanding nothing from now on")
+            self._stop.set()
+
+    def _run_state_clock(self) -> None:
+        take, update, stop = self._mailbox.take, self._runner.update, self._stop
+        perf, now = time.perf_counter_ns, time.time_ns
+        period_ns = self.period_ns
+        while not stop.is_set():
+            item = take(IDLE_WAKE_S)
+            started = perf()
+            torque = update(item, now())
+            if item is None:
+                continue
+            self.ticks += 1
+            self.compute.add(perf() - started)
+            if torque is not None:
+                self._publish(torque)
+            if perf() - started > period_ns:
+                self.overruns += 1
+
+    def _run_internal_clock(self) -> None:
+        take, update, stop = self._mailbox.take, self._runner.update, self._stop
+        perf, now = time.perf_counter_ns, time.time_ns
+        timer = self.timer = DeadlineTimer(self.period_ns / 1e9)
+        while not stop.is_set():
+            self.jitter.add(timer.wait())
+            started = perf()
+            torque = update(take(0.0), now())
+            self.ticks += 1
+            self.compute.add(perf() - started)
+            if torque is not None:
+                self._publish(torque)
+
+    def _publish(self, torque: list[float]) -> None:
+        runner = self._runner
+        if runner.estop_engaged:  # engaged during this tick: stop commanding within it
+            return
+        self._commands.put(
+            JointCommand(
+                seq=self._commands.next_seq(),
+                stamp_ns=time.time_ns(),
+                state_seq=runner.state_seq,
+                effort=torque,
+            )
+        )
+        self.latency.add(time.time_ns() - runner.state_stamp_ns)
+        self.commands_sent += 1
+        out = runner.output
+        if runner.stepped and out is not None:
+            self._adaptation.put(
+                AdaptationState(
+                    seq=self._adaptation.next_seq(),
+                    stamp_ns=time.time_ns(),
+                    state_seq=runner.state_seq,
+                    error=out.error,
+                    error_rate=out.error_rate,
+                    sliding_error=out.sliding_error,
+                    gamma=out.gamma,
+                    feedforward=out.feedforward,
+                    stiffness=out.stiffness,
+                    damping=out.damping,
+                    torque=torque,
+                    q_desired=out.q_desired,
+                )
+            )
+
+
+class Queries:
+    """Handlers of the gains, limits and e-stop queryables (run on serve threads)."""
+
+    def __init__(self, runner: Runner, timeout_s: float) -> None:
+        self._runner = runner
+        self._timeout_s = timeout_s
+
+    def get_gains(self) -> Gains:
+        return self._runner.gains
+
+    def set_gains(self, gains: Gains) -> Ack | ErrorReply:
+        change = self._runner.submit_gains(gains)
+        if isinstance(change, ErrorReply):
+            return change
+        reply = self._await(change, "gains")
+        if isinstance(reply, Ack):
+            log.info(
+                "gains revision %d in force from state seq %s",
+                reply.revision,
+                reply.applied_at_state_seq,
+            )
+        return reply
+
+    def get_limits(self) -> LimitsReport:
+        return LimitsReport(side="controller", limits=self._runner.limits)
+
+    def set_limits(self, limits: SafetyLimits) -> Ack | ErrorReply:
+        reply = self._await(self._runner.submit_limits(limits), "limits")
+        if isinstance(reply, Ack):
+            log.info(
+                "limits revision %d in force from state seq %s",
+                reply.revision,
+                reply.applied_at_state_seq,
+            )
+        return reply
+
+    def _await(self, change: Change, what: str) -> Ack | ErrorReply:
+        """Wait until the loop applied the change and handled a state with it.
+
+        If the loop did not even apply it in time, take it back and refuse, so a client is
+        never told 'refused' about a change that later lands. Applied but no state handled yet
+        (no robot publishing): ack without applied_at_state_seq.
+        """
+        handled = change.handled.wait(self._timeout_s)
+        if not handled and self._runner.withdraw(change):
+            return ErrorReply(
+                error="refused",
+                detail=f"the control loop did not take the {what} within {self._timeout_s} s",
+                side="controller",
+            )
+        return Ack(
+            side="controller", revision=change.value.revision, applied_at_state_seq=change.state_seq
+        )
+
+    def get_estop(self) -> EStopReport:
+        r = self._runner
+        return EStopReport(
+            side="controller", engaged=r.estop_engaged, reason=r.estop_reason, source=r.estop_source
+        )
+
+    def set_estop(self, estop: EStop) -> Ack:
+        self.on_estop(estop)
+        return Ack(side="controller")
+
+    def on_estop(self, estop: EStop, _sample: zenoh.Sample | None = None) -> None:
+        if estop.engaged:
+            if not self._runner.estop_engaged:
+                log.warning("e-stop engaged by %s: %s", estop.source, estop.reason)
+            self._runner.engage(estop.reason, estop.source)
+        elif self._runner.reset_estop(estop.reason, estop.source):
+            log.warning("e-stop reset by %s: re-arming from K0, u0", estop.source)
+
+
+def main(settings: ControllerSettings, stop: threading.Event) -> int:
+    robot = settings.robot
+    gains = preset(settings.preset)
+    if settings.latch_posture:
+        gains.q_desired = None
+    rejects = RejectCounter("controller")
+    runner = Runner(
+        gains,
+        SafetyLimits(),
+        rejects,
+        fault_after=settings.fault_after,
+        reuse_state=settings.clock == "internal",
+    )
+    queries = Queries(runner, settings.change_timeout_s)
+    mailbox: Latest[JointState | Rejected] = Latest()
+
+    def on_state(sample: zenoh.Sample) -> None:
+        # Rejected states go through the mailbox too: the loop counts them in arrival order
+        # towards the fault threshold, and only the loop changes the lifecycle.
+        mailbox.put(decode(JointState, sample.payload.to_bytes(), str(sample.encoding)))
+
+    with bus.open_session(settings, stop=stop) as session:
+        # QoS per key, on purpose:
+        # - joint_command: CONTROL (real-time priority, express, drop). A command answers one
+        #   state; once late, the next one supersedes it, so queueing would only deliver stale
+        #   torque. Express skips batching, which would add latency to every tick.
+        # - adaptation: TELEMETRY (data priority, drop, batching allowed): for plots and
+        #   records, must never delay a command.
+        # - status: STATUS (lowest priority, drop): 1 Hz, the next one is a second away.
+        commands = Publisher(session, keys.joint_command(robot), JointCommand, CONTROL)
+        adaptation = Publisher(session, keys.adaptation(robot), AdaptationState, TELEMETRY)
+        status_pub = Publisher(session, keys.status(robot, "controller"), ControllerStatus, STATUS)
+
+        # A restarted controller must not command while an operator e-stop is latched.
+        for reply in bus.query(
+            session, keys.estop(robot), EStopReport, timeout=STARTUP_ESTOP_QUERY_S
+        ):
+            if reply.value is not None and reply.value.engaged:
+                runner.engage(
+                    f"latched at startup ({reply.value.side}): {reply.value.reason}",
+                    reply.value.source,
+                )
+                log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)
+
+        loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop)
+        loop.thread.start()
+        # Take states only once the loop is set up: the first one would go stale waiting.
+        loop.started.wait(10.0)
+        state_sub = session.declare_subscriber(keys.joint_state(robot), on_state)
+        estop_sub = bus.subscribe(session, keys.estop(robot), EStop, queries.on_estop, rejects)
+        stop_serving = [
+            bus.serve(
+                session,
+                keys.gains(robot),
+                Gains,
+                queries.get_gains,
+                queries.set_gains,
+                rejects,
+                "controller",
+            ),
+            bus.serve(
+                session,
+                keys.limits(robot),
+                SafetyLimits,
+                queries.get_limits,
+                queries.set_limits,
+                rejects,
+                "controller",
+            ),
+            bus.serve(
+                session,
+                keys.estop(robot),
+                EStop,
+                queries.get_estop,
+                queries.set_estop,
+                rejects,
+                "controller",
+            ),
+        ]
+        token = bus.declare_token(session, keys.health(robot, "controller"))
+        log.info(
+            "controller ready: robot %s, preset %s, %s clock at %g Hz",
+            robot,
+            settings.preset,
+            settings.clock,
+            settings.rate,
+        )
+        print(f"controller ready on {keys.joint_state(robot)}", flush=True)
+
+        reporter = StatusReporter(settings, runner, loop, mailbox, rejects, status_pub)
+        reporter.publish()
+        while not stop.wait(settings.status_period_s):
+            reporter.publish()
+
+        # Stop commanding first, then leave the bus.
+        loop.thread.join(timeout=0.5)
+        token.undeclare()
+        state_sub.undeclare()
+        estop_sub.undeclare()
+        for stop_serve in stop_serving:
+            stop_serve()
+        reporter.publish()
+    log.info("controller stopped after %d ticks, %d commands", loop.ticks, loop.commands_sent)
+    return 0
+
+
+class StatusReporter:
+    def __init__(
+        self,
+        settings: ControllerSettings,
+        runner: Runner,
+        loop: ControlLoop,
+        mailbox: Latest[JointState | Rejected],
+        rejects: RejectCounter,
+        publisher: Publisher[ControllerStatus],
+    ) -> None:
+        self._settings = settings
+        self._runner = runner
+        self._loop = loop
+        self._mailbox = mailbox
+        self._rejects = rejects
+        self._pub = publisher
+        self._last_ticks = 0
+        self._last_ns = time.monotonic_ns()
+
+    def publish(self) -> None:
+        runner, loop = self._runner, self._loop
+        now = time.monotonic_ns()
+        ticks = loop.ticks
+        elapsed_s = max((now - self._last_ns) / 1e9, 1e-9)
+        rate = (ticks - self._last_ticks) / elapsed_s
+        self._last_ticks, self._last_ns = ticks, now
+        self._pub.put(
+            ControllerStatus(
+                seq=self._pub.next_seq(),
+                stamp_ns=time.time_ns(),
+                lifecycle=runner.lifecycle,
+                lifecycle_reason=runner.lifecycle_reason[:200],
+                estop_engaged=runner.estop_engaged,
+                clock=self._settings.clock,
+                scheduler=loop.scheduler[:200],
+                ticks=ticks,
+                commands=loop.commands_sent,
+                tick_rate_hz=rate,
+                compute=loop.compute.summary(),
+                latency=loop.latency.summary(),
+                jitter=loop.jitter.summary(),
+                deadline_misses=loop.deadline_misses,
+                states_skipped=self._mailbox.overwritten,
+                rejected=self._rejects.snapshot(),
+                gains_revision=runner.gains.revision,
+                limits_revision=runner.limits.revision,
+                last_state_seq=runner.last_state_seq,
+            )
+        )

@@ -1,0 +1,51 @@
+"""Controller settings (env prefix BIOIMP_, CLI flags override)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from bioimp.settings import ServiceSettings
+
+
+class ControllerSettings(ServiceSettings):
+    preset: Literal["disturbance", "sawing"] = Field(
+        default="disturbance", description="Gain preset to start from (the paper's values)."
+    )
+    clock: Literal["state", "internal"] = Field(
+        default="state",
+        description="state: one tick per JointState received; internal: own deadline timer.",
+    )
+    rate: float = Field(
+        default=1000.0,
+        ge=10.0,
+        le=5000.0,
+        description="Internal clock rate, Hz; with the state clock, the period a tick must fit.",
+    )
+    fault_after: int = Field(
+        default=10,
+        ge=1,
+        le=100_000,
+        description="Bad states (stale, seq backwards, rejected) in a row before faulting.",
+    )
+    latch_posture: bool = Field(
+        default=False,
+        description="Hold the posture found at activation instead of the preset's q_desired.",
+    )
+    realtime: bool = Field(
+        default=True,
+        description="Ask for SCHED_FIFO, mlockall and a frozen GC for the loop (if permitted).",
+    )
+    change_timeout_s: float = Field(
+        default=0.5,
+        gt=0.0,
+        le=5.0,
+        description="How long a gains/limits set waits for the loop to apply it and handle a state.",
+    )
+    status_period_s: float = Field(
+        default=1.0,
+        ge=0.05,
+        le=60.0,
+        description="Status period, s; the contract's rate is 1 Hz (tests use shorter ones).",
+    )

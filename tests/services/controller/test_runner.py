@@ -1,0 +1,241 @@
+"""The runner in-process: lifecycle, input checks, saturation, atomic changes, e-stop.
+
+The runner is pure (the caller passes ``now_ns``), so these tests drive it tick by tick with
+a synthetic clock; the law itself is checked in test_law.py and, end to end against an
+independent Algorithm 1, in test_service.py.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from bioimp.bus import RejectCounter
+from schemas.codec import Rejected
+from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
+from schemas.presets import preset
+from schemas.robot import NEUTRAL_POSE, joint_names
+from services.controller.law import BiomimeticLaw
+from services.controller.runner import Change, Runner
+
+MS = 1_000_000
+T0 = 1_700_000_000 * 10**9
+NAMES = list(joint_names())
+OFFSET = [0.02, -0.01, 0.03, -0.02, 0.01, 0.02, -0.03]
+
+
+def state(seq: int, stamp_ns: int, position: list[float] | None = None) -> JointState:
+    return JointState(
+        seq=seq,
+        stamp_ns=stamp_ns,
+        name=NAMES,
+        position=position or [q + d for q, d in zip(NEUTRAL_POSE, OFFSET, strict=True)],
+        velocity=[0.1] * 7,
+        effort=[0.0] * 7,
+    )
+
+
+def make(fault_after: int = 3, reuse: bool = False, gains: Gains | None = None) -> Runner:
+    return Runner(
+        gains or preset("disturbance"),
+        SafetyLimits(),
+        RejectCounter("test"),
+        fault_after=fault_after,
+        reuse_state=reuse,
+    )
+
+
+def law_torques(gains: Gains, states: list[JointState], caps: list[float]) -> list[list[float]]:
+    law = BiomimeticLaw(gains)
+    out = []
+    for s in states:
+        tau = law.step(s.position, s.velocity).torque
+        out.append([max(-c, min(c, t)) for t, c in zip(tau, caps, strict=True)])
+    return out
+
+
+def test_fresh_state_activates_and_every_state_is_answered() -> None:
+    runner = make()
+    assert runner.lifecycle == "inactive"
+    states = [state(n, T0 + n * MS) for n in range(5)]
+    torques = [runner.update(s, s.stamp_ns + MS // 2) for s in states]
+    assert runner.lifecycle == "active"
+    assert torques == law_torques(runner.gains, states, list(SafetyLimits().effort_max))
+    assert runner.state_seq == 4
+
+
+def test_stale_backwards_and_rejected_states_command_nothing_then_fault_and_recover() -> None:
+    runner = make(fault_after=3)
+    runner.update(state(5, T0), T0)
+    timeout_ns = int(runner.limits.state_timeout_s * 1e9)
+    assert runner.update(state(6, T0), T0 + timeout_ns + 1) is None  # stale on arrival
+    assert runner.update(state(3, T0 + MS), T0 + MS) is None  # seq backwards
+    assert runner.lifecycle == "active"
+    assert runner.update(Rejected("validation", "position.0: NaN"), T0 + MS) is None
+    assert runner.lifecycle == "faulted"
+    assert runner.update(state(7, T0 + 2 * MS), T0 + 2 * MS) is not None
+    assert runner.lifecycle == "active"
+    assert runner._rejects.snapshot() == {"stale": 1, "seq_backwards": 1, "validation": 1}
+
+
+def test_a_good_state_resets_the_bad_run() -> None:
+    runner = make(fault_after=2)
+    runner.update(state(0, T0), T0)
+    for n in range(1, 6):
+        assert runner.update(Rejected("malformed", "x"), T0) is None
+        assert runner.update(state(n, T0 + n * MS), T0 + n * MS) is not None
+    assert runner.lifecycle == "active"
+
+
+def test_a_restarted_robot_is_accepted_after_the_fault() -> None:
+    runner = make(fault_after=2)
+    runner.update(state(500, T0), T0)
+    assert runner.update(state(0, T0 + MS), T0 + MS) is None
+    assert runner.update(state(1, T0 + 2 * MS), T0 + 2 * MS) is None
+    assert runner.lifecycle == "faulted"
+    assert runner.update(state(2, T0 + 3 * MS), T0 + 3 * MS) is not None
+
+
+def test_a_repeated_state_is_answered_again_without_stepping_the_law() -> None:
+    runner = make()
+    s = state(7, T0)
+    first = runner.update(s, T0)
+    stiffness = runner.output.stiffness if runner.output else None
+    assert runner.update(s, T0 + MS) == first
+    assert not runner.stepped
+    assert runner.output is not None and runner.output.stiffness == stiffness
+
+
+def test_no_state_for_the_timeout_makes_it_inactive() -> None:
+    runner = make()
+    runner.update(state(0, T0), T0)
+    runner.update(None, T0 + 10 * MS)
+    assert runner.lifecycle == "active"
+    runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1)
+    assert runner.lifecycle == "inactive"
+
+
+def test_internal_clock_reuses_the_freshest_state_until_it_is_too_old() -> None:
+    runner = make(reuse=True)
+    assert runner.update(None, T0) is None  # nothing admitted yet
+    s = state(3, T0)
+    ticks = [runner.update(s if i == 0 else None, T0 + i * MS) for i in range(10)]
+    assert all(t is not None for t in ticks)
+    assert len({tuple(t) for t in ticks if t}) == 10  # the law steps every tick
+    assert runner.state_seq == 3
+    # A bad sample does not stop the ticks from the held state ...
+    assert runner.update(Rejected("validation", "x"), T0 + 10 * MS) is not None
+    # ... but the held state ageing out does.
+    assert runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1) is None
+    assert runner.lifecycle == "inactive"
+
+
+def test_latched_posture_when_q_desired_is_null() -> None:
+    gains = preset("disturbance")
+    gains.q_desired = None
+    runner = make(gains=gains)
+    here = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7]
+    runner.update(state(0, T0, here), T0)
+    assert runner.output is not None
+    assert runner.output.q_desired == here
+    assert runner.output.error == [0.0] * 7
+
+
+def test_torque_is_saturated_to_the_active_limits() -> None:
+    runner = make()
+    limits = SafetyLimits(effort_max=[0.01] * 7, revision=4)
+    change = runner.submit_limits(limits)
+    far = [q + 0.5 for q in NEUTRAL_POSE[:6]] + [0.5]
+    torque = runner.update(state(0, T0, far), T0)
+    assert torque is not None and all(abs(t) <= 0.01 for t in torque)
+    assert change.applied and change.state_seq == 0
+    assert runner.limits.revision == 4
+
+
+def test_non_finite_torque_faults_and_rearms() -> None:
+    runner = make()
+    huge = [1e308] * 7
+    assert runner.update(state(0, T0, huge), T0) is None
+    assert runner.lifecycle == "faulted"
+    assert runner._rejects.snapshot() == {"nonfinite_torque": 1}
+    assert runner.update(state(1, T0 + MS), T0 + MS) is not None
+
+
+def test_gains_apply_between_ticks_with_the_first_state_that_uses_them() -> None:
+    runner = make()
+    old, new = runner.gains, preset("sawing")
+    states = [state(n, T0 + n * MS) for n in range(6)]
+    for s in states[:3]:
+        runner.update(s, s.stamp_ns)
+    change = runner.submit_gains(new.model_copy(update={"expected_revision": 0}))
+    assert isinstance(change, Change) and not change.applied
+    assert runner.gains.revision == 0  # nothing changes until the loop applies it
+    torques = [runner.update(s, s.stamp_ns) for s in states[3:]]
+    assert change.handled.is_set() and change.state_seq == 3
+    assert runner.gains.revision == 1 and runner.gains.expected_revision is None
+    law = BiomimeticLaw(old)
+    for s in states[:3]:
+        law.step(s.position, s.velocity)
+    law.configure(new)
+    assert torques == [law.step(s.position, s.velocity).torque for s in states[3:]]
+
+
+def test_stale_expected_revision_is_refused() -> None:
+    runner = make()
+    reply = runner.submit_gains(preset("sawing").model_copy(update={"expected_revision": 5}))
+    assert isinstance(reply, ErrorReply) and reply.error == "revision_conflict"
+    assert "current revision is 0" in reply.detail
+
+
+def test_a_change_not_yet_applied_can_be_withdrawn() -> None:
+    runner = make()
+    change = runner.submit_gains(preset("sawing"))
+    assert isinstance(change, Change)
+    assert runner.withdraw(change)
+    runner.update(state(0, T0), T0)
+    assert runner.gains.revision == 0
+    applied = runner.submit_gains(preset("sawing"))
+    assert isinstance(applied, Change)
+    runner.update(state(1, T0 + MS), T0 + MS)
+    assert not runner.withdraw(applied)
+    assert runner.gains.revision == 1
+
+
+def test_estop_stops_at_once_and_reset_rearms_from_zero() -> None:
+    runner = make()
+    for n in range(20):
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert runner.output is not None and any(k > 0 for k in runner.output.stiffness)
+    runner.engage("test", "pytest")
+    assert runner.update(state(20, T0 + 20 * MS), T0 + 20 * MS) is None
+    assert runner.lifecycle == "inactive"
+    assert runner.reset_estop("done", "pytest")
+    assert not runner.reset_estop("again", "pytest")  # not engaged: no second re-arm
+    s = state(21, T0 + 21 * MS)
+    assert (
+        runner.update(s, s.stamp_ns) == law_torques(runner.gains, [s], [50.0] * 4 + [15.0] * 3)[0]
+    )
+
+
+@pytest.mark.parametrize("reuse", [False, True])
+def test_requests_from_other_threads_land_between_ticks(reuse: bool) -> None:
+    runner = make(reuse=reuse)
+    changes: list[Change] = []
+
+    def submitter() -> None:
+        for revision in range(1, 21):
+            change = runner.submit_limits(SafetyLimits(revision=revision))
+            changes.append(change)
+            change.handled.wait(5)
+
+    thread = threading.Thread(target=submitter)
+    thread.start()
+    n = 0
+    while thread.is_alive() and n < 1_000_000:
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+        n += 1
+    thread.join()
+    seqs = [c.state_seq for c in changes if c.state_seq is not None]
+    assert all(c.applied for c in changes) and len(seqs) == 20
+    assert seqs == sorted(seqs) and runner.limits.revision == 20

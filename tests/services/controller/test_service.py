@@ -1,0 +1,345 @@
+"""The controller as a subprocess, against a scripted robot side, through a real Zenoh router.
+
+Every command is checked against ``Algorithm1`` below: the paper's Algorithm 1 written again,
+independently of services/controller/law.py (numpy, whole vectors at a time).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+import zenoh
+
+from bioimp.bus import QueryReply, alive, query
+from bioimp.realtime import DeadlineTimer
+from schemas import keys
+from schemas.messages import (
+    Ack,
+    EStop,
+    EStopReport,
+    Gains,
+    JointCommand,
+    JointState,
+    LimitsReport,
+    SafetyLimits,
+)
+from schemas.presets import preset
+from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
+from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
+from tests.support import Proc, wait_until
+
+TOLERANCE = 1e-9
+
+
+class Algorithm1:
+    """Algorithm 1 (eqs. 2-18) per tick, plus the controller's saturation to the limits."""
+
+    def __init__(self, gains: Gains, caps: tuple[float, ...] = EFFORT_LIMIT) -> None:
+        self.K = np.zeros(7)  # K^0 = 0
+        self.u = np.zeros(7)  # u^0 = 0
+        self.caps = np.array(caps)
+        self.ticks = 0
+        self.use(gains)
+
+    def use(self, gains: Gains, q0: list[float] | None = None) -> None:
+        self.g = gains
+        self.q0 = np.array(q0 if q0 is not None else gains.q_desired)
+        self.k_min, self.k_max = np.array(gains.k_min), np.array(gains.k_max)
+        if self.ticks:  # gains swapped mid-run keep K, within the new range
+            self.K = np.clip(self.K, self.k_min, self.k_max)
+
+    def step(self, q: list[float], qd: list[float]) -> np.ndarray:
+        g = self.g
+        e = self.q0 - np.array(q)  # (4)
+        e_dot = np.array(g.qd_desired) - np.array(qd)
+        eps = g.pi * (e + g.delta * e_dot)  # (8)
+        gamma = g.a / (1.0 + g.b * np.abs(eps))  # (16)
+        self.u = self.u + np.array(g.alpha) * eps - np.exp(-np.abs(eps)) * self.u  # (15)
+        self.K = np.clip(
+            self.K + np.array(g.beta) * np.abs(eps) - gamma, self.k_min, self.k_max
+        )  # (17, 18)
+        damping = np.array(g.eta) * np.sqrt(self.K)
+        self.ticks += 1
+        tau = self.u + self.K * e + damping * e_dot  # (2), (3)
+        return np.clip(tau, -self.caps, self.caps)
+
+
+def trajectory(n: int, around: tuple[float, ...] = NEUTRAL_POSE) -> tuple[list[float], list[float]]:
+    """A posture wandering 0.08 rad around ``around``, different on every joint."""
+    t = 0.004 * n
+    position = [q + 0.08 * math.sin(3.0 * t + i) for i, q in enumerate(around)]
+    velocity = [0.24 * math.cos(3.0 * t + i) for i in range(7)]
+    return position, velocity
+
+
+def assert_matches(command: JointCommand, expected: np.ndarray, state: JointState) -> None:
+    assert command.state_seq == state.seq
+    assert np.allclose(command.effort, expected, rtol=0.0, atol=TOLERANCE), (
+        f"state {state.seq}: commanded {command.effort}, Algorithm 1 gives {expected.tolist()}"
+    )
+
+
+def in_background(fn: Callable[[], list[QueryReply]]) -> tuple[threading.Thread, list[QueryReply]]:
+    result: list[QueryReply] = []
+    thread = threading.Thread(target=lambda: result.extend(fn()))
+    thread.start()
+    return thread, result
+
+
+def only(replies: list[QueryReply]) -> QueryReply:
+    assert len(replies) == 1, replies
+    return replies[0]
+
+
+def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    proc = start_controller()
+    health = keys.health(ROBOT, "controller")
+    assert alive(session, health) == [health]
+    gains_key, limits_key = keys.gains(ROBOT), keys.limits(ROBOT)
+    assert only(query(session, gains_key, Gains)).value == preset("disturbance")
+
+    run: list[tuple[JointState, JointCommand]] = []
+    n = 0
+
+    def step_while(busy: Callable[[], bool], at_least: int) -> None:
+        nonlocal n
+        end = n + at_least
+        while busy() or n < end:
+            run.append(robot_side.step(*trajectory(n)))
+            n += 1
+
+    step_while(lambda: False, 100)
+    sawing = preset("sawing").model_copy(update={"expected_revision": 0})
+    thread, replies = in_background(lambda: query(session, gains_key, Ack, sawing, timeout=5))
+    step_while(thread.is_alive, 20)
+    ack = only(replies).value
+    assert ack is not None
+    assert ack == Ack(side="controller", revision=1, applied_at_state_seq=ack.applied_at_state_seq)
+    switch = ack.applied_at_state_seq
+    assert switch is not None and 100 <= switch < n
+
+    # Refusals change nothing: a rule broken on a field, a range rule, a stale revision.
+    negative_alpha = preset("sawing").model_copy(update={"alpha": [-1.0] * 7})
+    error = only(query(session, gains_key, Ack, negative_alpha)).error
+    assert error is not None and error.error == "validation" and "alpha" in error.detail
+    inverted = preset("sawing").model_copy(update={"k_min": [150.0] * 7})
+    error = only(query(session, gains_key, Ack, inverted)).error
+    assert error is not None and error.error == "validation" and "k_min" in error.detail
+    stale = preset("disturbance").model_copy(update={"expected_revision": 0})
+    error = only(query(session, gains_key, Ack, stale)).error
+    assert error is not None and error.error == "revision_conflict"
+    assert only(query(session, gains_key, Gains)).value == preset("sawing").model_copy(
+        update={"revision": 1}
+    )
+    step_while(lambda: False, 30)
+
+    tight = SafetyLimits(effort_max=[0.4] * 7, revision=7)
+    thread, replies = in_background(lambda: query(session, limits_key, Ack, tight, timeout=5))
+    step_while(thread.is_alive, 30)
+    limits_ack = only(replies).value
+    assert limits_ack is not None and limits_ack.revision == 7
+    saturate_from = limits_ack.applied_at_state_seq
+    assert saturate_from is not None
+    over_cap = SafetyLimits().model_copy(update={"effort_max": [60.0] * 7})
+    error = only(query(session, limits_key, Ack, over_cap)).error
+    assert error is not None and error.error == "validation" and "effort_max" in error.detail
+    assert only(query(session, limits_key, LimitsReport)).value == LimitsReport(
+        side="controller", limits=tight
+    )
+
+    reference, never_switched = Algorithm1(preset("disturbance")), Algorithm1(preset("disturbance"))
+    for state, command in run:
+        if state.seq == switch:
+            reference.use(preset("sawing"))
+            untorn = never_switched.step(state.position, state.velocity)
+        if state.seq == saturate_from:
+            reference.caps = np.array(tight.effort_max)
+        assert_matches(command, reference.step(state.position, state.velocity), state)
+    assert not np.allclose(untorn, run[switch][1].effort, atol=1e-6), "the switch must be visible"
+    assert all(abs(t) <= 0.4 for state, c in run if state.seq >= saturate_from for t in c.effort)
+    last_state = run[-1][0]
+    adaptation = robot_side.wait_adaptation(last_state.seq)
+    assert np.allclose(adaptation.stiffness, reference.K, atol=TOLERANCE)
+    assert adaptation.torque == run[-1][1].effort
+
+    status = robot_side.wait_status(
+        lambda s: s.lifecycle == "inactive", what="inactive after the robot stops"
+    )
+    assert status.last_state_seq == last_state.seq
+    assert status.gains_revision == 1 and status.limits_revision == 7
+    assert status.rejected.get("validation") == 3  # the three refused sets
+    assert status.commands >= len(run) and status.ticks >= len(run)
+
+    proc.signal(signal.SIGTERM)
+    assert proc.popen.wait(5) == 0
+    assert alive(session, health) == []
+
+
+def test_stale_nan_wrong_length_and_backwards_states_command_nothing(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    proc = start_controller("--fault-after", "3", *FAST_STATUS)
+    # A generous timeout: only the states made stale on purpose may count as stale.
+    patient = SafetyLimits(state_timeout_s=1.0, revision=1)
+    assert only(query(session, keys.limits(ROBOT), Ack, patient, timeout=5)).value is not None
+    reference = Algorithm1(preset("disturbance"))
+    n = 0
+
+    def good_step() -> JointCommand:
+        nonlocal n
+        state, command = robot_side.step(*trajectory(n))
+        assert_matches(command, reference.step(state.position, state.velocity), state)
+        n += 1
+        return command
+
+    for _ in range(10):
+        good_step()
+    position, velocity = trajectory(n)
+    rejected: dict[str, int] = {}
+
+    def bad(reason: str, publish: Callable[[], int]) -> int:
+        """Publish one bad state and wait until the controller counted it (the one-slot
+        hand-off would let a state published right behind it replace it unseen)."""
+        seq = publish()
+        rejected[reason] = rejected.get(reason, 0) + 1
+        robot_side.wait_status(lambda s: s.rejected == rejected, what=f"{reason} counted")
+        return seq
+
+    def stale() -> int:
+        return robot_side.publish(robot_side.state(position, velocity, stamp_ns=1)).seq
+
+    bad_seqs = []
+    for reason, publish in [
+        ("stale", stale),
+        (
+            "validation",
+            lambda: robot_side.publish_raw({"position": [math.nan] * 7, "velocity": velocity}),
+        ),
+        (
+            "validation",
+            lambda: robot_side.publish_raw({"position": position[:6], "velocity": velocity}),
+        ),
+    ]:
+        bad_seqs.append(bad(reason, publish))
+        good_step()
+    backwards = bad(
+        "seq_backwards", lambda: robot_side.publish(robot_side.state(position, velocity, seq=3)).seq
+    )
+    last = good_step()
+    assert all(robot_side.command_for(seq) is None for seq in bad_seqs)
+    assert (
+        sum(c.state_seq == backwards for c in robot_side.commands) == 1
+    )  # the original seq 3 only
+    robot_side.wait_status(lambda s: s.last_state_seq == last.state_seq)
+    assert not any(s.lifecycle == "faulted" for s in robot_side.statuses)  # never 3 in a row
+
+    for _ in range(3):
+        bad("stale", stale)
+    faulted = robot_side.wait_status(lambda s: s.lifecycle == "faulted", what="faulted")
+    assert "3 bad states in a row" in faulted.lifecycle_reason
+    assert faulted.rejected == {"stale": 4, "validation": 2, "seq_backwards": 1}
+    recovered = good_step()  # a fresh good state: commanded again, K and u kept
+    robot_side.wait_status(
+        lambda s: s.last_state_seq == recovered.state_seq and s.lifecycle != "faulted",
+        what="out of faulted",
+    )
+    assert proc.alive()
+
+
+def test_estop_stops_commanding_and_reset_rearms_from_zero(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller("--latch-posture", *FAST_STATUS)
+    first_posture = trajectory(0)[0]
+    reference = Algorithm1(preset("disturbance"))
+    reference.use(preset("disturbance"), q0=first_posture)  # latched at activation
+    for n in range(30):
+        state, command = robot_side.step(*trajectory(n))
+        assert_matches(command, reference.step(state.position, state.velocity), state)
+
+    estop_key = keys.estop(ROBOT)
+    robot_side.estops.put(
+        EStop(
+            seq=robot_side.estops.next_seq(),
+            stamp_ns=time.time_ns(),
+            engaged=True,
+            reason="test",
+            source="pytest",
+        )
+    )
+
+    def controller_report() -> EStopReport | None:
+        replies = query(session, estop_key, EStopReport)
+        return next((r.value for r in replies if r.value and r.value.side == "controller"), None)
+
+    report = wait_until(lambda: (r := controller_report()) and r.engaged and r, 5, "e-stop latched")
+    assert report == EStopReport(side="controller", engaged=True, reason="test", source="pytest")
+    ignored = robot_side.publish(robot_side.state(*trajectory(30)))
+    robot_side.wait_status(
+        lambda s: s.last_state_seq == ignored.seq and s.estop_engaged and s.lifecycle == "inactive",
+        what="the state during the e-stop handled",
+    )
+    assert robot_side.command_for(ignored.seq) is None
+    assert robot_side.commands[-1].state_seq == 29
+
+    reset = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, reason="clear", source="pytest")
+    assert only(query(session, estop_key, Ack, reset)).value == Ack(side="controller")
+    assert controller_report() == EStopReport(
+        side="controller", engaged=False, reason="clear", source="pytest"
+    )
+
+    elsewhere = tuple(q + 0.2 for q in NEUTRAL_POSE)
+    rearmed = Algorithm1(preset("disturbance"))  # K0 = 0, u0 = 0 again
+    rearmed.use(preset("disturbance"), q0=trajectory(0, elsewhere)[0])  # latched afresh
+    for n in range(20):
+        state, command = robot_side.step(*trajectory(n, elsewhere))
+        assert_matches(command, rearmed.step(state.position, state.velocity), state)
+    adaptation = robot_side.wait_adaptation(state.seq)
+    assert adaptation.q_desired == trajectory(0, elsewhere)[0]
+
+
+def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_it(
+    start_controller: Callable[..., Proc], robot_side: RobotSide
+) -> None:
+    start_controller("--clock", "internal", "--rate", "1000", *FAST_STATUS)
+    published: list[JointState] = []
+    wait_until(lambda: robot_side.statuses, 5, "first status")
+
+    timer = DeadlineTimer(0.01)  # paces the robot at 100 Hz, like a real Baxter
+    for n in range(50):
+        published.append(robot_side.publish(robot_side.state(*trajectory(n))))
+        timer.wait()
+    last = published[-1].seq
+    wait_until(lambda: robot_side.command_for(last), 5, "a command for the last state")
+
+    commands = list(robot_side.commands)
+    seqs = [c.state_seq for c in commands]
+    assert set(seqs) <= {s.seq for s in published}
+    assert seqs == sorted(seqs)  # always the freshest state, never an older one
+    per_state = Counter(seqs)
+    assert len(commands) >= 3 * len(per_state), (
+        f"{len(commands)} commands for {len(per_state)} states"
+    )
+    # Reusing a state is still a tick: the law steps, so the torque moves between them.
+    repeats = [
+        (a, b) for a, b in zip(commands, commands[1:], strict=False) if a.state_seq == b.state_seq
+    ]
+    assert repeats and sum(a.effort != b.effort for a, b in repeats) == len(repeats)
+
+    stopped = robot_side.wait_status(
+        lambda s: s.lifecycle == "inactive", what="inactive without states"
+    )
+    assert stopped.clock == "internal" and stopped.last_state_seq == last
+    received = len(robot_side.commands)
+    later = robot_side.wait_status(lambda s: s.seq > stopped.seq, what="a later status")
+    assert later.commands == stopped.commands and len(robot_side.commands) == received
+    assert later.ticks > stopped.ticks  # the timer keeps ticking, commanding nothing
+    assert later.jitter.count > 0 and later.scheduler
