@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -24,8 +24,11 @@ def procs(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
         env: dict[str, str] | None = None,
         python: str | None = None,
         module: str = "bioimp.cli",
+        prefix: Sequence[str] = (),
     ) -> Proc:
-        proc = Proc(list(args), tmp_path, name or f"{args[0]}-{len(started)}", env, python, module)
+        proc = Proc(
+            list(args), tmp_path, name or f"{args[0]}-{len(started)}", env, python, module, prefix
+        )
         started.append(proc)
         return proc
 

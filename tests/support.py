@@ -47,15 +47,17 @@ class Proc:
         env: dict[str, str] | None = None,
         python: str | None = None,
         module: str = "bioimp.cli",
+        prefix: Sequence[str] = (),
     ) -> None:
         """Run ``python -m module *args``; ``python`` defaults to this interpreter (the gateway
-        tests pass a ROS-capable one), ``module`` to the ``bioimp`` CLI."""
+        tests pass a ROS-capable one), ``module`` to the ``bioimp`` CLI. ``prefix`` must exec
+        the rest in the same process (e.g. ``ip netns exec NS``), so stopping still works."""
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("wb")
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
         self.popen = subprocess.Popen(
-            [python or sys.executable, "-m", module, *args],
+            [*prefix, python or sys.executable, "-m", module, *args],
             stdout=self._log,
             stderr=subprocess.STDOUT,
             env=full_env,
