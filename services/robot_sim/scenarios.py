@@ -112,9 +112,9 @@ class Sawing(Scenario):
     link = "saw"
     start_s = 1.0
     pull_n, pull_spread = 60.0, 0.15
-    guide_stiffness = 20000.0
-    """N/m per blade point: the slot holds the blade to ~1 mm against the arm's pushes."""
-    guide_damping = 150.0
+    guide_stiffness = 50000.0
+    """N/m per blade point: the slot holds the blade within ~1 mm against the arm's pushes."""
+    guide_damping = 250.0
     """N s/m per blade point."""
     cut_viscous = 15.0
     """N s/m along the cut."""

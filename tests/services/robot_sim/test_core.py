@@ -1,0 +1,206 @@
+"""The simulated robot side in-process: physics, Baxter's rules, the partner, determinism."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+
+from bioimp.arm import DT
+from schemas.messages import SafetyLimits
+from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
+from services.robot_sim.core import ArmSim
+from services.robot_sim.scenarios import Disturbance, Sawing
+
+Q0 = np.array(NEUTRAL_POSE)
+STIFFNESS = np.array([150.0, 150.0, 60.0, 60.0, 15.0, 15.0, 5.0])
+DAMPING = np.array([15.0, 12.0, 4.0, 4.0, 0.6, 0.6, 0.05])
+"""About half of critical for the gripper arm's inertia at the neutral pose (W2: 0.0009 kg m^2,
+so a 1 ms loop must keep its damping well under 2 I/dt = 1.8 Nm s/rad)."""
+
+
+def hold_neutral(sim: ArmSim) -> np.ndarray:
+    """A plain joint PD to the neutral pose: a deterministic stand-in for the controller."""
+    return STIFFNESS * (Q0 - sim.q) - DAMPING * sim.qd
+
+
+@pytest.fixture
+def make_sim() -> Iterator[Callable[..., ArmSim]]:
+    sims: list[ArmSim] = []
+
+    def make(*args: object, **kwargs: object) -> ArmSim:
+        sim = ArmSim(*args, **kwargs)  # type: ignore[arg-type]
+        sims.append(sim)
+        return sim
+
+    yield make
+    for sim in sims:
+        sim.close()
+
+
+def run(sim: ArmSim, steps: int, controller: Callable[[ArmSim], np.ndarray | None]) -> np.ndarray:
+    """Step ``steps`` times; returns the joint angles after each step."""
+    out = np.empty((steps, 7))
+    for i in range(steps):
+        sim.step(controller(sim))
+        out[i] = sim.q
+    return out
+
+
+def zero(_sim: ArmSim) -> np.ndarray:
+    return np.zeros(7)
+
+
+def test_gravity_compensation_holds_the_neutral_pose_with_zero_command(make_sim) -> None:
+    sim = make_sim()
+    q = run(sim, 2000, zero)
+    assert np.abs(q - Q0).max() < 1e-3
+    assert sim.mode == "torque"
+
+
+def test_without_gravity_compensation_the_arm_falls(make_sim) -> None:
+    sim = make_sim(gravity_compensation=False)
+    q = run(sim, 2000, zero)
+    assert np.abs(q[-1] - Q0).max() > 0.3, "a zero torque command cannot hold the arm up"
+
+
+def test_effort_is_the_saturated_command_plus_the_gravity_channel(make_sim) -> None:
+    sim = make_sim()
+    command = np.array([1000.0, -1000.0, 3.0, -2.0, 100.0, -100.0, 0.5])
+    gravity = sim.arm.gravity_torques(sim.q)
+    sim.step(command)
+    expected = np.clip(command, -np.array(EFFORT_LIMIT), EFFORT_LIMIT) + gravity
+    np.testing.assert_allclose(sim.effort, expected)
+
+    tighter = SafetyLimits(effort_max=[10.0] * 4 + [2.0] * 3)
+    sim.set_limits(tighter)
+    gravity = sim.arm.gravity_torques(sim.q)
+    sim.step(command)
+    np.testing.assert_allclose(
+        sim.effort - gravity,
+        np.clip(command, -10.0, 10.0).clip(-np.array(tighter.effort_max), tighter.effort_max),
+    )
+
+
+def test_watchdog_trips_within_the_timeout_holds_and_resumes(make_sim) -> None:
+    sim = make_sim(limits=SafetyLimits(command_timeout_s=0.02))
+    run(sim, 200, zero)
+    assert sim.mode == "torque"
+    ticks = 0
+    while sim.mode == "torque":
+        sim.step(None)
+        ticks += 1
+        assert ticks <= round(0.02 / DT) + 1, "safe mode within command_timeout_s + 1 tick"
+    assert sim.mode == "safe" and sim.watchdog_trips == 1
+    held = sim.q.copy()
+    # The hold keeps the posture even when pushed: 20 N on the wrist for 0.5 s.
+    sim.perturb("left_wrist", (0.0, 20.0, 0.0), (0.0, 0.0, 0.0), 0.5)
+    q = run(sim, 1500, lambda _s: None)
+    assert np.abs(q - held).max() < 0.05
+    assert np.abs(q[-1] - held).max() < 2e-3
+    assert sim.mode == "safe"
+    sim.step(np.zeros(7))
+    assert sim.mode == "torque", "a fresh command leaves safe mode"
+
+
+def test_estop_latches_until_reset_then_waits_for_fresh_commands(make_sim) -> None:
+    sim = make_sim()
+    run(sim, 10, zero)
+    sim.engage_estop("test", "pytest")
+    held = sim.q.copy()
+    q = run(sim, 500, lambda _s: np.full(7, 5.0))
+    assert sim.mode == "estop", "commands never leave a latched e-stop"
+    assert np.abs(q - held).max() < 2e-3, "the commands never reached a joint"
+    sim.reset_estop()
+    assert sim.mode == "safe"
+    sim.step(None)
+    assert sim.mode == "safe"
+    sim.step(np.zeros(7))
+    assert sim.mode == "torque"
+
+
+def test_malformed_commands_count_as_missing(make_sim) -> None:
+    sim = make_sim()
+    run(sim, 5, zero)
+    before = sim.missed_commands
+    for bad in ([np.nan] * 7, [0.0] * 6, [np.inf] + [0.0] * 6):
+        sim.step(bad)
+    assert sim.missed_commands == before + 3
+    assert np.all(np.isfinite(sim.q))
+
+
+def test_joint_limits_stop_a_joint_driven_past_them(make_sim) -> None:
+    limits = SafetyLimits(position_max=[1.7, 1.0, 3.0, 0.9, 3.0, 2.0, 3.0])
+    sim = make_sim(limits=limits)
+    push = np.array([0.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0])
+    q = run(sim, 1500, lambda _s: push)
+    assert sim.limit_ticks["position"] > 0
+    assert sim.limit_ticks["velocity"] > 0, "the push first overspeeds E1"
+    assert q[:, 3].max() < 0.9 + 0.15
+    assert abs(q[-1, 3] - 0.9) < 0.1
+
+
+def test_disturbance_force_is_zero_outside_about_2_to_16_s() -> None:
+    partner = Disturbance(seed=3)
+    times = np.arange(0.0, 30.0, 0.01)
+    magnitude = np.array([np.linalg.norm(partner.force_at(t)) for t in times])
+    assert np.all(magnitude[times <= 2.0] == 0.0)
+    assert np.all(magnitude[times >= 16.0] == 0.0)
+    shaking = magnitude[(times > 3.0) & (times < 15.0)]
+    assert shaking.min() > 0.0 and shaking.max() <= 40.0 + 1e-9
+    assert 8.0 < np.sqrt(np.mean(shaking**2)) < 30.0, "a person's strength"
+    directions = np.array([partner.force_at(t) for t in times[(times > 3) & (times < 15)]])
+    assert (np.sign(directions[:, :2]) > 0).any(0).all() and (np.sign(directions[:, :2]) < 0).any(
+        0
+    ).all()
+
+
+def test_disturbance_pushes_the_arm_and_lockstep_is_deterministic(make_sim) -> None:
+    runs = [make_sim("disturbance", seed=seed) for seed in (7, 7, 8)]
+    trajectories = [run(sim, 3000, hold_neutral) for sim in runs]
+    assert np.array_equal(trajectories[0], trajectories[1]), "same seed, bit-identical"
+    assert not np.array_equal(trajectories[0], trajectories[2]), "different seeds differ"
+    before = trajectories[0][:2000]
+    assert np.abs(before - Q0).max() < 1e-3, "nothing happens before 2 s"
+    assert np.abs(trajectories[0][2500:] - Q0).max() > 5e-3, "the partner shakes the arm"
+    assert runs[0].partner.phase == "shaking" and np.linalg.norm(runs[0].partner.force) > 0
+
+
+def test_sawing_force_is_periodic_and_the_saw_stays_on_its_cut_line(make_sim) -> None:
+    frequency = 0.8
+    sim = make_sim("sawing", seed=2, saw_frequency_hz=frequency)
+    saw: Sawing = sim.scenario  # type: ignore[assignment]
+    steps = round((saw.start_s + 4 / frequency) / DT)
+    pull, offsets, positions, phases, angles = [], [], [], [], []
+    for _ in range(steps):
+        sim.step(hold_neutral(sim))
+        pull.append(float(sim.partner.force @ saw.direction))
+        position, rotation = sim.arm.link_pose("saw")
+        for point in saw.line_points:
+            offset = position + rotation @ point - saw.origin
+            offsets.append(np.linalg.norm(offset - (offset @ saw.direction) * saw.direction))
+        positions.append(sim.partner.saw_position)
+        phases.append(sim.partner.phase)
+        angles.append(sim.q.copy())
+    force = np.array(pull)
+    start = round(saw.start_s / DT)
+    period = round(1 / (frequency * DT))
+    assert np.all(force[:start] == 0.0)
+    cycles = force[start : start + 4 * period].reshape(4, period)
+    assert np.all(cycles[:, 1 : period // 2] > 0.0), "the partner pulls in the first half"
+    assert np.all(cycles[:, period // 2 :] == 0.0), "and is compliant in the second"
+    spectrum = np.abs(np.fft.rfft(force[start:] - force[start:].mean()))
+    peak_hz = np.fft.rfftfreq(force[start:].size, DT)[spectrum.argmax()]
+    assert peak_hz == pytest.approx(frequency, rel=0.05)
+    assert sim.partner.cycle == 3
+    assert [phases[start + c * period + 10] for c in range(4)] == ["pull"] * 4
+    assert [phases[start + c * period + period - 10] for c in range(4)] == ["relax"] * 4
+
+    assert max(offsets) < 2e-3, "the guide keeps the saw on its cut line"
+    travel = np.array(positions[start:])
+    assert travel.max() > 0.005, "the partner moves the saw along the line"
+    assert abs(travel[-1]) < travel.max() / 2, "and the robot pulls it back"
+    motion = np.ptp(np.array(angles), axis=0)
+    pitch, others = motion[[1, 3, 5]], motion[[0, 2, 4, 6]]
+    assert others.max() < 0.1 * pitch.max(), "sawing moves mostly S1, E1, W1"
