@@ -142,17 +142,16 @@ class Runner:
         if age_ns > self._timeout_ns:
             self._bad("stale", f"state seq {item.seq} is {age_ns / 1e6:.1f} ms old")
             return "bad"
+        # A baseline exists only while active: leaving active forgets it.
         baseline = self._baseline_seq
-        if baseline is not None and item.seq <= baseline:
-            if item.seq == baseline and self.lifecycle == "active":
-                if self._reuse:
-                    self._held = item  # the same state re-sent: fresher, same seq
-                    return "good"
-                # A lockstep robot may re-send a state whose command was lost: answer it
-                # again without stepping the law a second time for the same sample.
-                return "repeat" if self.torque is not None else "bad"
+        if baseline is not None and item.seq < baseline:
             self._bad("seq_backwards", f"state seq {item.seq} after {baseline}")
             return "bad"
+        if item.seq == baseline and not self._reuse:
+            # A lockstep robot re-sends a state whose command was lost: answer it again
+            # without stepping the law twice for one sample. (The internal clock simply
+            # holds the re-sent, fresher copy below.)
+            return "repeat"
         self._bad_in_row = 0
         self._baseline_seq = item.seq
         self._held = item
