@@ -2,11 +2,13 @@
 
 The paper gives no damping ratio eta. We use D = eta sqrt(K) with eta chosen per joint from the
 simulated arm's reflected inertia at the neutral pose: critical damping of a joint with
-inertia I and stiffness K is 2 sqrt(I K), so eta = 2 zeta sqrt(I). With I (kg m^2, from the
-arm model's mass matrix diagonal at the neutral pose) about 1.9 1.3 0.2 0.35 0.03 0.05 0.002
-and zeta ~ 0.5 we get roughly 1.4 1.1 0.45 0.6 0.17 0.22 0.05; we round to the values below,
-keeping the wrist slightly over-damped because its inertia is small and a 1 kHz loop amplifies
-velocity noise on light links. docs/architecture.md ("Choosing eta") shows the measurement.
+inertia I and stiffness K is 2 sqrt(I K), so eta = 2 zeta sqrt(I). The mass-matrix diagonal of
+the bioimp.arm model (lumped gripper) at the neutral pose is 3.50 2.87 0.657 0.627 0.0613 0.054
+0.0009 kg m^2 (S0..W2); with zeta ~ 0.5 that gives 1.87 1.69 0.81 0.79 0.25 0.23 0.03, rounded
+below. W2 keeps 0.05: its link inertia is tiny, and at a 1 kHz sample rate the damping must
+stay well under 2 I / dt = 1.8 Nm s/rad (the joint's own 0.7 Nm s/rad counts too); with the
+former 0.1, K = 200 gives D = 1.4 and W2 rings in a sustained ~0.03 rad oscillation in the
+simulator, with 0.05 it settles. docs/robot_sim.md ("Inertia and eta") shows the measurement.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Final
 
 from schemas.messages import Gains
 
-DEFAULT_ETA: Final = (1.5, 1.2, 0.5, 0.6, 0.2, 0.2, 0.1)
+DEFAULT_ETA: Final = (1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.05)
 
 DISTURBANCE: Final = Gains(
     pi=1.3,
