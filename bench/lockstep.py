@@ -11,6 +11,7 @@ sim's 1 Hz status (steps, sim_time), so the benchmark adds no load on the data p
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from bench.loop import start_stack, window_summaries
@@ -33,6 +34,7 @@ def one_scenario(
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
         observer = Observer(session, DEFAULT_ROBOT, streams=False)
         preset = scenario if scenario in ("sawing", "disturbance") else "sawing"
+        started = time.monotonic()
         controller, sim = start_stack(group, endpoint, "lockstep", scenario, preset)
         watch = (controller, sim)
 
@@ -42,6 +44,7 @@ def one_scenario(
         # Two status samples with steps already running: the first is the window's start.
         wait_for(lambda: len(stepping()) >= 2, 90, "the lockstep sim to step", watch)
         first = stepping()[-1]
+        startup_s = time.monotonic() - started
         pause.wait(duration_s)
         ensure_alive(*watch)
         wait_for(
@@ -62,6 +65,7 @@ def one_scenario(
     )
     return {
         "scenario": scenario,
+        "startup_s": round(startup_s, 1),
         "seconds": round(wall_s, 3),
         "steps": steps,
         "steps_per_s": round(steps / wall_s, 1) if wall_s > 0 else None,

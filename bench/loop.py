@@ -77,9 +77,11 @@ def run(
     pause = threading.Event()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
         observer = Observer(session, DEFAULT_ROBOT)
+        started = time.monotonic()
         controller, sim = start_stack(group, endpoint, "realtime", "sawing", "sawing")
         watch = (controller, sim)
         wait_for(lambda: observer.commands_seen > 100, 90, "commands from the controller", watch)
+        startup_s = time.monotonic() - started
         pause.wait(1.0)  # let start-up transients (imports, first allocations) pass
         rss_start = {c.name: rss_kib(c.pid) for c in watch}
         start_ns = time.time_ns()
@@ -121,6 +123,7 @@ def run(
     missed = counter_delta(robot_status, "missed_commands", start_ns, end_ns)
     steps = counter_delta(robot_status, "steps", start_ns, end_ns)
     return {
+        "startup_s": round(startup_s, 1),
         "seconds": round((end_ns - start_ns) / 1e9, 3),
         "states_observed": int(pairs["seq"].size),
         "commands_matched": int(answered.sum()),

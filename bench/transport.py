@@ -152,7 +152,7 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
     ping.wait_exit(timeout=paced_s + b2b_s + 60)
     pong.stop()
     raw = json.loads(Path(out).read_text())
-    floor_s = min(paced_s, 5.0)
+    floor_s = min(paced_s / 3, 5.0)
     paced, b2b = raw["paced"], raw["back_to_back"]
     b2b_rate = b2b["round_trips"] / b2b["elapsed_s"] if b2b["elapsed_s"] else None
     return {
