@@ -32,6 +32,9 @@ def connect(gui: bool = False) -> int:
     The step is taken explicitly (``stepSimulation``); real-time simulation stays off, and the
     solver is configured the same way every time so runs are reproducible.
     """
+    if gui and not os.environ.get("DISPLAY"):
+        # pybullet would print "cannot connect to X server" and exit the whole process.
+        raise RuntimeError("the pybullet window needs a display: DISPLAY is not set")
     client = pb.connect(pb.GUI if gui else pb.DIRECT)
     if client < 0:
         raise RuntimeError("pybullet could not connect (GUI needs a display)")

@@ -33,7 +33,6 @@ import numpy as np
 import pybullet as pb
 
 from bioimp.arm import DT, ArmHandle
-from bioimp.arm.bullet import cross
 from bioimp.arm.tools import SAW_BLADE_LENGTH, SAW_BLADE_START, SAW_BLADE_WIDTH
 
 SCENARIOS: Final = ("none", "disturbance", "sawing")
@@ -121,15 +120,19 @@ class Sawing(Scenario):
     cut_coulomb, coulomb_speed = 8.0, 0.01
     """N, and the speed (m/s) over which the Coulomb friction is smoothed (tanh)."""
 
-    # Blade points in the saw frame (+X along the blade, +Z its width, origin at the handle).
-    line_points = (
-        np.array([SAW_BLADE_START + 0.2 * SAW_BLADE_LENGTH, 0.0, 0.0]),
-        np.array([SAW_BLADE_START + 0.7 * SAW_BLADE_LENGTH, 0.0, 0.0]),
+    # Blade points in the saw frame (+X along the blade, +Z its width, origin at the handle):
+    # two on the blade's line (guided laterally and vertically), one on its back (guided
+    # laterally), where the cut's friction acts, and the partner's handle at the far end.
+    points = np.array(
+        [
+            [SAW_BLADE_START + 0.2 * SAW_BLADE_LENGTH, 0.0, 0.0],
+            [SAW_BLADE_START + 0.7 * SAW_BLADE_LENGTH, 0.0, 0.0],
+            [SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.4 * SAW_BLADE_WIDTH],
+            [SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.0],
+            [SAW_BLADE_START + SAW_BLADE_LENGTH, 0.0, 0.0],
+        ]
     )
-    back_point = np.array([SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.4 * SAW_BLADE_WIDTH])
-    cut_point = np.array([SAW_BLADE_START + 0.45 * SAW_BLADE_LENGTH, 0.0, 0.0])
-    handle_point = np.array([SAW_BLADE_START + SAW_BLADE_LENGTH, 0.0, 0.0])
-    """The partner's handle, the blade's far end."""
+    line_points, cut_point, handle_point = points[:2], points[3], points[4]
 
     def __init__(self, seed: int, frequency_hz: float = 0.5) -> None:
         if not 0.05 <= frequency_hz <= 5.0:
@@ -175,26 +178,6 @@ class Sawing(Scenario):
                 physicsClientId=client,
             )
 
-    def _guide(
-        self,
-        arm: ArmHandle,
-        position: np.ndarray,
-        rotation: np.ndarray,
-        v: np.ndarray,
-        omega: np.ndarray,
-        point_in_saw: np.ndarray,
-        vertical: bool,
-    ) -> None:
-        point = position + rotation @ point_in_saw
-        velocity = v + cross(omega, point - position)
-        offset = point - self.origin
-        offset = offset - (offset @ self.direction) * self.direction
-        velocity = velocity - (velocity @ self.direction) * self.direction
-        force = -self.guide_stiffness * offset - self.guide_damping * velocity
-        if not vertical:
-            force = (force @ self.lateral) * self.lateral
-        arm.apply_force(self.link, force, point)
-
     def amplitude(self, cycle: int) -> float:
         while len(self.amplitudes) <= cycle:
             spread = self.rng.uniform(-self.pull_spread, self.pull_spread)
@@ -214,22 +197,26 @@ class Sawing(Scenario):
 
     def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
         position, rotation, v, omega = arm.link_state(self.link)
-        for point in self.line_points:
-            self._guide(arm, position, rotation, v, omega, point, vertical=True)
-        self._guide(arm, position, rotation, v, omega, self.back_point, vertical=False)
-        cut = position + rotation @ self.cut_point
-        speed = float((v + cross(omega, cut - position)) @ self.direction)
+        arms = self.points @ rotation.T
+        points = position + arms
+        velocities = v + np.cross(omega, arms)
+        along = np.outer(velocities @ self.direction, self.direction)
+        offsets = points - self.origin
+        offsets -= np.outer(offsets @ self.direction, self.direction)
+        forces = -self.guide_stiffness * offsets - self.guide_damping * (velocities - along)
+        forces[2] = (forces[2] @ self.lateral) * self.lateral
+        speed = float(velocities[3] @ self.direction)
         friction = self.cut_viscous * speed + self.cut_coulomb * math.tanh(
             speed / self.coulomb_speed
         )
-        arm.apply_force(self.link, -friction * self.direction, cut)
+        forces[3] = -friction * self.direction
         phase, pull, cycle = self.partner_force(step)
-        handle = position + rotation @ self.handle_point
-        force = pull * self.direction
-        if pull != 0.0:
-            arm.apply_force(self.link, force, handle)
-        saw_position = float((cut - self.origin) @ self.direction)
-        return PartnerSample(phase, force, handle, self.link, saw_position, cycle)
+        forces[4] = pull * self.direction
+        # One net force at the frame origin plus its moment: the same wrench in two calls.
+        arm.apply_force(self.link, forces.sum(axis=0), position)
+        arm.apply_torque(self.link, np.cross(arms, forces).sum(axis=0))
+        saw_position = float((points[3] - self.origin) @ self.direction)
+        return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
 
 
 def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5) -> Scenario:

@@ -385,13 +385,17 @@ class RobotSide:
 
 
 def main(settings: SimSettings, stop: threading.Event) -> int:
-    sim = ArmSim(
-        settings.scenario,
-        seed=settings.seed,
-        gravity_compensation=settings.gravity_compensation,
-        saw_frequency_hz=settings.saw_frequency,
-        gui=settings.gui,
-    )
+    try:
+        sim = ArmSim(
+            settings.scenario,
+            seed=settings.seed,
+            gravity_compensation=settings.gravity_compensation,
+            saw_frequency_hz=settings.saw_frequency,
+            gui=settings.gui,
+        )
+    except RuntimeError as exc:
+        log.error("cannot start the simulation: %s", exc)
+        return 2
     try:
         with bus.open_session(settings, stop=stop) as session:
             side = RobotSide(settings, session, sim, stop)
