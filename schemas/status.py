@@ -72,6 +72,9 @@ class RobotStatus(Message):
     estop_engaged: bool
     robot_enabled: bool | None = Field(default=None, description="Gateway: Baxter motors enabled.")
     ros_connected: bool | None = Field(default=None, description="Gateway: ROS master reachable.")
+    commands_forwarded: int | None = Field(
+        default=None, ge=0, description="Gateway: JointCommands sent on to the robot."
+    )
 
 
 class SupervisorStatus(Message):
