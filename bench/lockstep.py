@@ -10,6 +10,7 @@ sim's 1 Hz status (steps, sim_time), so the benchmark adds no load on the data p
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Any
@@ -65,6 +66,7 @@ def one_scenario(
     )
     return {
         "scenario": scenario,
+        "load_average_1m": round(os.getloadavg()[0], 2),
         "startup_s": round(startup_s, 1),
         "seconds": round(wall_s, 3),
         "steps": steps,

@@ -12,6 +12,7 @@ second are reported).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Any
@@ -122,7 +123,9 @@ def run(
     rtt = transport["paced_1khz"]["rtt"]
     missed = counter_delta(robot_status, "missed_commands", start_ns, end_ns)
     steps = counter_delta(robot_status, "steps", start_ns, end_ns)
+    controller_latency = window_summaries(controller_status, "latency", start_ns, end_ns)
     return {
+        "load_average_1m": round(os.getloadavg()[0], 2),
         "startup_s": round(startup_s, 1),
         "seconds": round((end_ns - start_ns) / 1e9, 3),
         "states_observed": int(pairs["seq"].size),
@@ -148,7 +151,18 @@ def run(
         "sim_watchdog_trips": counter_delta(robot_status, "watchdog_trips", start_ns, end_ns),
         "sim_lateness": window_summaries(robot_status, "lateness", start_ns, end_ns),
         "controller_compute": window_summaries(controller_status, "compute", start_ns, end_ns),
-        "controller_latency": window_summaries(controller_status, "latency", start_ns, end_ns),
+        "controller_latency": controller_latency,
+        # Medians do not subtract exactly; this splits the p50 roughly into the way out
+        # (sim -> router -> controller, through the controller) and the way back.
+        "p50_split_us": {
+            "sim_to_command_published": controller_latency.get("p50_us_median"),
+            "command_published_to_observer": (
+                None
+                if latency.get("p50_us") is None or controller_latency.get("p50_us_median") is None
+                else round(latency["p50_us"] - controller_latency["p50_us_median"], 3)
+            ),
+            "raw_half_rtt": None if rtt.get("p50_us") is None else round(rtt["p50_us"] / 2, 3),
+        },
         "rss_kib": {name: {"start": rss_start[name], "end": rss_end[name]} for name in rss_start},
         "rss_growth_kib": {
             name: (

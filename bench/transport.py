@@ -156,6 +156,7 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
     paced, b2b = raw["paced"], raw["back_to_back"]
     b2b_rate = b2b["round_trips"] / b2b["elapsed_s"] if b2b["elapsed_s"] else None
     return {
+        "load_average_1m": round(os.getloadavg()[0], 2),
         **sizes,
         "qos": "CONTROL (REAL_TIME, DROP, express)",
         "paced_1khz": {
