@@ -1,0 +1,124 @@
+"""The gateway's pure parts: Baxter joint names to the contract's S0..W2 order, and saturation.
+
+No ROS and no Zenoh here, so every rule is testable in the project's own environment.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from schemas.messages import SafetyLimits
+from schemas.robot import N_JOINTS, Side, joint_names
+
+
+@dataclass(frozen=True, slots=True)
+class ArmSample:
+    """One arm's joints out of a whole-robot /robot/joint_states message, S0..W2."""
+
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class ArmIndex:
+    """Finds one arm's seven joints in /robot/joint_states by name, never by index.
+
+    Baxter publishes every joint of the robot in one message, sorted by name (head, left arm,
+    right arm, torso, sometimes the grippers), so the arm's joints are neither first nor in
+    S0..W2 order. The lookup is redone only when the list of names changes.
+    """
+
+    def __init__(self, side: Side) -> None:
+        self.names = joint_names(side)
+        self._seen: tuple[str, ...] | None = None
+        self._where: tuple[int, ...] | None = None
+
+    def locate(self, names: Sequence[str]) -> tuple[int, ...] | None:
+        """Indices of S0..W2 in ``names``; None if any arm joint is missing."""
+        key = tuple(names)
+        if key != self._seen:
+            at = {name: i for i, name in enumerate(key)}
+            found = tuple(at.get(name, -1) for name in self.names)
+            self._seen = key
+            self._where = None if -1 in found else found
+        return self._where
+
+    def extract(
+        self,
+        names: Sequence[str],
+        position: Sequence[float],
+        velocity: Sequence[float],
+        effort: Sequence[float],
+    ) -> ArmSample | str:
+        """The arm's sample, or why the message cannot give one (a reject reason)."""
+        where = self.locate(names)
+        if where is None:
+            return "missing_joint"
+        n = len(names)
+        if len(position) != n or len(velocity) != n or len(effort) != n:
+            return "length_mismatch"
+        sample = ArmSample(
+            tuple(float(position[i]) for i in where),
+            tuple(float(velocity[i]) for i in where),
+            tuple(float(effort[i]) for i in where),
+        )
+        if not all(map(math.isfinite, sample.position + sample.velocity + sample.effort)):
+            return "not_finite"
+        return sample
+
+
+def saturate(
+    effort: Sequence[float], limits: SafetyLimits, position: Sequence[float]
+) -> tuple[list[float], frozenset[str]]:
+    """The gateway's own torque saturation (safety layer 2), whatever the controller did.
+
+    Each torque is clamped to +-effort_max; at or beyond a joint's position limit, torque that
+    would push it further out is removed (torque back towards the range still passes).
+    Returns the torques and which rules acted ("effort", "position").
+    """
+    out = []
+    acted = set()
+    for i in range(N_JOINTS):
+        cap = limits.effort_max[i]
+        tau = min(max(effort[i], -cap), cap)
+        if tau != effort[i]:
+            acted.add("effort")
+        if (position[i] <= limits.position_min[i] and tau < 0.0) or (
+            position[i] >= limits.position_max[i] and tau > 0.0
+        ):
+            tau = 0.0
+            acted.add("position")
+        out.append(tau)
+    return out, frozenset(acted)
+
+
+def overspeed(velocity: Sequence[float], limits: SafetyLimits) -> int | None:
+    """Index of the first joint moving faster than velocity_max, or None."""
+    for i in range(N_JOINTS):
+        if abs(velocity[i]) > limits.velocity_max[i]:
+            return i
+    return None
+
+
+class StateStamps:
+    """When each recent JointState went out, by seq, to tell how old a command's state is."""
+
+    def __init__(self, size: int = 1024) -> None:
+        self._at = [0] * size
+        self._last = -1
+
+    def record(self, seq: int, monotonic_ns: int) -> None:
+        self._at[seq % len(self._at)] = monotonic_ns
+        self._last = seq
+
+    @property
+    def last_seq(self) -> int:
+        return self._last
+
+    def age_s(self, seq: int, now_ns: int) -> float | None:
+        """Seconds since state ``seq`` was published; None if it is unknown (future or too old)."""
+        if seq > self._last or self._last - seq >= len(self._at):
+            return None
+        return (now_ns - self._at[seq % len(self._at)]) / 1e9

@@ -1,0 +1,538 @@
+"""A Baxter interface emulator: a ROS 1 node serving Baxter's topics over the pybullet arm model.
+
+For tests and for people without a robot. Run it with a ROS-capable Python next to a ROS
+master, then point `bioimp gateway` at the same master:
+
+    rosmaster --core -p 11311 &
+    .venv-ros/bin/python -m services.baxter_gateway.emulator
+    .venv-ros/bin/bioimp gateway
+
+It behaves the way Baxter's SDK 1.2.0 documents the robot (docs/gateway.md has the details):
+
+- /robot/joint_states (sensor_msgs/JointState): all 17 joints in alphabetical order, the left
+  arm from the physics, head, right arm and torso standing still (torso_t0 at about -12.566).
+- /robot/state (baxter_core_msgs/AssemblyState) at --robot-state-rate and on every change.
+- /robot/set_super_enable (Bool), /robot/set_super_stop, /robot/set_super_reset (Empty):
+  enable / stop (motors off, stays stopped) / reset (clears a stop, leaves it disabled; refused
+  while the emulated e-stop button is pressed).
+- /robot/limb/left/joint_command (baxter_core_msgs/JointCommand): POSITION_MODE and
+  RAW_POSITION_MODE hold the given angles, TORQUE_MODE applies the given torques; without a
+  new command for joint_command_timeout (Float64, default 0.2 s) torque mode falls back to
+  position mode holding the current angles.
+- Gravity compensation on in every mode while enabled, unless Empty arrives on
+  suppress_gravity_compensation faster than 5 Hz (it lapses 0.2 s after the last one).
+  Passive S1 springs carry 70% of S1's gravity load in every state, as Baxter's do.
+
+It is not Baxter: velocity mode, endpoint_state, gravity_compensation_torques, the head, the
+grippers and the cuffs are not emulated (suppress_cuff_interaction is accepted and ignored).
+Until the first enable the arm rests where it starts; after a disable or stop it sinks under
+gravity against heavy joint damping (motors off, like Baxter's arms going limp).
+
+Test hooks: every state change is printed as one JSON line on stdout ({"event": ...});
+SIGUSR1 applies the --perturb-* wrench for --perturb-duration; SIGUSR2 presses the emulated
+e-stop button, a second SIGUSR2 releases it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Final, Literal
+
+from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE, joint_names
+
+from .baxter_msgs import AssemblyState, JointCommand
+
+log = logging.getLogger("bioimp.emulator")
+
+SIDE: Final = "left"
+"""The pybullet model is Baxter's left arm; the right arm is reported standing still."""
+ARM = joint_names(SIDE)
+ALL_JOINTS = tuple(sorted(("head_nod", "head_pan", "torso_t0", *ARM, *joint_names("right"))))
+"""The 17 names in one /robot/joint_states message, alphabetical as a real Baxter sends them."""
+TORSO_T0 = -12.566
+"""What a real Baxter reports for torso_t0 (meaningless; included for realism)."""
+RIGHT_ARM_POSE = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+DEFAULT_COMMAND_TIMEOUT_S = 0.2
+GRAVITY_SUPPRESSION_LAPSE_S = 0.2
+"""Suppression must be renewed faster than 5 Hz."""
+HOLD_KP = (300.0, 300.0, 150.0, 150.0, 40.0, 40.0, 20.0)
+"""Nm/rad, the emulated position controller (Baxter's own gains are not published)."""
+HOLD_KD = (25.0, 25.0, 10.0, 10.0, 2.0, 2.0, 1.0)
+"""Nm s/rad."""
+LIMP_DAMPING = (40.0, 40.0, 20.0, 20.0, 4.0, 4.0, 2.0)
+"""Nm s/rad with the motors off: the gearboxes make the arm sink slowly rather than drop."""
+S1_SPRING_SHARE = 0.7
+"""Share of S1's gravity load carried by Baxter's passive gravity-offload springs (their real
+curve is not published). Holding the arm at the neutral pose takes about 50 Nm at S1, at the
+actuator's limit, which is why Baxter has them; the built-in gravity compensation only adds
+what the springs do not carry."""
+
+Mode = Literal["resting", "disabled", "position", "torque"]
+
+
+def emit(event: str, **fields: Any) -> None:
+    """One JSON line on stdout: the emulator's observable events (tests read them)."""
+    sys.stdout.write(json.dumps({"event": event, **fields}) + "\n")
+    sys.stdout.flush()
+
+
+@dataclass
+class Perturbation:
+    link: str
+    force: tuple[float, float, float]
+    duration_s: float
+
+
+@dataclass
+class RobotFlags:
+    enabled: bool = False
+    stopped: bool = False
+    error: bool = False
+    estop_button: int = AssemblyState.ESTOP_BUTTON_UNPRESSED
+    estop_source: int = AssemblyState.ESTOP_SOURCE_NONE
+
+    def message(self) -> AssemblyState:
+        return AssemblyState(
+            ready=self.enabled and not self.stopped,
+            enabled=self.enabled,
+            stopped=self.stopped,
+            error=self.error,
+            estop_button=self.estop_button,
+            estop_source=self.estop_source,
+        )
+
+
+@dataclass
+class Inputs:
+    """What ROS callbacks and signals hand to the physics loop, under ``lock``."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    flags: RobotFlags = field(default_factory=RobotFlags)
+    flags_changed: bool = True
+    enable_request: bool | None = None
+    command_mode: int = 0
+    command: dict[str, float] = field(default_factory=dict)
+    command_ns: int = 0
+    new_command: bool = False
+    command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S
+    gravity_suppressed_ns: int = 0
+    perturb_until_ns: int = 0
+
+
+class Emulator:
+    """The physics loop (main thread) and the ROS callbacks that feed it."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        from bioimp.arm import bullet
+
+        self.args = args
+        self.inputs = Inputs()
+        self.client = bullet.connect()
+        self.arm = bullet.load(self.client, tool=args.tool, q=args.start_pose)
+        self.mode: Mode = "resting"
+        self.hold = list(args.start_pose)
+        self.torque_cmd = [0.0] * 7
+        self.applied = [0.0] * 7
+        self.gravity_on = True
+        self.perturbation = Perturbation(
+            args.perturb_link, args.perturb_force, args.perturb_duration
+        )
+        self.perturbing = False
+        self.steps = 0
+
+    # --- ROS callbacks (rospy threads) ---------------------------------------------------
+
+    def on_command(self, msg: JointCommand) -> None:
+        if len(msg.names) != len(msg.command) or not all(map(math.isfinite, msg.command)):
+            emit("rejected_command", why="names and command differ in length or not finite")
+            return
+        unknown = [n for n in msg.names if n not in ARM]
+        if unknown:
+            emit("rejected_command", why=f"not joints of the {SIDE} arm: {unknown}")
+            return
+        if msg.mode not in (JointCommand.POSITION_MODE, JointCommand.RAW_POSITION_MODE,
+                            JointCommand.TORQUE_MODE):  # fmt: skip
+            emit("rejected_command", why=f"mode {msg.mode} is not emulated")
+            return
+        with self.inputs.lock:
+            self.inputs.command_mode = msg.mode
+            self.inputs.command = dict(zip(msg.names, msg.command, strict=True))
+            self.inputs.command_ns = time.monotonic_ns()
+            self.inputs.new_command = True
+
+    def on_command_timeout(self, msg: Any) -> None:
+        with self.inputs.lock:
+            self.inputs.command_timeout_s = float(msg.data)
+        emit("command_timeout", seconds=float(msg.data))
+
+    def on_suppress_gravity(self, _msg: Any) -> None:
+        with self.inputs.lock:
+            self.inputs.gravity_suppressed_ns = time.monotonic_ns()
+
+    def on_enable(self, msg: Any) -> None:
+        with self.inputs.lock:
+            flags = self.inputs.flags
+            if flags.stopped:
+                return  # a stopped robot ignores enable until it is reset
+            if flags.enabled != bool(msg.data):
+                flags.enabled = bool(msg.data)
+                self.inputs.enable_request = flags.enabled
+                self.inputs.flags_changed = True
+                emit("enabled" if flags.enabled else "disabled", source="set_super_enable")
+
+    def on_stop(self, _msg: Any) -> None:
+        with self.inputs.lock:
+            flags = self.inputs.flags
+            first = not flags.stopped
+            if first:
+                flags.stopped, flags.enabled = True, False
+                flags.estop_button = AssemblyState.ESTOP_BUTTON_UNKNOWN
+                flags.estop_source = AssemblyState.ESTOP_SOURCE_UNKNOWN
+                self.inputs.enable_request = False
+                self.inputs.flags_changed = True
+        if first:
+            emit("super_stop")
+
+    def on_reset(self, _msg: Any) -> None:
+        with self.inputs.lock:
+            flags = self.inputs.flags
+            if flags.estop_button == AssemblyState.ESTOP_BUTTON_PRESSED:
+                return  # Baxter refuses a reset while the button is pressed
+            changed = flags.stopped or flags.error or flags.enabled or flags.estop_source
+            if changed:
+                self.inputs.flags = RobotFlags()
+                self.inputs.enable_request = False
+                self.inputs.flags_changed = True
+        if changed:
+            emit("super_reset")
+
+    # --- signals ---------------------------------------------------------------------------
+
+    def on_perturb_signal(self, _signum: int, _frame: object) -> None:
+        with self.inputs.lock:
+            self.inputs.perturb_until_ns = time.monotonic_ns() + int(
+                self.perturbation.duration_s * 1e9
+            )
+
+    def on_button_signal(self, _signum: int, _frame: object) -> None:
+        with self.inputs.lock:
+            flags = self.inputs.flags
+            if flags.estop_button == AssemblyState.ESTOP_BUTTON_PRESSED:
+                flags.estop_button = AssemblyState.ESTOP_BUTTON_RELEASED
+                event = "estop_button_released"
+            else:
+                flags.stopped, flags.enabled = True, False
+                flags.estop_button = AssemblyState.ESTOP_BUTTON_PRESSED
+                flags.estop_source = AssemblyState.ESTOP_SOURCE_USER
+                self.inputs.enable_request = False
+                event = "estop_button_pressed"
+            self.inputs.flags_changed = True
+        emit(event)
+
+    # --- physics loop ------------------------------------------------------------------
+
+    def step(self, now: int) -> tuple[Sequence[float], Sequence[float]]:
+        """One 1 ms physics step; returns the arm's angles and velocities before it."""
+        angles, rates = self.arm.state()
+        q, qd = angles.tolist(), rates.tolist()
+        inputs = self.inputs
+        with inputs.lock:
+            enable_request, inputs.enable_request = inputs.enable_request, None
+            new_command, inputs.new_command = inputs.new_command, False
+            command_mode, command = inputs.command_mode, inputs.command
+            silence_s = (now - inputs.command_ns) / 1e9
+            timeout_s = inputs.command_timeout_s
+            suppressed = now - inputs.gravity_suppressed_ns < GRAVITY_SUPPRESSION_LAPSE_S * 1e9
+            perturbing = now < inputs.perturb_until_ns
+        if enable_request is True:
+            self._switch("position", "enabled: holding the current angles", q)
+        elif enable_request is False:
+            self._switch("disabled", "motors off", q)
+        if new_command and self.mode in ("position", "torque"):
+            if command_mode == JointCommand.TORQUE_MODE:
+                self.torque_cmd = [command.get(name, 0.0) for name in ARM]
+                if self.mode != "torque":
+                    self._switch("torque", "TORQUE_MODE command", q, command_mode, command)
+            else:
+                self.hold = [command.get(name, q[i]) for i, name in enumerate(ARM)]
+                if self.mode != "position":
+                    self._switch("position", "POSITION_MODE command", q, command_mode, command)
+        if self.mode == "torque" and silence_s > timeout_s:
+            self._switch("position", "command_timeout", q, timeout_s=timeout_s,
+                         silence_s=round(silence_s, 4))  # fmt: skip
+        gravity_on = self.mode in ("position", "torque") and not suppressed
+        if gravity_on != self.gravity_on:
+            self.gravity_on = gravity_on
+            emit("gravity_compensation", on=gravity_on)
+        if perturbing != self.perturbing:
+            self.perturbing = perturbing
+            p = self.perturbation
+            emit("perturbation", active=perturbing, link=p.link, force=p.force)
+        if self.mode == "resting":
+            return q, qd
+        gravity = self.arm.gravity_torques(q).tolist()
+        spring = [0.0, S1_SPRING_SHARE * gravity[1], 0.0, 0.0, 0.0, 0.0, 0.0]
+        tau = self._motor_torques(q, qd, [g - k for g, k in zip(gravity, spring, strict=True)])
+        damping = self.arm.damping.tolist()
+        if self.mode == "disabled":
+            damping = [d + limp for d, limp in zip(damping, LIMP_DAMPING, strict=True)]
+        self.applied = tau
+        self.arm.apply_torques(
+            [t + k - d * v for t, k, d, v in zip(tau, spring, damping, qd, strict=True)]
+        )
+        if perturbing:
+            position, _ = self.arm.link_pose(self.perturbation.link)
+            self.arm.apply_force(self.perturbation.link, self.perturbation.force, position)
+        import pybullet as pb
+
+        pb.stepSimulation(physicsClientId=self.client)
+        self.steps += 1
+        return q, qd
+
+    def _motor_torques(
+        self, q: Sequence[float], qd: Sequence[float], compensation: Sequence[float]
+    ) -> list[float]:
+        """What the motors apply: the command (or the position hold) plus, unless suppressed,
+        the gravity compensation the springs leave to them; clamped to the actuators' limits."""
+        if self.mode == "disabled":
+            return [0.0] * 7
+        if self.mode == "torque":
+            tau = list(self.torque_cmd)
+        else:
+            tau = [kp * (h - a) - kd * v
+                   for kp, kd, h, a, v in zip(HOLD_KP, HOLD_KD, self.hold, q, qd, strict=True)]  # fmt: skip
+        if self.gravity_on:
+            tau = [t + g for t, g in zip(tau, compensation, strict=True)]
+        return [max(-cap, min(cap, t)) for t, cap in zip(tau, EFFORT_LIMIT, strict=True)]
+
+    def _switch(
+        self, mode: Mode, reason: str, q: Sequence[float], command_mode: int | None = None,
+        command: dict[str, float] | None = None, **extra: Any,
+    ) -> None:  # fmt: skip
+        if mode == "position" and command is None:
+            self.hold = [float(a) for a in q]
+        previous, self.mode = self.mode, mode
+        fields: dict[str, Any] = {"mode": mode, "previous": previous, "reason": reason, **extra}
+        if mode == "position" and command is None:
+            fields["hold"] = [round(a, 6) for a in self.hold]
+        if command is not None:
+            fields["command_mode"] = command_mode
+            fields["names"] = list(command)
+            fields["command"] = list(command.values())
+        emit("mode", **fields)
+
+
+class Schedule:
+    """Wall-clock publishing at ``rate_hz``, whether or not the physics keeps up with 1 kHz."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ns = int(1e9 / rate_hz)
+        self.next_ns = 0
+
+    def due(self, now: int) -> bool:
+        if now < self.next_ns:
+            return False
+        # Late by more than a period: restart the grid rather than publish a burst.
+        self.next_ns = max(self.next_ns + self.period_ns, now + self.period_ns // 2)
+        return True
+
+
+def joint_state_message(
+    message_type: Any, stamp: Any, q: Sequence[float], qd: Sequence[float], effort: Sequence[float]
+) -> Any:
+    values = {name: (0.0, 0.0, 0.0) for name in ALL_JOINTS}
+    values["torso_t0"] = (TORSO_T0, 0.0, 0.0)
+    for name, angle in zip(joint_names("right"), RIGHT_ARM_POSE, strict=True):
+        values[name] = (angle, 0.0, 0.0)
+    for i, name in enumerate(ARM):
+        values[name] = (float(q[i]), float(qd[i]), float(effort[i]))
+    msg = message_type()
+    msg.header.stamp = stamp
+    msg.name = list(ALL_JOINTS)
+    msg.position = [values[n][0] for n in ALL_JOINTS]
+    msg.velocity = [values[n][1] for n in ALL_JOINTS]
+    msg.effort = [values[n][2] for n in ALL_JOINTS]
+    return msg
+
+
+def run(args: argparse.Namespace) -> int:
+    import rospy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, Empty, Float64
+
+    from bioimp.process import setup_logging
+    from bioimp.realtime import DeadlineTimer
+
+    from .ros_link import init_node
+
+    setup_logging(args.log_level, "emulator")
+    if args.ros_master_uri:
+        os.environ["ROS_MASTER_URI"] = args.ros_master_uri
+    emulator = Emulator(args)
+    stop = threading.Event()
+
+    def on_term(_signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_term)
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGUSR1, emulator.on_perturb_signal)
+    signal.signal(signal.SIGUSR2, emulator.on_button_signal)
+
+    init_node("baxter_emulator")
+    rospy.set_param("rethink/software_version", "1.2.0")
+    limb = f"/robot/limb/{SIDE}"
+    states = rospy.Publisher("/robot/joint_states", JointState, queue_size=1, tcp_nodelay=True)
+    robot_state = rospy.Publisher("/robot/state", AssemblyState, queue_size=1, latch=True)
+    subscribers = [
+        rospy.Subscriber(f"{limb}/joint_command", JointCommand, emulator.on_command,
+                         queue_size=1, tcp_nodelay=True),
+        rospy.Subscriber(f"{limb}/joint_command_timeout", Float64, emulator.on_command_timeout),
+        rospy.Subscriber(f"{limb}/suppress_gravity_compensation", Empty, emulator.on_suppress_gravity),
+        rospy.Subscriber(f"{limb}/suppress_cuff_interaction", Empty, lambda _m: None),
+        rospy.Subscriber("/robot/set_super_enable", Bool, emulator.on_enable),
+        rospy.Subscriber("/robot/set_super_stop", Empty, emulator.on_stop),
+        rospy.Subscriber("/robot/set_super_reset", Empty, emulator.on_reset),
+    ]  # fmt: skip
+    if args.start_enabled:
+        emulator.on_enable(Bool(True))
+    emit("ready", names=list(ALL_JOINTS), joint_state_rate=args.joint_state_rate,
+         master=os.environ.get("ROS_MASTER_URI", ""), pid=os.getpid())  # fmt: skip
+
+    # No spinning before each deadline: the emulator shares the machine with what it serves.
+    timer = DeadlineTimer(0.001, spin_s=0.0)
+    state_schedule = Schedule(args.joint_state_rate)
+    robot_schedule = Schedule(args.robot_state_rate)
+    try:
+        while not stop.is_set():
+            timer.wait()
+            now = time.monotonic_ns()
+            q, qd = emulator.step(now)
+            if state_schedule.due(now):
+                states.publish(
+                    joint_state_message(JointState, rospy.Time.now(), q, qd, emulator.applied)
+                )
+            with emulator.inputs.lock:
+                changed, emulator.inputs.flags_changed = emulator.inputs.flags_changed, False
+                flags = emulator.inputs.flags.message()
+            if robot_schedule.due(now) or changed:
+                robot_state.publish(flags)
+    finally:
+        for subscriber in subscribers:
+            subscriber.unregister()
+        rospy.signal_shutdown("emulator stopping")
+        emit("stopped", steps=emulator.steps, missed_ticks=timer.missed)
+    return 0
+
+
+def _vector(text: str) -> tuple[float, float, float]:
+    parts = [float(v) for v in text.split(",")]
+    if len(parts) != 3 or not all(map(math.isfinite, parts)):
+        raise argparse.ArgumentTypeError(f"{text!r}: need three finite numbers X,Y,Z")
+    return parts[0], parts[1], parts[2]
+
+
+def _pose(text: str) -> tuple[float, ...]:
+    if text == "neutral":
+        return NEUTRAL_POSE
+    parts = tuple(float(v) for v in text.split(","))
+    if len(parts) != 7:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 'neutral' or seven angles S0..W2")
+    return parts
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m services.baxter_gateway.emulator",
+        description=(__doc__ or "").strip(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--ros-master-uri",
+        metavar="URI",
+        help="ROS master to register with (default $ROS_MASTER_URI)",
+    )
+    parser.add_argument(
+        "--joint-state-rate",
+        type=float,
+        default=100.0,
+        metavar="HZ",
+        help="/robot/joint_states rate (default 100, Baxter's SDK default)",
+    )
+    parser.add_argument(
+        "--robot-state-rate",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="/robot/state rate besides every change (default 10)",
+    )
+    parser.add_argument(
+        "--tool",
+        choices=["none", "gripper", "saw"],
+        default="gripper",
+        help="what the hand carries (default gripper, Baxter's electric one)",
+    )
+    parser.add_argument(
+        "--start-pose",
+        type=_pose,
+        default=NEUTRAL_POSE,
+        metavar="POSE",
+        help="'neutral' (default) or seven comma-separated angles S0..W2, rad",
+    )
+    parser.add_argument(
+        "--start-enabled",
+        action="store_true",
+        help="start enabled, holding the start pose (a booted Baxter starts "
+        "disabled; the gateway enables it)",
+    )
+    parser.add_argument(
+        "--perturb-link",
+        default="left_lower_forearm",
+        help="link the SIGUSR1 perturbation pushes (default left_lower_forearm)",
+    )
+    parser.add_argument(
+        "--perturb-force",
+        type=_vector,
+        default=(0.0, 0.0, -40.0),
+        metavar="X,Y,Z",
+        help="its world-frame force, N (default 0,0,-40)",
+    )
+    parser.add_argument(
+        "--perturb-duration",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="how long it pushes, s (default 2)",
+    )
+    parser.add_argument(
+        "--log-level", choices=["debug", "info", "warning", "error"], default="info"
+    )
+    return parser  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    for rate in (args.joint_state_rate, args.robot_state_rate):
+        if not 0.0 < rate <= 1000.0:
+            print("rates must be in (0, 1000] Hz: the physics runs at 1 kHz", file=sys.stderr)
+            return 2
+    try:
+        import rospy  # noqa: F401
+    except ImportError as exc:
+        print(f"the emulator needs rospy ({exc}); see docs/gateway.md", file=sys.stderr)
+        return 3
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

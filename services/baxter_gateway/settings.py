@@ -1,0 +1,55 @@
+"""Gateway settings (env prefix BIOIMP_, CLI flags override; ROS_MASTER_URI is honoured too)."""
+
+from __future__ import annotations
+
+import os
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from bioimp.settings import ServiceSettings
+
+DEFAULT_MASTER = "http://localhost:11311"
+
+
+def default_master_uri() -> str:
+    return os.environ.get("ROS_MASTER_URI") or DEFAULT_MASTER
+
+
+class GatewaySettings(ServiceSettings):
+    side: Literal["left", "right"] = Field(
+        default="left",
+        description="Which Baxter arm: topics /robot/limb/<side>/..., joints <side>_s0..",
+    )
+    ros_master_uri: str = Field(
+        default_factory=default_master_uri,
+        description="The ROS master (Baxter's), e.g. http://011502P0001.local:11311.",
+    )
+    suppress_gravity_compensation: bool = Field(
+        default=False,
+        description=(
+            "Turn Baxter's built-in gravity compensation off while commanding torques (Empty on "
+            "suppress_gravity_compensation at 20 Hz). Off by default: the law's feedforward "
+            "then only learns what the robot's own model misses."
+        ),
+    )
+    state_rate_hint: float = Field(
+        default=100.0,
+        gt=0.0,
+        le=2000.0,
+        description=(
+            "Expected /robot/joint_states rate, Hz (Baxter's SDK default 100). A robot state "
+            "counts as fresh for max(state_timeout_s, 5 periods); the measured rate is "
+            "compared with it in the log."
+        ),
+    )
+    node_name: str = Field(
+        default="bioimp_gateway", pattern=r"^[A-Za-z][A-Za-z0-9_]*$", description="ROS node name."
+    )
+
+    @field_validator("ros_master_uri")
+    @classmethod
+    def _is_http(cls, value: str) -> str:
+        if not value.startswith("http://"):
+            raise ValueError(f"{value!r} is not a ROS master URI like http://HOST:11311")
+        return value
