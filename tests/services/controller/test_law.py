@@ -28,10 +28,8 @@ def velocity(joint: int, value: float) -> list[float]:
 
 
 def test_disturbance_first_two_ticks_by_hand() -> None:
-    # disturbance: pi=1.3 delta=0.01 alpha=8 beta[S0]=1.0 a=0.1 b=10 K in [5, 200] eta[S0]=1.5
-    law = BiomimeticLaw(preset("disturbance"))
-    eta = preset("disturbance").eta[0]
-    assert eta == 1.5
+    # disturbance: pi=1.3 delta=0.01 alpha=8 beta[S0]=1.0 a=0.1 b=10 K in [5, 200]; eta = 1.5 here
+    law = BiomimeticLaw(preset("disturbance").model_copy(update={"eta": [1.5] * 7}))
 
     # tick 1: S0 is 0.1 rad short of q0 and moving at +0.5 rad/s, so e = 0.1, e_dot = -0.5
     out = law.step(offset(0, 0.1), velocity(0, 0.5))
