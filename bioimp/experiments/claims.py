@@ -39,17 +39,20 @@ from schemas.messages import Gains
 D1_LEFT_MARGIN = 1.0
 """Nm/rad (20 % of K_min = 5): K "leaves K_min" once it is this far above it; far above
 float noise, far below what one second of shaking adds."""
-D1_RISE_MAX_S = 1.0
-"""s. Fig. 3 shows K climbing as soon as the shaking starts. A person's push of ~10 N on the
-forearm against K_min = 5 Nm/rad moves the shoulder by the 0.05 rad at which K starts to grow
-(beta = 1, a = 0.1, b = 10 -> |eps| > 0.062) within a few hundred ms; a law that needs more
-than a second has not reacted "within a short time"."""
+D1_RISE_MAX_S = 1.5
+"""s. Fig. 3 shows K climbing as soon as the arm is pushed off its posture. K grows once
+|eps| passes the law's threshold (0.06 for S0/S1, 0.02 for E1, 0.12 for E0 with beta = 0.4),
+and the partner's push gets there within its own rise time: its force fades in over 0.5 s and
+its slowest components (0.2-0.3 Hz) need about a quarter period, ~1 s, to load a joint fully.
+A joint still at K_min 1.5 s into the shaking has not reacted "within a short time"."""
+D1_MEAN_FACTOR = 3.0
+"""K stays "well above" K_min: its mean over the shaking after the rise is >= 3 K_min ..."""
 D1_HELD_FACTOR = 2.0
-"""K stays "well above" K_min: at least 2 K_min ..."""
-D1_HELD_FRACTION = 0.8
-"""... during at least 80 % of the shaking after the rise. Between two pushes the forgetting
-term takes K down by up to 100 Nm/rad per second (a = 0.1 per tick), so short dips are part
-of the law; a K that sits near K_min for more than a fifth of the shaking is not holding."""
+D1_HELD_FRACTION = 0.5
+"""... and K >= 2 K_min during at least half of it. The partner's force wanders in direction,
+so each joint is unloaded for a while now and then, and the law then lets K fall by up to
+100 Nm/rad per second (a = 0.1 per tick): dips are the law working, but a joint that is soft
+more often than stiff during the shaking does not hold its stiffness."""
 D2_TOLERANCE = 0.5
 """Nm/rad (10 % of K_min): "back at K_min"."""
 D2_BOUND_S = 4.0
@@ -150,8 +153,8 @@ def disturbance_claims(rec: Recording, gains: Gains) -> list[Claim]:
 D1_STATEMENT = "Stiffness rises during the disturbance on the proximal joints S0 S1 E0 E1."
 D1_CRITERION = (
     f"each of S0 S1 E0 E1: K > K_min + {D1_LEFT_MARGIN} within {D1_RISE_MAX_S} s of the "
-    f"shaking's start, then K >= {D1_HELD_FACTOR} K_min for >= {D1_HELD_FRACTION:.0%} of "
-    "the rest of the shaking"
+    f"shaking's start; over the rest of the shaking mean K >= {D1_MEAN_FACTOR:g} K_min and "
+    f"K >= {D1_HELD_FACTOR:g} K_min for >= {D1_HELD_FRACTION:.0%} of the time"
 )
 D2_STATEMENT = "Stiffness relaxes: every joint's K is back at K_min after the partner lets go."
 D2_CRITERION = (
@@ -172,15 +175,21 @@ def claim_d1(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
         left = np.flatnonzero(k[:, j] > k_min[j] + D1_LEFT_MARGIN)
         rise = float(t[left[0]] - window.start) if len(left) else None
         held = 0.0
+        after = t >= window.start + (rise or 0.0)
         if rise is not None:
-            after = t >= window.start + rise
             held = float(np.mean(k[after, j] >= D1_HELD_FACTOR * k_min[j]))
-        ok = rise is not None and rise <= D1_RISE_MAX_S and held >= D1_HELD_FRACTION
+        mean_after = float(k[after, j].mean()) if rise is not None else float(k_min[j])
+        ok = (
+            rise is not None
+            and rise <= D1_RISE_MAX_S
+            and mean_after >= D1_MEAN_FACTOR * k_min[j]
+            and held >= D1_HELD_FRACTION
+        )
         passed &= ok
         per_joint[JOINTS[j]] = {
             "rise_s": None if rise is None else _r(rise),
             "held_fraction": _r(held),
-            "mean_k": _r(k[:, j].mean(), 2),
+            "mean_k": _r(mean_after, 2),
             "peak_k": _r(k[:, j].max(), 2),
         }
     measured = "; ".join(

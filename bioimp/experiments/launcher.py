@@ -25,10 +25,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+import zenoh
+from pydantic import BaseModel
+
 from bioimp.bus import RejectCounter, alive, open_session, query, subscribe
 from bioimp.settings import ServiceSettings
 from schemas import keys
-from schemas.messages import Ack, Gains
+from schemas.messages import Ack, Gains, SafetyLimits
 from schemas.status import RecorderStatus, RobotStatus
 
 log = logging.getLogger("bioimp.experiment")
@@ -41,6 +44,14 @@ STOP_TIMEOUT_S = 10.0
 RECORDER_CLOSE_TIMEOUT_S = 120.0
 """The recorder drains its queue before closing: generous, a backlog is written, not lost."""
 PR_SET_PDEATHSIG = 1
+LOCKSTEP_STATE_TIMEOUT_S = 1.0
+"""The controller's state_timeout_s for the run (the contract's maximum; default 0.05 s).
+In lockstep simulated time stands still while the controller thinks, so a state's wall-clock
+age says nothing about the arm; on a loaded machine the 0.05 s default would make the
+controller skip states and the run depend on the machine's load instead of the seed."""
+LOCKSTEP_COMMAND_WAIT_S = 3.0
+"""The sim's --lockstep-timeout (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
+same reason: a slow answer delays the run instead of becoming a missed command."""
 
 
 class StackError(RuntimeError):
@@ -199,9 +210,11 @@ def run_stack(
                 "controller", "controller", "--preset", config.preset, "--no-realtime", *connect
             )
             _wait("the controller", token("controller"), started, stop)
+            limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
+            _set(session, keys.limits(config.robot), limits, "limits", started, stop)
             ack = None
             if config.gains is not None:
-                ack = _set_gains(session, config, started, stop)
+                ack = _set(session, keys.gains(config.robot), config.gains, "gains", started, stop)
 
             sim = start(
                 "sim",
@@ -214,6 +227,8 @@ def run_stack(
                 f"{config.duration:g}",
                 "--seed",
                 str(config.seed),
+                "--lockstep-timeout",
+                f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,
             )
             sim_start = time.monotonic()
@@ -232,13 +247,17 @@ def run_stack(
             if progress is not None:
                 progress(config.duration, config.duration)
             exit_codes["controller"] = controller.stop()
+            quiet_since = time.time_ns()
 
-            # Everything the sim and controller sent has reached the router before they exited;
-            # a recorder status published after that with an empty queue has written it all.
-            seen = len(recorder_status)
+            # Everything the sim and controller sent has left them before they exited; a
+            # recorder status stamped after that with an empty queue has it all in its writer.
+            def caught_up() -> bool:
+                last = recorder_status[-1] if recorder_status else None
+                return last is not None and last.stamp_ns > quiet_since and last.queue_depth == 0
+
             _wait(
                 "the recorder to catch up",
-                lambda: len(recorder_status) > seen + 1 and recorder_status[-1].queue_depth == 0,
+                caught_up,
                 [recorder, router],
                 stop,
                 timeout=RECORDER_CLOSE_TIMEOUT_S,
@@ -266,24 +285,24 @@ def _check_alive(procs: Sequence[Process]) -> None:
             )
 
 
-def _set_gains(
-    session,
-    config: StackConfig,
-    procs: Sequence[Process],  # type: ignore[no-untyped-def]
+def _set(
+    session: zenoh.Session,
+    key: str,
+    value: BaseModel,
+    what: str,
+    procs: Sequence[Process],
     stop: threading.Event,
 ) -> Ack:
-    """Set the gains through the contract's queryable, the way an operator would."""
-    assert config.gains is not None
+    """Set ``value`` through the contract's queryable, the way an operator would."""
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
     while True:
-        replies = query(session, keys.gains(config.robot), Ack, config.gains, timeout=2.0)
-        for reply in replies:
+        for reply in query(session, key, Ack, value, timeout=2.0):
             if reply.value is not None:
                 return reply.value
             if reply.error is not None and reply.error.error != "refused":
-                raise StackError(f"the controller refused the gains: {reply.error.detail}")
+                raise StackError(f"the controller refused the {what}: {reply.error.detail}")
         _check_alive(procs)
         if stop.is_set():
             raise KeyboardInterrupt
         if time.monotonic() > deadline:
-            raise StackError("no controller answered the gains set")
+            raise StackError(f"no controller answered the {what} set")
