@@ -238,7 +238,7 @@ class Launcher:
             later = len(stages) - index - 1
             self._wait_exit(members, deadline - later * self.stage_reserve_s)
         self._wait_exit(self.services, deadline)
-        for service in self.services:
+        for service in sorted(self.services, key=lambda s: s.stage):
             if service.popen is not None:
                 self.say(f"{service.name}: did not stop in time; killing it")
                 self._collect(service)

@@ -227,7 +227,9 @@ class Console:
 class HealthWatch:
     """Follows ``bioimp/{robot}/health/*`` through a Zenoh session of its own, and says so."""
 
-    def __init__(self, plan: Plan, router: str, robot: str, console: Console) -> None:
+    def __init__(
+        self, plan: Plan, router: str, robot: str, console: Console, stop: threading.Event
+    ) -> None:
         self.plan = plan
         self.router = router
         self.robot = robot
@@ -236,15 +238,14 @@ class HealthWatch:
         self.ever: set[str] = set()
         self.all_reported = False
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = stop  # the launcher's: the session closes while the services stop
         self._thread = threading.Thread(target=self._run, name="health-watch", daemon=True)
 
     def start(self) -> None:
         self._thread.start()
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
+    def join(self, timeout: float) -> None:
+        self._thread.join(timeout)
 
     def _run(self) -> None:
         from bioimp.bus import open_session, watch_liveliness
@@ -356,11 +357,12 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, on_signal)
 
-    watch = HealthWatch(the_plan, args.router, args.robot, console)
+    watch = HealthWatch(the_plan, args.router, args.robot, console, stop)
     watch.start()
     try:
         code = launcher.run(stop)
     finally:
-        watch.stop()
+        stop.set()
+        watch.join(timeout=0.5)
     console.say("bioimp up: stopped" + ("" if code == 0 else f" (exit code {code})"))
     return code
