@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench import law, lockstep, loop, transport
+    from bench import costs, law, lockstep, loop, transport
     from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
 
@@ -86,15 +86,22 @@ def run(args: argparse.Namespace) -> int:
                     print_table(
                         "transport: raw zenoh ping-pong", transport.rows(results["transport"])
                     )
+                if "loop" in which or "lockstep" in which:
+                    results["costs"] = costs.measure(300 if args.quick else 5000)
+                    print_table(
+                        "costs: the stack's own work per tick", costs.rows(results["costs"])
+                    )
                 if "loop" in which:
                     seconds = args.duration or (3.0 if args.quick else 60.0)
-                    results["loop"] = loop.run(group, endpoint, results["transport"], seconds)
+                    results["loop"] = loop.run(
+                        group, endpoint, results["transport"], results["costs"], seconds
+                    )
                     print_table("loop: realtime sim + controller", loop.rows(results["loop"]))
                 if "lockstep" in which:
                     seconds = args.duration or (3.0 if args.quick else 20.0)
                     scenarios = ("sawing",) if args.quick else lockstep.SCENARIOS
                     results["lockstep"] = lockstep.run(
-                        group, endpoint, results["transport"], seconds, scenarios
+                        group, endpoint, results["transport"], results["costs"], seconds, scenarios
                     )
                     print_table("lockstep: full stack vs raw", lockstep.rows(results["lockstep"]))
             except BenchProcessError as exc:

@@ -88,11 +88,21 @@ def run(
     group: Children,
     endpoint: str,
     transport: dict[str, Any],
+    costs: dict[str, Any],
     duration_s: float,
     scenarios: tuple[str, ...] = SCENARIOS,
 ) -> dict[str, Any]:
     raw_rate = transport["back_to_back"]["round_trips_per_s"]
     raw_p50 = transport["back_to_back"]["rtt"].get("p50_us")
+    # One raw round trip (its pinger already pays the sim's wake-up) + the stack's own work
+    # + the controller's thread hop, if nothing else waited.
+    work, hop = (
+        costs["lockstep_step_work"].get("p50_us"),
+        transport["thread_hop_1khz"].get("p50_us"),
+    )
+    predicted_period = (
+        None if None in (raw_rate, work, hop) else round(1e6 / raw_rate + work + hop, 1)
+    )
     runs = []
     for scenario in scenarios:
         result = one_scenario(group, endpoint, scenario, duration_s)
@@ -103,6 +113,11 @@ def run(
     return {
         "raw_round_trips_per_s": raw_rate,
         "raw_rtt_p50_us": raw_p50,
+        "raw_period_us": None if not raw_rate else round(1e6 / raw_rate, 1),
+        "predicted_step_period_us": predicted_period,
+        "predicted_ratio": None
+        if not raw_rate or not predicted_period
+        else round(1e6 / raw_rate / predicted_period, 3),
         "target_ratio": TARGET_RATIO,
         "runs": runs,
     }
@@ -111,12 +126,14 @@ def run(
 def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     out: list[tuple[str, Any, str]] = [
         ("raw round trips/s", result["raw_round_trips_per_s"], "back-to-back, same router"),
+        ("predicted ratio", result["predicted_ratio"], "raw period / (raw + work + 1 hop)"),
     ]
     for r in result["runs"]:
         name = r["scenario"]
         out += [
             (f"{name} steps/s", r["steps_per_s"], f"{r['steps']} steps over {r['seconds']} s"),
             (f"{name} ratio to raw", r["ratio_to_raw"], f"target >= {TARGET_RATIO}x"),
+            (f"{name} step period us", r.get("step_period_us"), ""),
             (f"{name} real-time factor", r["real_time_factor"], "simulated s per wall s"),
             (f"{name} missed commands", r["missed_commands"], "lockstep timeouts"),
         ]

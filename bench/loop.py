@@ -73,7 +73,11 @@ def counter_delta(statuses: list[Any], field: str, start_ns: int, end_ns: int) -
 
 
 def run(
-    group: Children, endpoint: str, transport: dict[str, Any], duration_s: float
+    group: Children,
+    endpoint: str,
+    transport: dict[str, Any],
+    costs: dict[str, Any],
+    duration_s: float,
 ) -> dict[str, Any]:
     pause = threading.Event()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
@@ -124,6 +128,12 @@ def run(
     missed = counter_delta(robot_status, "missed_commands", start_ns, end_ns)
     steps = counter_delta(robot_status, "steps", start_ns, end_ns)
     controller_latency = window_summaries(controller_status, "latency", start_ns, end_ns)
+    # Raw RTT + the stack's own work + the controller's one thread hop, if nothing else waited.
+    predicted_p50 = _sum(
+        rtt.get("p50_us"),
+        costs["loop_critical_path"].get("p50_us"),
+        transport["thread_hop_1khz"].get("p50_us"),
+    )
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
         "startup_s": round(startup_s, 1),
@@ -137,6 +147,8 @@ def run(
         "ratio_p50": ratio(latency.get("p50_us"), rtt.get("p50_us")),
         "ratio_p99": ratio(latency.get("p99_us"), rtt.get("p99_us")),
         "ratio_p99.9": ratio(latency.get("p99.9_us"), rtt.get("p99.9_us")),
+        "predicted_p50_us": predicted_p50,
+        "predicted_ratio_p50": ratio(predicted_p50, rtt.get("p50_us")),
         "targets": {
             "ratio_p50": TARGET_P50,
             "ratio_p99": TARGET_P99,
@@ -176,6 +188,10 @@ def run(
     }
 
 
+def _sum(*parts: float | None) -> float | None:
+    return None if any(p is None for p in parts) else round(sum(p for p in parts if p), 3)
+
+
 def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     lat, raw = result["latency"], result["raw_rtt"]
     out: list[tuple[str, Any, str]] = []
@@ -187,6 +203,8 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
         ("ratio p50", result["ratio_p50"], f"target <= {TARGET_P50}x"),
         ("ratio p99", result["ratio_p99"], f"target <= {TARGET_P99}x"),
         ("ratio p99.9", result["ratio_p99.9"], ""),
+        ("predicted p50 us", result["predicted_p50_us"], "raw RTT + stack work + 1 hop"),
+        ("predicted ratio p50", result["predicted_ratio_p50"], "if only the work added"),
         ("command before next step %", result["on_time_pct"], f"target >= {TARGET_ON_TIME}"),
         ("sim missed commands %", result["sim_missed_pct"], "sim's own count"),
         ("sim lateness p99 us", result["sim_lateness"].get("p99_us_median"), "median second"),
