@@ -264,9 +264,14 @@ class Emulator:
                 if self.mode != "torque":
                     self._switch("torque", "TORQUE_MODE command", q, command_mode, command)
             else:
-                self.hold = [command.get(name, q[i]) for i, name in enumerate(ARM)]
+                hold = [command.get(name, q[i]) for i, name in enumerate(ARM)]
                 if self.mode != "position":
+                    self.hold = hold
                     self._switch("position", "POSITION_MODE command", q, command_mode, command)
+                elif hold != self.hold:
+                    self.hold = hold
+                    emit("position_command", command_mode=command_mode, names=list(command),
+                         command=list(command.values()))  # fmt: skip
         if self.mode == "torque" and silence_s > timeout_s:
             self._switch("position", "command_timeout", q, timeout_s=timeout_s,
                          silence_s=round(silence_s, 4))  # fmt: skip

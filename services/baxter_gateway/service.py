@@ -277,16 +277,16 @@ class Gateway:
             return "shutting_down"
         if self.mode == "estop":
             return "estop_latched"
-        if self.robot is None or not self.robot.enabled or self.robot.stopped:
-            return "robot_disabled"
-        fresh_s = self._state_fresh_s()
-        if self.sample is None or now - self.sample_ns > fresh_s * 1e9:
-            return "no_fresh_robot_state"
         age = self.stamps.age_s(command.state_seq, now)
         if age is None:
             return "unknown_state"
+        fresh_s = self._state_fresh_s()
         if age > fresh_s:
             return "stale_state"
+        if self.robot is None or not self.robot.enabled or self.robot.stopped:
+            return "robot_disabled"
+        if self.sample is None or now - self.sample_ns > fresh_s * 1e9:
+            return "no_fresh_robot_state"
         if overspeed(self.sample.velocity, self.limits) is not None:
             return "overspeed"
         return None

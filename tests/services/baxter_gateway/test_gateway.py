@@ -1,0 +1,284 @@
+"""The gateway between a real rosmaster + the Baxter emulator and a real Zenoh router.
+
+One stack for the module (starting it is the slow part); the tests run in file order and
+each leaves the robot enabled and idle, except the last, which stops the gateway.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from bioimp.bus import CONTROL, SAFETY, Publisher, QueryReply, query
+from schemas import keys
+from schemas.messages import (
+    Ack,
+    EStop,
+    EStopReport,
+    JointCommand,
+    LimitsReport,
+    SafetyLimits,
+)
+from schemas.robot import joint_names
+from tests.services.baxter_gateway.conftest import RosMaster, Stack, start_stack, stop_stack
+from tests.support import Proc, wait_until
+
+ROBOT = "baxter-left"
+LEFT = list(joint_names("left"))
+START_POSE = (0.1, -0.5, 0.2, 0.9, -0.3, 1.0, 0.4)
+"""Every joint different, so a joint mapped by index instead of by name shows."""
+
+
+@pytest.fixture(scope="module")
+def stack(
+    ros_python: str, ros_master: RosMaster, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Stack]:
+    started: list[Proc] = []
+    running = None
+    try:
+        running = start_stack(
+            started,
+            ros_python,
+            ros_master,
+            tmp_path_factory.mktemp("gateway"),
+            emulator_args=("--start-pose", ",".join(map(str, START_POSE))),
+        )
+        yield running
+    finally:
+        stop_stack(started, running)
+
+
+def command_for_newest_state(
+    stack: Stack, commands: Publisher[JointCommand], effort: list[float]
+) -> None:
+    state = stack.watch.state
+    assert state is not None
+    commands.put(
+        JointCommand(
+            seq=commands.next_seq(), stamp_ns=time.time_ns(), state_seq=state.seq, effort=effort
+        )
+    )
+
+
+def test_joint_state_is_the_arm_by_name_in_s0_w2_order(stack: Stack) -> None:
+    state = wait_until(lambda: stack.watch.state, 10, "a JointState from the gateway")
+    assert state.name == LEFT
+    assert state.position == pytest.approx(START_POSE, abs=2e-3)
+    assert state.velocity == pytest.approx([0.0] * 7, abs=0.05)
+    ready = stack.events.wait("ready")
+    assert len(ready["names"]) == 17 and ready["names"] == sorted(ready["names"])
+
+
+def set_limits(stack: Stack, limits: SafetyLimits) -> None:
+    (ack,) = query(stack.session, keys.limits(ROBOT), Ack, payload=limits, timeout=5)
+    assert ack.value == Ack(
+        side="robot", revision=limits.revision, applied_at_state_seq=ack.value.applied_at_state_seq
+    )
+
+
+def test_command_reaches_the_emulator_as_torque_mode_saturated(stack: Stack) -> None:
+    # Small caps keep the arm slow (joint damping 0.7 Nm s/rad, gravity compensated) while
+    # the test repeats the command until the gateway forwards one.
+    caps = [1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
+    set_limits(stack, SafetyLimits(effort_max=caps, revision=1))
+    mark = stack.events.count()
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
+    asked = [3.0, -3.0, 0.5, -0.5, 0.3, -0.3, 0.05]
+
+    def torque_mode_seen() -> list[dict[str, object]]:
+        # Like a controller: answer the newest state until the gateway forwards one.
+        command_for_newest_state(stack, commands, asked)
+        return stack.events.matching("mode", mark, mode="torque")
+
+    try:
+        entered = wait_until(torque_mode_seen, 10, "the emulator to enter torque mode")[0]
+    finally:
+        commands.undeclare()
+        set_limits(stack, SafetyLimits(revision=2))
+
+    assert entered["command_mode"] == 3  # TORQUE_MODE
+    assert entered["names"] == LEFT
+    assert entered["command"] == [1.0, -1.0, 0.5, -0.5, 0.1, -0.1, 0.05]
+    # The commands stopped: Baxter's own timeout puts it back in position hold.
+    stack.events.wait("mode", after=mark, mode="position", reason="command_timeout")
+    status = wait_until(
+        lambda: (s := stack.watch.next_status()).mode == "safe" and s, 10, "gateway safe mode"
+    )
+    assert status.commands_forwarded and status.commands_forwarded >= 1
+    assert status.limit_ticks.get("effort", 0) >= 1
+
+
+def test_bad_commands_are_counted_and_never_reach_the_robot(stack: Stack) -> None:
+    mark = stack.events.count()
+    before = stack.watch.next_status()
+    forwarded = before.commands_forwarded
+    # Blocking congestion control: these must all arrive (CONTROL may drop under load).
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, SAFETY)
+    state = stack.watch.state
+    assert state is not None
+    good = JointCommand(seq=0, stamp_ns=time.time_ns(), state_seq=state.seq, effort=[1.0] * 7)
+    body = good.model_dump_json()
+    commands.put_raw(b"{not json")
+    commands.put_raw(body.replace("[1.0,1.0,1.0,1.0,1.0,1.0,1.0]", "[1.0,NaN,1,1,1,1,1]").encode())
+    commands.put_raw(body.replace("[1.0,1.0,1.0,1.0,1.0,1.0,1.0]", "[1,1,1,1,1,1]").encode())
+    commands.put_raw(body.replace('"effort"', '"volts":3,"effort"').encode())
+    commands.put(good.model_copy(update={"state_seq": state.seq + 1_000_000}))
+    commands.undeclare()
+
+    expected = {"malformed": 1, "validation": 3, "unknown_state": 1}
+    new: dict[str, int] = {}
+
+    def counted() -> bool:
+        rejected = stack.watch.next_status().rejected
+        new.update({k: v - before.rejected.get(k, 0) for k, v in rejected.items()})
+        return all(new.get(k, 0) >= n for k, n in expected.items())
+
+    try:
+        wait_until(counted, 10, f"the gateway to count {expected}")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; counted {new}") from None
+    assert stack.watch.status is not None and stack.watch.status.commands_forwarded == forwarded
+    assert stack.events.matching("mode", mark, mode="torque") == []
+
+
+def test_limits_queryable_is_the_robot_side_and_sets_baxter_timeout(stack: Stack) -> None:
+    mark = stack.events.count()
+    (reply,) = query(stack.session, keys.limits(ROBOT), LimitsReport, timeout=5)
+    assert reply.value is not None and reply.value.side == "robot"
+    assert reply.value.limits.model_copy(update={"revision": 0}) == SafetyLimits()
+
+    proposed = SafetyLimits(command_timeout_s=0.05, revision=3)
+    assert reply.value.limits.revision == 2  # left by the previous test
+    (ack,) = query(stack.session, keys.limits(ROBOT), Ack, payload=proposed, timeout=5)
+    assert ack.value is not None and (ack.value.side, ack.value.revision) == ("robot", 3)
+    assert stack.events.wait("command_timeout", after=mark, seconds=0.05)
+    (reply,) = query(stack.session, keys.limits(ROBOT), LimitsReport, timeout=5)
+    assert reply.value is not None and reply.value.limits == proposed
+
+    (ack,) = query(
+        stack.session, keys.limits(ROBOT), Ack, payload=SafetyLimits(revision=4), timeout=5
+    )
+    assert ack.value is not None and ack.value.revision == 4
+    stack.events.wait("command_timeout", after=mark, seconds=0.02)
+
+
+def estop_report(stack: Stack) -> EStopReport:
+    (reply,) = query(stack.session, keys.estop(ROBOT), EStopReport, timeout=5)
+    assert reply.value is not None
+    return reply.value
+
+
+def reset(stack: Stack) -> list[QueryReply[Ack]]:
+    release = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, reason="test reset")
+    return query(stack.session, keys.estop(ROBOT), Ack, payload=release, timeout=5)
+
+
+def reset_and_wait_enabled(stack: Stack, mark: int) -> None:
+    (ack,) = reset(stack)
+    assert ack.value == Ack(side="robot")
+    stack.events.wait("super_reset", after=mark)
+    stack.events.wait("enabled", after=mark)
+    wait_until(
+        lambda: (s := stack.watch.next_status()).robot_enabled and s.mode == "safe",
+        10,
+        "the gateway to see Baxter enabled again",
+    )
+
+
+def test_estop_over_zenoh_reaches_set_super_stop_and_reset_reenables(stack: Stack) -> None:
+    mark = stack.events.count()
+    estops = Publisher(stack.session, keys.estop(ROBOT), EStop, SAFETY)
+    estops.put(
+        EStop(
+            seq=estops.next_seq(),
+            stamp_ns=time.time_ns(),
+            engaged=True,
+            reason="test",
+            source="pytest",
+        )
+    )
+    stack.events.wait("super_stop", after=mark)
+    report = estop_report(stack)
+    assert (report.side, report.engaged, report.reason, report.source) == (
+        "robot",
+        True,
+        "test",
+        "pytest",
+    )
+    status = wait_until(
+        lambda: (s := stack.watch.next_status()).mode == "estop" and s, 10, "estop mode"
+    )
+    assert status.estop_engaged and status.robot_enabled is False
+
+    before = status.rejected.get("estop_latched", 0)
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
+    command_for_newest_state(stack, commands, [1.0] * 7)
+    commands.undeclare()
+    wait_until(
+        lambda: stack.watch.next_status().rejected.get("estop_latched", 0) > before,
+        10,
+        "the command refused while latched",
+    )
+    estops.undeclare()
+
+    reset_and_wait_enabled(stack, mark)
+    assert not estop_report(stack).engaged
+    assert stack.events.matching("mode", mark, mode="torque") == []
+
+
+def test_estop_button_on_the_robot_is_raised_on_zenoh(stack: Stack) -> None:
+    mark = stack.events.count()
+    seen = len(stack.watch.estops)
+    stack.emulator.signal(signal.SIGUSR2)  # press the emulated red button
+    stack.events.wait("estop_button_pressed", after=mark)
+    raised = wait_until(
+        lambda: [e for e in stack.watch.estops[seen:] if e.engaged], 10, "an EStop on Zenoh"
+    )[0]
+    assert raised.source == "gateway" and "button pressed" in raised.reason
+    assert estop_report(stack).engaged
+
+    (refused,) = reset(stack)
+    assert refused.error is not None and refused.error.error == "refused"
+
+    stack.emulator.signal(signal.SIGUSR2)  # twist it out
+    stack.events.wait("estop_button_released", after=mark)
+    # Accepted once the released button has reached the gateway with /robot/state.
+    wait_until(lambda: reset(stack)[0].value, 10, "a reset accepted after the release")
+    stack.events.wait("super_reset", after=mark)
+    stack.events.wait("enabled", after=mark)
+
+
+def test_shutdown_leaves_torque_mode_and_holds_the_angles(stack: Stack, tmp_path: Path) -> None:
+    mark = stack.events.count()
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
+    stop_commanding = threading.Event()
+
+    def command_zero_torque() -> None:
+        while not stop_commanding.wait(0.005):
+            command_for_newest_state(stack, commands, [0.0] * 7)
+
+    commander = threading.Thread(target=command_zero_torque, daemon=True)
+    commander.start()
+    try:
+        stack.events.wait("mode", after=mark, mode="torque")
+        stack.gateway.signal(signal.SIGTERM)
+        assert stack.gateway.popen.wait(10) == 0
+    finally:
+        stop_commanding.set()
+        commander.join()
+        commands.undeclare()
+    stack.events.wait("command_timeout", after=mark, seconds=0.2)
+    held = [
+        e
+        for e in stack.events.all()[mark:]
+        if e["event"] in ("mode", "position_command") and e.get("command_mode") == 1
+    ]
+    assert held, "no POSITION_MODE hold command from the gateway on exit"
+    assert held[-1]["names"] == LEFT
+    assert stack.watch.state is not None
+    assert held[-1]["command"] == pytest.approx(stack.watch.state.position, abs=0.01)
