@@ -83,8 +83,10 @@ services:
     command: ["gateway", "--connect", "tcp/router:7447"]
     environment:
       BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
-      ROS_MASTER_URI: ${ROS_MASTER_URI:-http://baxter.local:11311}
-      ROS_IP: ${ROS_IP:-}
+      # Passed through from your shell: Baxter's master (http://<serial>.local:11311) and
+      # this host's address on the robot's network.
+      ROS_MASTER_URI:
+      ROS_IP:
     # ROS 1 opens a connection per topic from the robot back to this node, on ports it picks:
     # the gateway lives on the host's network, and reaches the router where compose
     # publishes it (127.0.0.1:7447 with the default BIOIMP_ZENOH_BIND).

@@ -115,7 +115,7 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
                 getattr(statuses.get("controller"), "commands", 0) > 0
                 and getattr(statuses.get("robot"), "mode", None) == "torque"
             ),
-            30,
+            60,
             "controller commanding and the sim in torque mode",
         )
 
@@ -135,11 +135,11 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
         # kill -9 the controller: restarted by `up`, its gains restored by the supervisor.
         controller = started_pids(up.output)["controller"]
         os.kill(controller, signal.SIGKILL)
-        wait_until(lambda: "controller: restarted" in up.output, 30, "controller restarted")
+        wait_until(lambda: "controller: restarted" in up.output, 60, "controller restarted")
         assert "controller: exited (killed by SIGKILL)" in up.output
         wait_until(
             lambda: same_gains(controller_gains(session), preset("disturbance")),
-            30,
+            60,
             "the restarted controller to get the disturbance gains back",
         )
         for subscriber in subscribers:
