@@ -283,7 +283,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         ):
             if reply.value is not None and reply.value.engaged:
                 runner.engage(
-                    f"latched at startup ({reply.value.side}): {reply.value.reason}",
+                    f"latched at startup ({reply.value.side}): {reply.value.reason}"[:200],
                     reply.value.source,
                 )
                 log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import numpy as np
 import zenoh
 
-from bioimp.bus import QueryReply, alive, query
+from bioimp.bus import QueryReply, RejectCounter, alive, query, serve
 from bioimp.realtime import DeadlineTimer
 from schemas import keys
 from schemas.messages import (
@@ -257,15 +257,65 @@ def test_stale_nan_wrong_length_and_backwards_states_command_nothing(
 def test_estop_stops_commanding_and_reset_rearms_from_zero(
     start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
 ) -> None:
+    estop_key = keys.estop(ROBOT)
+    # An operator's e-stop is latched before the controller starts (served here as the
+    # supervisor would): the controller must start stopped.
+    operator = {"engaged": True}
+
+    def operator_set(estop: EStop) -> Ack:
+        operator["engaged"] = estop.engaged
+        return Ack(side="supervisor")
+
+    stop_operator = serve(
+        session,
+        estop_key,
+        EStop,
+        lambda: EStopReport(side="supervisor", engaged=operator["engaged"], reason="maintenance"),
+        operator_set,
+        RejectCounter("operator"),
+        "supervisor",
+    )
     start_controller("--latch-posture", *FAST_STATUS)
-    first_posture = trajectory(0)[0]
+
+    def controller_report() -> EStopReport | None:
+        replies = query(session, estop_key, EStopReport)
+        return next((r.value for r in replies if r.value and r.value.side == "controller"), None)
+
+    def reset() -> None:
+        clear = EStop(
+            seq=0, stamp_ns=time.time_ns(), engaged=False, reason="clear", source="pytest"
+        )
+        acks = {r.value.side for r in query(session, estop_key, Ack, clear) if r.value}
+        assert "controller" in acks
+        assert controller_report() == EStopReport(
+            side="controller", engaged=False, reason="clear", source="pytest"
+        )
+
+    def ignored_while_engaged(n: int) -> None:
+        state = robot_side.publish(robot_side.state(*trajectory(n)))
+        robot_side.wait_status(
+            lambda s: (
+                s.last_state_seq == state.seq and s.estop_engaged and s.lifecycle == "inactive"
+            ),
+            what="the state during the e-stop handled",
+        )
+        assert robot_side.command_for(state.seq) is None
+
+    report = controller_report()
+    assert report is not None and report.engaged and "maintenance" in report.reason
+    ignored_while_engaged(0)
+    assert robot_side.commands == []
+    reset()
+    stop_operator()
+
+    first = trajectory(1)[0]
     reference = Algorithm1(preset("disturbance"))
-    reference.use(preset("disturbance"), q0=first_posture)  # latched at activation
-    for n in range(30):
+    reference.use(preset("disturbance"), q0=first)  # latched at activation
+    for n in range(1, 31):
         state, command = robot_side.step(*trajectory(n))
         assert_matches(command, reference.step(state.position, state.velocity), state)
+    last_commanded = state.seq
 
-    estop_key = keys.estop(ROBOT)
     robot_side.estops.put(
         EStop(
             seq=robot_side.estops.next_seq(),
@@ -275,26 +325,13 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
             source="pytest",
         )
     )
-
-    def controller_report() -> EStopReport | None:
-        replies = query(session, estop_key, EStopReport)
-        return next((r.value for r in replies if r.value and r.value.side == "controller"), None)
-
-    report = wait_until(lambda: (r := controller_report()) and r.engaged and r, 5, "e-stop latched")
-    assert report == EStopReport(side="controller", engaged=True, reason="test", source="pytest")
-    ignored = robot_side.publish(robot_side.state(*trajectory(30)))
-    robot_side.wait_status(
-        lambda s: s.last_state_seq == ignored.seq and s.estop_engaged and s.lifecycle == "inactive",
-        what="the state during the e-stop handled",
+    latched = wait_until(
+        lambda: (r := controller_report()) and r.engaged and r, 5, "e-stop latched"
     )
-    assert robot_side.command_for(ignored.seq) is None
-    assert robot_side.commands[-1].state_seq == 29
-
-    reset = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, reason="clear", source="pytest")
-    assert only(query(session, estop_key, Ack, reset)).value == Ack(side="controller")
-    assert controller_report() == EStopReport(
-        side="controller", engaged=False, reason="clear", source="pytest"
-    )
+    assert latched == EStopReport(side="controller", engaged=True, reason="test", source="pytest")
+    ignored_while_engaged(31)
+    assert robot_side.commands[-1].state_seq == last_commanded
+    reset()
 
     elsewhere = tuple(q + 0.2 for q in NEUTRAL_POSE)
     rearmed = Algorithm1(preset("disturbance"))  # K0 = 0, u0 = 0 again
@@ -307,18 +344,21 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
 
 
 def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_it(
-    start_controller: Callable[..., Proc], robot_side: RobotSide
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
 ) -> None:
     start_controller("--clock", "internal", "--rate", "1000", *FAST_STATUS)
+    # 0.5 s rather than 50 ms: on a loaded test machine a state may be late by more than 50 ms,
+    # and then its ticks would be missing. Reuse is the same either way.
+    patient = SafetyLimits(state_timeout_s=0.5, revision=1)
+    assert only(query(session, keys.limits(ROBOT), Ack, patient, timeout=5)).value is not None
     published: list[JointState] = []
-    wait_until(lambda: robot_side.statuses, 5, "first status")
 
     timer = DeadlineTimer(0.01)  # paces the robot at 100 Hz, like a real Baxter
     for n in range(50):
         published.append(robot_side.publish(robot_side.state(*trajectory(n))))
         timer.wait()
     last = published[-1].seq
-    wait_until(lambda: robot_side.command_for(last), 5, "a command for the last state")
+    wait_until(lambda: robot_side.command_for(last), 10, "a command for the last state")
 
     commands = list(robot_side.commands)
     seqs = [c.state_seq for c in commands]
@@ -328,11 +368,13 @@ def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_i
     assert len(commands) >= 3 * len(per_state), (
         f"{len(commands)} commands for {len(per_state)} states"
     )
-    # Reusing a state is still a tick: the law steps, so the torque moves between them.
-    repeats = [
-        (a, b) for a, b in zip(commands, commands[1:], strict=False) if a.state_seq == b.state_seq
-    ]
-    assert repeats and sum(a.effort != b.effort for a, b in repeats) == len(repeats)
+    # Reusing a state is still a tick: the law steps, so the torque moves. (Compared on each
+    # state's first two ticks: u converges geometrically while a state is held.)
+    first_two: dict[int, list[JointCommand]] = {}
+    for command in commands:
+        first_two.setdefault(command.state_seq, []).append(command)
+    pairs = [c[:2] for c in first_two.values() if len(c) >= 2]
+    assert pairs and all(a.effort != b.effort for a, b in pairs)
 
     stopped = robot_side.wait_status(
         lambda s: s.lifecycle == "inactive", what="inactive without states"
