@@ -152,7 +152,8 @@ class Launcher:
         """
         try:
             for service in self.services:
-                self._start(service)
+                if self.exit_code == 0:
+                    self._start(service)
             while not stop.is_set() and self.exit_code == 0:
                 self._supervise_once()
                 stop.wait(self.poll_s)
@@ -175,15 +176,21 @@ class Launcher:
         with self.log_path(service).open("ab") as log:
             log.write(f"--- start {number}: {' '.join(argv)}\n".encode())
             log.flush()
-            service.popen = subprocess.Popen(
-                argv,
-                stdin=subprocess.DEVNULL,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1", **(service.env or {})},
-                start_new_session=True,
-                preexec_fn=_die_with_parent(os.getpid()),
-            )
+            try:
+                service.popen = subprocess.Popen(
+                    argv,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    env={**os.environ, "PYTHONUNBUFFERED": "1", **(service.env or {})},
+                    start_new_session=True,
+                    preexec_fn=_die_with_parent(os.getpid()),
+                )
+            except OSError as exc:  # no such program, not executable: no retry helps
+                self.say(f"{service.name}: cannot start {argv[0]}: {exc}")
+                service.restart_at = None
+                self.exit_code = 1
+                return
         service.started_at = time.monotonic()
         service.starts += 1
         service.restart_at = None

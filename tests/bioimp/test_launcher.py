@@ -201,3 +201,11 @@ def test_services_do_not_outlive_a_killed_launcher(tmp_path: Path) -> None:
         if parent.poll() is None:
             parent.kill()
             parent.wait(5)
+
+
+def test_a_program_that_cannot_start_stops_the_stack(tmp_path: Path) -> None:
+    lines: list[str] = []
+    ghost = Service("ghost", [str(tmp_path / "no-such-program")])
+    launcher = Launcher([ghost], log_dir=tmp_path / "logs", say=lines.append)
+    assert launcher.run(threading.Event()) == 1
+    assert any("ghost: cannot start" in line for line in lines), lines
