@@ -22,7 +22,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from bioimp.bus import open_session
 from schemas.status import SupervisorStatus
 from services.supervisor.core import Metrics, Problem, Supervisor, field_errors
-from services.supervisor.models import ApiError
+from services.supervisor.models import ApiError, FieldError
 from services.supervisor.routers import (
     audit,
     estop,
@@ -216,17 +216,15 @@ def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def on_invalid(_request: Request, exc: RequestValidationError) -> JSONResponse:
-        fields = []
-        for err in field_errors(exc.errors()):
-            first, _, rest = err.field.partition(".")
-            if first == "body":
-                err = err.model_copy(update={"field": rest or "(body)"})
-            fields.append(err)
+        fields = field_errors(exc.errors())
         body = ApiError(error="validation", detail=f"{len(fields)} invalid field(s)", fields=fields)
         return _error(422, body)
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(_request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400:  # an undecodable body: as invalid as malformed JSON
+            field = FieldError(field="(body)", message=str(exc.detail), type="json_invalid")
+            return _error(422, ApiError(error="validation", detail=str(exc.detail), fields=[field]))
         body = ApiError.model_validate(
             {"error": _error_code(exc.status_code), "detail": str(exc.detail)}
         )

@@ -84,6 +84,8 @@ def field_errors(errors: Iterable[Any], skip: int = 0) -> list[FieldError]:
     out = []
     for err in errors:
         loc = [str(p) for p in err["loc"][skip:]]
+        if loc[:1] == ["body"]:  # FastAPI's marker for the request body
+            loc = loc[1:]
         message = str(err["msg"]).removeprefix("Value error, ")
         if not loc and (m := _FIELD_IN_MESSAGE.match(message)):
             loc = [m.group(1)] + ([m.group(2)] if m.group(2) else [])
@@ -275,10 +277,14 @@ class Supervisor:
             if reply.value is not None:
                 acks[reply.value.side] = reply.value
                 self.metrics.reply(what, reply.value.side, "ack")
-            elif reply.error is not None:
-                side = reply.error.side or "unknown"
-                refusals[side] = reply.error
-                self.metrics.reply(what, side, reply.error.error)
+            elif reply.error is not None and reply.error.side is None:
+                # Not a refusal by a contract side (those name themselves): Zenoh's own
+                # error reply, e.g. a timeout. The side counts as not having answered.
+                log.warning("%s: error reply from the bus: %s", what, reply.error.detail[:200])
+                self.metrics.reply(what, "unknown", "bus_error")
+            elif reply.error is not None and reply.error.side is not None:
+                refusals[reply.error.side] = reply.error
+                self.metrics.reply(what, reply.error.side, reply.error.error)
         return acks, refusals
 
     # --- gains ------------------------------------------------------------------------
@@ -320,11 +326,7 @@ class Supervisor:
             acks, refusals = self._acks("gains", replies)
             ack = acks.get("controller")
             if ack is None:
-                problem = self._gains_refusal(
-                    link,
-                    refusals.get("controller") or next(iter(refusals.values()), None),
-                    current.revision,
-                )
+                problem = self._gains_refusal(link, refusals.get("controller"), current.revision)
                 self.store.audit(
                     **audit,
                     after=dump(target),

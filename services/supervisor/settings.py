@@ -43,7 +43,7 @@ class SupervisorSettings(ServiceSettings):
         default=16 * 1024, ge=256, le=1024 * 1024, description="Larger request bodies get 413."
     )
     ack_timeout_s: float = Field(
-        default=1.0,
+        default=2.0,
         gt=0.0,
         le=30.0,
         description="How long a write waits for the controller's / robot side's ack.",

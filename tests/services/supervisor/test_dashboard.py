@@ -1,0 +1,127 @@
+"""The dashboard in Debian's headless Chromium (driven by Playwright; no browser downloads)."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from schemas.presets import preset
+from tests.services.supervisor.conftest import Bus, Stack, same_gains
+from tests.support import wait_until
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+pytestmark = [
+    pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian's chromium"),
+    pytest.mark.usefixtures("estop_released"),
+]
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    with playwright_api.sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture
+def page(browser: object, stack: Stack) -> Iterator[object]:
+    context = browser.new_context(viewport={"width": 1600, "height": 1000})  # type: ignore[attr-defined]
+    page = context.new_page()
+    problems: list[str] = []
+    page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.add_init_script(f"localStorage.setItem('bioimp.token', {stack.token!r})")
+    page.goto(stack.url + "/", timeout=90_000)  # a loaded machine starts renderers slowly
+    page.problems = problems
+    yield page
+    context.close()
+    assert problems == [], problems
+
+
+def samples(page: object) -> int:
+    return int(page.evaluate("window.bioimpDashboard.samples"))  # type: ignore[attr-defined]
+
+
+def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path) -> None:
+    wait_until(lambda: samples(page) > 20, 20, "telemetry frames on the page")
+    first = page.evaluate("window.bioimpDashboard.last.joint_state.seq")  # type: ignore[attr-defined]
+    count = samples(page)
+    wait_until(lambda: samples(page) > count + 20, 20, "more frames")
+    assert page.evaluate("window.bioimpDashboard.last.joint_state.seq") > first  # type: ignore[attr-defined]
+    # Each joint's plot holds the samples and its readout shows the live position.
+    for joint in range(7):
+        canvas = page.locator(f'canvas[data-joint="{joint}"]')  # type: ignore[attr-defined]
+        wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 10, "plot")
+    shown = float(page.locator('.joint >> nth=1 >> [data-role="q"]').inner_text())  # type: ignore[attr-defined]
+    live = page.evaluate("window.bioimpDashboard.last.joint_state.position[1]")  # type: ignore[attr-defined]
+    assert abs(shown - live) < 0.05
+    wait_until(
+        lambda: (
+            page.locator('.pill[data-service="controller"]').get_attribute("data-alive")  # type: ignore[attr-defined]
+            == "true"
+        ),
+        10,
+        "controller shown alive",
+    )
+    assert page.locator("#estop-state").inner_text() == "running"  # type: ignore[attr-defined]
+    page.screenshot(path=str(tmp_path / "dashboard.png"))  # type: ignore[attr-defined]
+
+
+def test_preset_button_changes_the_controllers_gains(page: object, bus: Bus) -> None:
+    before = bus.controller_gains()
+    target = "disturbance" if same_gains(before, preset("sawing")) else "sawing"
+    page.locator(f'button[data-preset="{target}"]').click()  # type: ignore[attr-defined]
+    wait_until(
+        lambda: same_gains(bus.controller_gains(), preset(target)), 10, f"{target} at controller"
+    )
+    assert bus.controller_gains().revision == before.revision + 1
+    wait_until(
+        lambda: (
+            page.locator("#gains-rev").inner_text()  # type: ignore[attr-defined]
+            == f"revision {before.revision + 1}"
+        ),
+        10,
+        "the page to show the new revision",
+    )
+
+
+def test_invalid_field_shows_its_error_next_to_it(page: object, bus: Bus) -> None:
+    wait_until(lambda: page.locator("#gains-rev").inner_text() != "revision ?", 10, "gains loaded")  # type: ignore[attr-defined]
+    before = bus.controller_gains()
+    page.locator('input[data-field="k_max"][data-index="2"]').fill("900")  # type: ignore[attr-defined]
+    page.locator("#gains-apply").click()  # type: ignore[attr-defined]
+    error = page.locator('[data-error-for="k_max"]')  # type: ignore[attr-defined]
+    wait_until(lambda: "hard cap" in error.inner_text(), 10, "the k_max error next to the field")
+    assert "invalid" in page.locator('input[data-field="k_max"][data-index="2"]').get_attribute(
+        "class"
+    )  # type: ignore[attr-defined]
+    assert bus.controller_gains() == before
+    # The refusal was the server's 422; the page turns it into field errors, not a console error.
+    page.problems[:] = [p for p in page.problems if "422" not in p]  # type: ignore[attr-defined]
+
+
+def test_estop_button_engages_the_estop(page: object, bus: Bus) -> None:
+    page.locator("#estop").click()  # type: ignore[attr-defined]
+    wait_until(
+        lambda: all(r.engaged for r in bus.estops().values()), 10, "e-stop latched everywhere"
+    )
+    wait_until(
+        lambda: page.locator("#estop-state").inner_text() == "E-STOP ENGAGED",  # type: ignore[attr-defined]
+        10,
+        "the page to show the e-stop",
+    )
