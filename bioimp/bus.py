@@ -218,6 +218,7 @@ class Latest(Generic[T]):
         self._cond = threading.Condition()
         self._value: T | None = None
         self._fresh = False
+        self._woken = False
         self.overwritten = 0
 
     def put(self, value: T) -> None:
@@ -229,9 +230,11 @@ class Latest(Generic[T]):
             self._cond.notify()
 
     def take(self, timeout: float | None = None) -> T | None:
-        """Wait for a value not taken yet; None on timeout."""
+        """Wait for a value not taken yet; None on timeout or after ``wake()``."""
         with self._cond:
-            if not self._fresh and not self._cond.wait_for(lambda: self._fresh, timeout):
+            self._cond.wait_for(lambda: self._fresh or self._woken, timeout)
+            self._woken = False
+            if not self._fresh:
                 return None
             self._fresh = False
             return self._value
@@ -241,8 +244,9 @@ class Latest(Generic[T]):
             return self._value
 
     def wake(self) -> None:
-        """Release a waiting ``take`` (used on shutdown)."""
+        """Release a waiting ``take`` (used on shutdown and e-stop)."""
         with self._cond:
+            self._woken = True
             self._cond.notify_all()
 
 

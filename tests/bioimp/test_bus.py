@@ -129,3 +129,19 @@ def test_liveliness_tokens_appear_and_vanish(session_factory: Callable[[], zenoh
     assert key in alive(watcher, keys.all_health())
     token.undeclare()
     wait_until(lambda: (key, False) in changes, 10, "the token to vanish")
+
+
+def test_latest_keeps_only_the_newest_and_wake_releases_a_waiter() -> None:
+    import threading
+
+    box: Latest[int] = Latest()
+    box.put(1)
+    box.put(2)
+    assert box.take(0) == 2 and box.overwritten == 1
+    assert box.take(0) is None
+    results: list[int | None] = []
+    waiter = threading.Thread(target=lambda: results.append(box.take(30)))
+    waiter.start()
+    box.wake()
+    waiter.join(10)
+    assert results == [None]
