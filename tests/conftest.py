@@ -42,7 +42,7 @@ def router(procs: Callable[..., Proc]) -> str:
     """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = procs("router", "--listen", endpoint, name="router")
-    proc.wait_output("router ready")
+    proc.wait_output("router ready", timeout=60)
     return endpoint
 
 
