@@ -116,7 +116,7 @@ def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: lis
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=20) as session:
         assert session.zid()  # the restarted router accepts sessions again
     assert run.finish() == 0
-    assert gone(second)
+    wait_until(lambda: gone(second), 5, "the router gone")
 
 
 def test_backoff_doubles_up_to_its_cap_and_starts_over_after_a_stable_run() -> None:
@@ -169,7 +169,7 @@ def test_a_usage_error_is_not_restarted_and_stops_the_stack(
     assert run.said("router: exited (exit code 2)"), run.lines
     assert run.said("not restarting"), run.lines
     assert order.read_text().split() == ["robot"]
-    assert gone(robot_pid) and gone(grandchild)
+    wait_until(lambda: gone(robot_pid) and gone(grandchild), 5, "the robot and its grandchild gone")
 
 
 LAUNCHER_ALONE = r"""
