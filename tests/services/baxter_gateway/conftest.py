@@ -196,12 +196,13 @@ class Watch:
 
 @dataclass
 class Stack:
-    """rosmaster + Zenoh router + Baxter emulator + gateway, all real processes."""
+    """rosmaster + Zenoh router + Baxter emulator + gateway (+ controller), real processes."""
 
     master: RosMaster
     router: str
     emulator: Proc
     gateway: Proc
+    controller: Proc | None
     session: zenoh.Session
     watch: Watch
 
@@ -217,6 +218,7 @@ def start_stack(
     log_dir: Path,
     emulator_args: tuple[str, ...] = (),
     gateway_args: tuple[str, ...] = (),
+    controller_args: tuple[str, ...] | None = None,
 ) -> Stack:
     """Start the processes into ``started``; the caller stops them (``stop_stack``) whatever
     happens, also when this fails half way."""
@@ -232,9 +234,15 @@ def start_stack(
         ["gateway", "--connect", router, *gateway_args], log_dir, "gateway", master.env, ros_python
     )
     started.append(gateway)
+    controller = None
+    if controller_args is not None:
+        controller = Proc(
+            ["controller", "--connect", router, *controller_args], log_dir, "controller"
+        )
+        started.append(controller)
     started[0].wait_output("router ready")
     session = open_session(ServiceSettings(connect=[router]), wait_s=10)
-    stack = Stack(master, router, emulator, gateway, session, Watch(session))
+    stack = Stack(master, router, emulator, gateway, controller, session, Watch(session))
     try:
         Events(emulator).wait("ready", timeout=30)
         wait_until(

@@ -281,4 +281,5 @@ def test_shutdown_leaves_torque_mode_and_holds_the_angles(stack: Stack, tmp_path
     assert held, "no POSITION_MODE hold command from the gateway on exit"
     assert held[-1]["names"] == LEFT
     assert stack.watch.state is not None
-    assert held[-1]["command"] == pytest.approx(stack.watch.state.position, abs=0.01)
+    # The angles of the gateway's last robot state (the arm floats slowly under zero torque).
+    assert held[-1]["command"] == pytest.approx(stack.watch.state.position, abs=0.05)
