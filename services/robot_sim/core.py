@@ -84,7 +84,7 @@ class ArmSim:
         self.arm: ArmHandle = load(self.client, self.scenario.tool, start)
         self.scenario.setup(self.arm)
         self.gravity_compensation = gravity_compensation
-        self.limits = limits or SafetyLimits()
+        self.set_limits(limits or SafetyLimits())
         self.steps = 0
         self.mode: Mode = "safe"
         self.estop_reason = ""
@@ -117,6 +117,10 @@ class ArmSim:
 
     def set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
+        self._position_min = np.array(limits.position_min)
+        self._position_max = np.array(limits.position_max)
+        self._velocity_max = np.array(limits.velocity_max)
+        self._effort_cap = np.minimum(np.array(limits.effort_max), EFFORT_LIMIT)
 
     def engage_estop(self, reason: str = "", source: str = "") -> None:
         if self.mode != "estop":
@@ -190,26 +194,25 @@ class ArmSim:
             if not self.gravity_compensation:
                 tau += self.arm.gravity_torques(self.q)
         tau = self._joint_limits(tau)
-        cap = np.minimum(np.asarray(self.limits.effort_max), EFFORT_LIMIT)
-        return np.clip(tau, -cap, cap)
+        return np.clip(tau, -self._effort_cap, self._effort_cap)
 
     def _hold(self, q: np.ndarray) -> None:
-        self._q_hold = np.clip(q, self.limits.position_min, self.limits.position_max)
+        self._q_hold = np.clip(q, self._position_min, self._position_max)
         inertia = np.diag(self.arm.mass_matrix(self._q_hold))
         self._hold_stiffness = HOLD_STIFFNESS
         self._hold_damping = 2.0 * HOLD_DAMPING_RATIO * np.sqrt(HOLD_STIFFNESS * inertia)
 
     def _joint_limits(self, tau: np.ndarray) -> np.ndarray:
-        low = self.q < np.asarray(self.limits.position_min)
-        high = self.q > np.asarray(self.limits.position_max)
+        low = self.q < self._position_min
+        high = self.q > self._position_max
         if low.any() or high.any():
             self.limit_ticks["position"] += 1
             tau = np.where(low, np.maximum(tau, 0.0), tau)
             tau = np.where(high, np.minimum(tau, 0.0), tau)
-            target = np.clip(self.q, self.limits.position_min, self.limits.position_max)
+            target = np.clip(self.q, self._position_min, self._position_max)
             wall = HOLD_STIFFNESS * (target - self.q) - self._hold_damping * self.qd
             tau = np.where(low | high, tau + wall, tau)
-        over = np.abs(self.qd) - np.asarray(self.limits.velocity_max)
+        over = np.abs(self.qd) - self._velocity_max
         if (over > 0).any():
             self.limit_ticks["velocity"] += 1
             tau = tau - np.where(over > 0, self._brake_gain * over * np.sign(self.qd), 0.0)

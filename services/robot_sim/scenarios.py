@@ -16,7 +16,7 @@ sawing (Figs. 4-5)
     on the blade's line, held laterally and vertically; one on its back, held laterally),
     which leaves the saw one free direction: its cut line. The cut resists sliding with
     viscous plus smoothed Coulomb friction. From 1 s on the partner, holding the far handle,
-    pulls along the line during the first half of every cycle (a half-sine of 60 N +-15 %,
+    pulls along the line during the first half of every cycle (a half-sine of 75 N +-15 %,
     seeded per cycle) and is compliant (no force) during the second half, so the robot has to
     pull the saw back itself.
 none
@@ -110,7 +110,7 @@ class Sawing(Scenario):
     tool = "saw"
     link = "saw"
     start_s = 1.0
-    pull_n, pull_spread = 60.0, 0.15
+    pull_n, pull_spread = 75.0, 0.15
     guide_stiffness = 50000.0
     """N/m per blade point: the slot holds the blade within ~1 mm against the arm's pushes."""
     guide_damping = 250.0
