@@ -116,5 +116,17 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"model": ApiError, "description": DESCRIPTIONS[code]} for code in codes}
 
 
+def json_errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """Errors of a route whose success is not JSON (FastAPI would document them as its type)."""
+    schema = {"$ref": "#/components/schemas/ApiError"}
+    return {
+        code: {
+            "description": DESCRIPTIONS[code],
+            "content": {"application/json": {"schema": schema}},
+        }
+        for code in codes
+    }
+
+
 READ_ERRORS = errors(401, 403, 422)
 WRITE_ERRORS = errors(401, 403, 413, 422)

@@ -8,7 +8,7 @@ from fastapi import APIRouter
 from fastapi.responses import PlainTextResponse
 
 from services.supervisor.core import Supervisor
-from services.supervisor.deps import READ, READ_ERRORS, SupervisorDep
+from services.supervisor.deps import READ, SupervisorDep, json_errors
 
 router = APIRouter(tags=["metrics"], dependencies=READ)
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
@@ -166,7 +166,7 @@ def render(sup: Supervisor) -> str:
             "content": {CONTENT_TYPE: {"schema": {"type": "string"}}},
             "description": "Prometheus text.",
         },
-        **READ_ERRORS,
+        **json_errors(401, 403, 422),
     },
 )
 def metrics(supervisor: SupervisorDep) -> PlainTextResponse:

@@ -136,7 +136,8 @@ function buildJoints() {
 
 function fmt(x, digits) {
   if (x === undefined || x === null || !isFinite(x)) return "–";
-  return Number(x).toFixed(digits);
+  const text = Number(x).toFixed(digits);
+  return Number(text) === 0 ? Number(0).toFixed(digits) : text; // no "-0.000"
 }
 
 function onFrame(frame) {
@@ -291,11 +292,15 @@ function connectStream() {
   };
 }
 
+let rateSince = performance.now();
 setInterval(() => {
+  const now = performance.now();
+  const rate = (framesThisSecond * 1000) / (now - rateSince);
   $("stream-info").textContent = state.streamOpen
-    ? `stream: ${framesThisSecond} frames/s`
+    ? `stream: ${rate.toFixed(0)} frames/s`
     : "stream: reconnecting…";
   framesThisSecond = 0;
+  rateSince = now;
 }, 1000);
 
 // --- status, services, e-stop ----------------------------------------------------------------
@@ -563,6 +568,9 @@ async function pollAudit() {
 
 async function chooseRobot() {
   const res = await api("GET", "/robots");
+  if (res.status === 401 || res.status === 403) {
+    say("This supervisor needs a token for reads too: enter it top right.", "error");
+  }
   const robots = res.ok ? res.data.map((r) => r.robot) : [];
   const wanted = new URLSearchParams(location.search).get("robot");
   const select = $("robot");
@@ -582,7 +590,7 @@ async function start() {
   tokenInput.value = token();
   tokenInput.addEventListener("change", () => {
     localStorage.setItem("bioimp.token", tokenInput.value.trim());
-    if (socket) socket.close();
+    location.reload(); // reads, the stream and writes all start again with the new token
   });
   $("estop").addEventListener("click", engageEstop);
   $("estop-reset").addEventListener("click", resetEstop);

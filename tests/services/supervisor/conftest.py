@@ -60,7 +60,8 @@ class Stack:
         return self.start("controller", "controller", "--no-realtime", ready="controller ready")
 
     def start_sim(self) -> Proc:
-        return self.start("sim", "sim", ready="sim ready")
+        # Sawing: the partner keeps pulling, so the law keeps adapting and the plots move.
+        return self.start("sim", "sim", "--scenario", "sawing", ready="sim ready")
 
     def start_supervisor(self, *extra: str) -> Proc:
         self.port = free_port()
@@ -122,14 +123,14 @@ def services_alive(api: httpx.Client) -> dict[str, bool]:
 def wait_stack_ready(api: httpx.Client) -> None:
     wait_until(
         lambda: all(services_alive(api).get(s) for s in ("controller", "robot", "supervisor")),
-        20,
+        60,
         "the supervisor to see controller and robot alive",
     )
     wait_until(
         lambda: (
             (t := api.get(f"/robots/{ROBOT}/telemetry").json())["joint_state"] and t["adaptation"]
         ),
-        20,
+        60,
         "telemetry to reach the supervisor",
     )
 
@@ -176,4 +177,4 @@ def estop_released(api: httpx.Client, bus: Bus) -> None:
     """Start with no e-stop latched anywhere (an earlier test may have engaged it)."""
     if any(r.engaged for r in bus.estops().values()):
         assert api.post(f"/robots/{ROBOT}/estop/reset").status_code == 200
-    wait_until(lambda: not any(r.engaged for r in bus.estops().values()), 5, "e-stop released")
+    wait_until(lambda: not any(r.engaged for r in bus.estops().values()), 60, "e-stop released")

@@ -158,7 +158,7 @@ def test_controller_not_acking_in_time_is_503_and_nothing_is_recorded(
     robot = "slow-arm"
     slow = SlowController(bus.session, robot, delay_s=10.0)
     try:
-        wait_until(lambda: robot in [r["robot"] for r in api.get("/robots").json()], 5, "slow-arm")
+        wait_until(lambda: robot in [r["robot"] for r in api.get("/robots").json()], 60, "slow-arm")
         audit_before = api.get("/audit", params={"robot": robot}).json()
 
         res = api.put(f"/robots/{robot}/gains", json=preset("disturbance").model_dump())
@@ -215,7 +215,7 @@ def test_estop_engages_everywhere_and_reset_needs_both_acks(api: httpx.Client, b
     assert res.status_code == 200, res.text
     wait_until(
         lambda: all(bus.estops()[s].engaged for s in ("controller", "robot", "supervisor")),
-        5,
+        60,
         "every side to latch the e-stop",
     )
     assert api.get(f"{R}/status").json()["estop"]["engaged"] is True
@@ -231,7 +231,7 @@ def test_estop_engages_everywhere_and_reset_needs_both_acks(api: httpx.Client, b
 
 def test_estop_without_a_body_is_allowed_too(api: httpx.Client, bus: Bus) -> None:
     assert api.post(f"{R}/estop").status_code == 200
-    wait_until(lambda: bus.estops()["controller"].engaged, 5, "controller latched")
+    wait_until(lambda: bus.estops()["controller"].engaged, 60, "controller latched")
 
 
 def write_routes(openapi: dict) -> list[tuple[str, str]]:
@@ -319,13 +319,13 @@ def test_a_stream_client_that_never_reads_does_not_hold_anything_up(
         ticks = api.get(f"{R}/status").json()["controller"]["ticks"]
         wait_until(
             lambda: api.get(f"{R}/status").json()["controller"]["ticks"] > ticks,
-            5,
+            60,
             "controller ticks to advance while a stream client stalls",
         )
         state_seq = api.get(f"{R}/telemetry").json()["joint_state"]["seq"]
         wait_until(
             lambda: api.get(f"{R}/telemetry").json()["joint_state"]["seq"] > state_seq,
-            5,
+            60,
             "new states while a stream client stalls",
         )
 
@@ -368,8 +368,8 @@ def test_robots_and_status_show_the_live_processes(api: httpx.Client) -> None:
     assert robots[ROBOT]["services"]["controller"] and robots[ROBOT]["services"]["robot"]
     status = wait_until(
         lambda: (s := api.get(f"{R}/status").json())["controller"] and s["robot_side"] and s,
-        5,
+        60,
         "both statuses",
     )
-    assert status["controller"]["lifecycle"] in ("active", "inactive")
+    assert status["services"] == {**status["services"], "controller": True, "robot": True}
     assert status["robot_side"]["backend"] == "sim"

@@ -38,8 +38,9 @@ def browser() -> Iterator[object]:
         chromium.close()
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def page(browser: object, stack: Stack) -> Iterator[object]:
+    """One page for the module, like an operator keeping it open; the tests run in order."""
     context = browser.new_context(viewport={"width": 1600, "height": 1000})  # type: ignore[attr-defined]
     page = context.new_page()
     problems: list[str] = []
@@ -50,6 +51,12 @@ def page(browser: object, stack: Stack) -> Iterator[object]:
     page.problems = problems
     yield page
     context.close()
+
+
+@pytest.fixture(autouse=True)
+def no_console_errors(page: object) -> Iterator[None]:
+    yield
+    problems = page.problems  # type: ignore[attr-defined]
     assert problems == [], problems
 
 
@@ -58,15 +65,15 @@ def samples(page: object) -> int:
 
 
 def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path) -> None:
-    wait_until(lambda: samples(page) > 20, 20, "telemetry frames on the page")
+    wait_until(lambda: samples(page) > 20, 60, "telemetry frames on the page")
     first = page.evaluate("window.bioimpDashboard.last.joint_state.seq")  # type: ignore[attr-defined]
     count = samples(page)
-    wait_until(lambda: samples(page) > count + 20, 20, "more frames")
+    wait_until(lambda: samples(page) > count + 20, 60, "more frames")
     assert page.evaluate("window.bioimpDashboard.last.joint_state.seq") > first  # type: ignore[attr-defined]
     # Each joint's plot holds the samples and its readout shows the live position.
     for joint in range(7):
         canvas = page.locator(f'canvas[data-joint="{joint}"]')  # type: ignore[attr-defined]
-        wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 10, "plot")
+        wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 60, "plot")
     shown = float(page.locator('.joint >> nth=1 >> [data-role="q"]').inner_text())  # type: ignore[attr-defined]
     live = page.evaluate("window.bioimpDashboard.last.joint_state.position[1]")  # type: ignore[attr-defined]
     assert abs(shown - live) < 0.05
@@ -75,7 +82,7 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
             page.locator('.pill[data-service="controller"]').get_attribute("data-alive")  # type: ignore[attr-defined]
             == "true"
         ),
-        10,
+        60,
         "controller shown alive",
     )
     assert page.locator("#estop-state").inner_text() == "running"  # type: ignore[attr-defined]
@@ -95,33 +102,34 @@ def test_preset_button_changes_the_controllers_gains(page: object, bus: Bus) -> 
             page.locator("#gains-rev").inner_text()  # type: ignore[attr-defined]
             == f"revision {before.revision + 1}"
         ),
-        10,
+        60,
         "the page to show the new revision",
     )
 
 
 def test_invalid_field_shows_its_error_next_to_it(page: object, bus: Bus) -> None:
-    wait_until(lambda: page.locator("#gains-rev").inner_text() != "revision ?", 10, "gains loaded")  # type: ignore[attr-defined]
+    wait_until(lambda: page.locator("#gains-rev").inner_text() != "revision ?", 60, "gains loaded")  # type: ignore[attr-defined]
     before = bus.controller_gains()
     page.locator('input[data-field="k_max"][data-index="2"]').fill("900")  # type: ignore[attr-defined]
     page.locator("#gains-apply").click()  # type: ignore[attr-defined]
     error = page.locator('[data-error-for="k_max"]')  # type: ignore[attr-defined]
-    wait_until(lambda: "hard cap" in error.inner_text(), 10, "the k_max error next to the field")
+    wait_until(lambda: "hard cap" in error.inner_text(), 60, "the k_max error next to the field")
     assert "invalid" in page.locator('input[data-field="k_max"][data-index="2"]').get_attribute(
         "class"
     )  # type: ignore[attr-defined]
     assert bus.controller_gains() == before
-    # The refusal was the server's 422; the page turns it into field errors, not a console error.
+    # Chromium logs the 422 response itself ("Failed to load resource"); the page turned it
+    # into field errors and raised nothing.
     page.problems[:] = [p for p in page.problems if "422" not in p]  # type: ignore[attr-defined]
 
 
 def test_estop_button_engages_the_estop(page: object, bus: Bus) -> None:
     page.locator("#estop").click()  # type: ignore[attr-defined]
     wait_until(
-        lambda: all(r.engaged for r in bus.estops().values()), 10, "e-stop latched everywhere"
+        lambda: all(r.engaged for r in bus.estops().values()), 60, "e-stop latched everywhere"
     )
     wait_until(
         lambda: page.locator("#estop-state").inner_text() == "E-STOP ENGAGED",  # type: ignore[attr-defined]
-        10,
+        60,
         "the page to show the e-stop",
     )

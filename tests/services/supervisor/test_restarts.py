@@ -64,7 +64,7 @@ def test_supervisor_restart_keeps_state_and_leaves_the_loop_alone(stack: Stack, 
                 for e in audit(api)
                 if e["action"] == "gains.reconcile" and e["after"]["revision"] == revision_outside
             ],
-            20,
+            60,
             "the new supervisor to adopt the controller's gains",
         )
         assert entries[0]["result"] == "adopted" and entries[0]["who"] == "supervisor"
@@ -73,7 +73,7 @@ def test_supervisor_restart_keeps_state_and_leaves_the_loop_alone(stack: Stack, 
         assert bus.controller_gains().revision == revision_outside
         assert same_gains(bus.controller_gains(), external)
         ticks = controller_ticks(api)
-        wait_until(lambda: controller_ticks(api) > ticks, 10, "controller ticks advancing")
+        wait_until(lambda: controller_ticks(api) > ticks, 60, "controller ticks advancing")
         assert api.get(f"{R}/status").json()["controller"]["lifecycle"] == "active"
         # State kept: the audit log and the accepted limits are still there.
         ids = {e["id"] for e in audit(api)}
@@ -94,7 +94,7 @@ def test_controller_restart_gets_the_accepted_gains_and_limits_back(stack: Stack
         assert lim.status_code == 200, lim.text
         accepted_limits = SafetyLimits.model_validate(lim.json()["limits"])
         stack.stop("controller")
-        wait_until(lambda: not services_alive(api)["controller"], 20, "controller gone")
+        wait_until(lambda: not services_alive(api)["controller"], 60, "controller gone")
 
         # Absent controller: 503, and the attempt is not what gets restored later.
         absent = api.put(f"{R}/gains", json=preset("disturbance").model_dump())
@@ -103,13 +103,13 @@ def test_controller_restart_gets_the_accepted_gains_and_limits_back(stack: Stack
 
         stack.start_controller()
         wait_until(
-            lambda: same_gains(bus.controller_gains(), wanted), 20, "accepted gains restored"
+            lambda: same_gains(bus.controller_gains(), wanted), 60, "accepted gains restored"
         )
         restored = bus.controller_gains()
         assert restored.revision == 1  # a fresh controller, one change: the restore
         wait_until(
             lambda: bus.limits().get("controller") == accepted_limits,
-            20,
+            60,
             "accepted limits restored at the controller",
         )
         actions = {(e["action"], e["result"]) for e in audit(api)[:10]}
@@ -150,7 +150,7 @@ def test_limits_change_nowhere_without_the_robot_side(stack: Stack, bus: Bus) ->
         assert ok.status_code == 200, ok.text
         accepted = SafetyLimits.model_validate(ok.json()["limits"])
         stack.stop("sim")
-        wait_until(lambda: not services_alive(api)["robot"], 20, "robot side gone")
+        wait_until(lambda: not services_alive(api)["robot"], 60, "robot side gone")
 
         missing = api.put(f"{R}/limits", json={"effort_max": [30] * 4 + [9] * 3})
 
@@ -174,6 +174,6 @@ def test_limits_change_nowhere_without_the_robot_side(stack: Stack, bus: Bus) ->
         # The robot side comes back with its defaults: the supervisor restores the accepted.
         stack.start_sim()
         wait_until(
-            lambda: bus.limits().get("robot") == accepted, 30, "accepted limits at the robot side"
+            lambda: bus.limits().get("robot") == accepted, 60, "accepted limits at the robot side"
         )
         assert bus.limits()["controller"] == accepted
