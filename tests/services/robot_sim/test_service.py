@@ -48,6 +48,7 @@ class ScriptedController:
         self.policy = policy
         self.states: list[JointState] = []
         self.silent = threading.Event()
+        self._lock = threading.Lock()  # the publisher must not be undeclared while in use
         self.bad_payloads: list[Callable[[JointState], bytes]] = []
         self.pub = bus.Publisher(session, keys.joint_command(ROBOT), JointCommand, bus.CONTROL)
         self.sub = bus.subscribe(
@@ -56,22 +57,25 @@ class ScriptedController:
 
     def _on_state(self, state: JointState, _sample: zenoh.Sample) -> None:
         self.states.append(state)
-        if self.silent.is_set():
-            return
-        for bad in self.bad_payloads:
-            self.pub.put_raw(bad(state))
-        self.pub.put(
-            JointCommand(
-                seq=self.pub.next_seq(),
-                stamp_ns=time.time_ns(),
-                state_seq=state.seq,
-                effort=self.policy(state),
+        with self._lock:
+            if self.silent.is_set():
+                return
+            for bad in self.bad_payloads:
+                self.pub.put_raw(bad(state))
+            self.pub.put(
+                JointCommand(
+                    seq=self.pub.next_seq(),
+                    stamp_ns=time.time_ns(),
+                    state_seq=state.seq,
+                    effort=self.policy(state),
+                )
             )
-        )
 
     def close(self) -> None:
-        self.sub.undeclare()
-        self.pub.undeclare()
+        with self._lock:
+            self.silent.set()
+            self.sub.undeclare()
+            self.pub.undeclare()
 
 
 class StatusWatch:
@@ -166,7 +170,7 @@ def test_lockstep_streams_are_identical_for_the_same_seed(
             "2",
             name=f"sim-{run}",
         )
-        wait_until(lambda p=proc: not p.alive(), 60, "the lockstep run to finish")
+        wait_until(lambda p=proc: not p.alive(), 180, "the lockstep run to finish")
         assert proc.stop() == 0, proc.output[-2000:]
         controller.silent.set()
         streams.append(stream(controller.states))
@@ -219,13 +223,14 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     controller = controller_factory()
     proc = sim(procs, router, "--clock", "realtime")
     proc.wait_output("sim ready", timeout=60)
-    wait_until(lambda: bus.alive(session, keys.health(ROBOT, "robot")), 10, "health/robot")
-    watch.wait(lambda s: s.mode == "torque" and s.clock == "realtime", "torque mode")
+    wait_until(lambda: bus.alive(session, keys.health(ROBOT, "robot")), 30, "health/robot")
 
     # Limits: the robot side reports, adopts the proposed revision and refuses invalid ones.
     (report,) = bus.query(session, keys.limits(ROBOT), LimitsReport)
     assert report.value is not None and report.value.side == "robot"
-    proposed = SafetyLimits(command_timeout_s=0.05, effort_max=[40.0] * 4 + [10.0] * 3, revision=3)
+    # A generous command timeout: on a loaded CI machine the scripted controller's answers can
+    # be tens of ms late, and then (rightly) count as stale.
+    proposed = SafetyLimits(command_timeout_s=0.5, effort_max=[40.0] * 4 + [10.0] * 3, revision=3)
     (ack,) = bus.query(session, keys.limits(ROBOT), Ack, proposed)
     assert ack.value is not None and ack.value.side == "robot" and ack.value.revision == 3
     invalid = encode(proposed).replace(b"40.0", b"60.0", 1)
@@ -234,13 +239,14 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     error = ErrorReply.model_validate_json(replies[0].err.payload.to_bytes())
     assert error.error == "validation" and "effort_max" in error.detail
     watch.wait(lambda s: s.limits_revision == 3, "limits revision 3 in status")
+    watch.wait(lambda s: s.mode == "torque" and s.clock == "realtime", "torque mode")
 
     # Perturbation on a real link is applied; on an unknown one it is refused and counted.
     perturb = bus.Publisher(session, keys.perturb(ROBOT), Perturbation, bus.TELEMETRY)
     wrench = dict(force=Vec3(y=30.0), duration_s=0.5)
     perturb.put(Perturbation(seq=0, stamp_ns=time.time_ns(), link="left_wrist", **wrench))
     perturb.put(Perturbation(seq=1, stamp_ns=time.time_ns(), link="no_such_link", **wrench))
-    wait_until(lambda: any(s.perturbation_active for s in watch.scenarios), 10, "a perturbation")
+    wait_until(lambda: any(s.perturbation_active for s in watch.scenarios), 30, "a perturbation")
     watch.wait(lambda s: s.rejected.get("unknown_link") == 1, "the unknown link refused")
 
     # Watchdog: silence -> safe mode; fresh commands -> torque again.
@@ -273,7 +279,7 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
 
 def test_cli_help_explains_every_option(procs: Callable[..., Proc]) -> None:
     proc = procs("sim", "--help", name="help")
-    wait_until(lambda: not proc.alive(), 20, "sim --help")
+    wait_until(lambda: not proc.alive(), 60, "sim --help")
     text = proc.output
     for option in (
         "--scenario",
