@@ -68,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         metavar="S",
         help="lockstep: how long to wait for a state's command before it counts as missed "
-        "(the watchdog then applies); default 0.25",
+        "(the watchdog then applies, in simulated time); default 1",
     )
     add_service_arguments(parser)
 

@@ -31,7 +31,7 @@ class SimSettings(ServiceSettings):
         default=0.5, ge=0.05, le=5.0, description="Sawing cycles per second, Hz."
     )
     lockstep_timeout: float = Field(
-        default=0.25,
+        default=1.0,
         gt=0.0,
         le=10.0,
         description="Lockstep: wall-clock wait for the command of a state before it counts as missed, s.",
