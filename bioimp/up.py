@@ -35,6 +35,8 @@ from schemas.keys import DEFAULT_ROBOT, check_robot_id
 PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
 """The controller's preset per scenario; with no partner the sawing gains are the gentler."""
 SHUTDOWN_STAGES = {"robot": 0, "controller": 1, "supervisor": 2, "recorder": 3, "router": 4}
+SHUTDOWN_BUDGET_S = 2.3
+"""SIGTERM to SIGKILL for the whole stack: with reaping and exit, `up` is gone within 3 s."""
 TOKEN_FILE = "tokens"
 """Where the supervisor writes the token it generates on first start (in its state dir)."""
 
@@ -344,7 +346,13 @@ def run(args: argparse.Namespace) -> int:
     )
     console.say(f"  logs:      {log_dir}/<service>.log")
 
-    launcher = Launcher(the_plan.services, log_dir=log_dir, say=console.say, backoff=Backoff())
+    launcher = Launcher(
+        the_plan.services,
+        log_dir=log_dir,
+        say=console.say,
+        backoff=Backoff(),
+        shutdown_budget_s=SHUTDOWN_BUDGET_S,
+    )
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
@@ -363,6 +371,11 @@ def run(args: argparse.Namespace) -> int:
         code = launcher.run(stop)
     finally:
         stop.set()
-        watch.join(timeout=0.5)
+        watch.join(timeout=0.2)
     console.say("bioimp up: stopped" + ("" if code == 0 else f" (exit code {code})"))
-    return code
+    # Every child is reaped and nothing of ours is left to flush but stdio: skip the
+    # interpreter's teardown, which on a busy machine took seconds (module and GC cleanup)
+    # and would push the exit past the 3 s a shutdown may take.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

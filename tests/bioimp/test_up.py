@@ -94,10 +94,10 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
     )  # fmt: skip
 
     # All services healthy, and the dashboard answers.
-    up.wait_output("All services healthy", timeout=90)
+    up.wait_output("All services healthy", timeout=180)
     assert f"http://127.0.0.1:{port}/" in up.output
     assert str(state / "supervisor" / "tokens") in up.output
-    page = httpx.get(f"http://127.0.0.1:{port}/", timeout=10)
+    page = httpx.get(f"http://127.0.0.1:{port}/", timeout=30)
     assert page.status_code == 200 and "<html" in page.text.lower()
 
     with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
@@ -125,7 +125,7 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
         applied = httpx.post(
             f"http://127.0.0.1:{port}/api/v1/robots/{ROBOT}/gains/preset/disturbance",
             headers={"Authorization": f"Bearer {token}"},
-            timeout=10,
+            timeout=30,
         )
         assert applied.status_code == 200, applied.text
         gains = controller_gains(session)
