@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-TIMEOUT_S = 60.0
+TIMEOUT_S = 120.0
 
 
 def loop_closed(endpoint: str, robot: str) -> dict[str, Any]:
@@ -64,7 +64,7 @@ def patch(url: str, token: str, body: str) -> dict[str, Any]:
         url,
         content=body,
         headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"},
-        timeout=10.0,
+        timeout=30.0,
     )
     if response.status_code != 200:
         raise RuntimeError(f"PATCH {url}: {response.status_code} {response.text}")

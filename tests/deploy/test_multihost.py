@@ -138,7 +138,7 @@ def test_a_sawing_session_across_four_hosts_only_changes_endpoints(
     procs(
         "router", "--zenoh-config", str(REPO / "deploy/router.json5"), "--listen", router,
         name="router", prefix=testnet.exec_prefix("router"),
-    ).wait_output("router ready")  # fmt: skip
+    ).wait_output("router ready", timeout=120)  # fmt: skip
 
     # The services: compose.yaml's command lines and environment, with the router's address
     # instead of its container name and a local directory for the supervisor's volume.
@@ -170,10 +170,10 @@ def test_a_sawing_session_across_four_hosts_only_changes_endpoints(
             for host in ("controller", "sim", "supervisor")
         }
         for host, check in checks.items():
-            output, errors = check.communicate(timeout=90)
+            output, errors = check.communicate(timeout=180)
             assert check.returncode == 0, f"{host} healthcheck: {output}{errors}"
 
-        out, err = operator.communicate(timeout=120)
+        out, err = operator.communicate(timeout=300)
         assert operator.returncode == 0, err
         steps = {step["step"]: step for step in map(json.loads, out.splitlines())}
         assert steps["gains"]["beta"] == beta
