@@ -33,7 +33,7 @@ from bioimp.settings import DEFAULT_ROUTER
 from schemas.keys import DEFAULT_ROBOT, check_robot_id
 
 PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
-"""The controller's preset per scenario; with no partner the sawing gains are the gentler."""
+"""The controller's preset per scenario; without a partner it runs the default task's gains."""
 SHUTDOWN_STAGES = {"robot": 0, "controller": 1, "supervisor": 2, "recorder": 3, "router": 4}
 SHUTDOWN_BUDGET_S = 2.3
 """SIGTERM to SIGKILL for the whole stack: with reaping and exit, `up` is gone within 3 s."""
@@ -216,10 +216,13 @@ def endpoint_address(endpoint: str) -> tuple[str, int] | None:
 
 
 class Console:
-    """Serialised one-line messages: the launcher and the health watcher print concurrently."""
+    """Serialised one-line messages: the launcher and the health watcher print concurrently.
+
+    Reentrant, because the signal handler prints too and may interrupt a print on its thread.
+    """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
 
     def say(self, line: str) -> None:
         with self._lock:
