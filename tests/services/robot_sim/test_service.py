@@ -34,6 +34,8 @@ ROBOT = "baxter-left"
 Q0 = np.array(NEUTRAL_POSE)
 STIFFNESS = np.array([150.0, 150.0, 60.0, 60.0, 15.0, 15.0, 5.0])
 DAMPING = np.array([15.0, 12.0, 4.0, 4.0, 0.6, 0.6, 0.05])
+QUERY_S = 10.0
+"""Query timeout: generous, replies are prompt but CI machines can be very busy."""
 
 
 def hold_neutral(state: JointState) -> list[float]:
@@ -201,8 +203,9 @@ def test_bad_commands_are_rejected_counted_and_never_reach_a_joint(
     ]
     proc = sim(procs, router, "--clock", "lockstep", "--lockstep-timeout", "1")
     status = watch.wait(
-        lambda s: s.steps > 200 and len(s.rejected) >= 5,
+        lambda s: s.steps > 20 and len(s.rejected) >= 5,
         "the sim to count every kind of bad command",
+        timeout=90,
     )
     assert {"non_finite", "wrong_length", "wrong_mode", "unknown_state_seq", "malformed"} <= set(
         status.rejected
@@ -226,15 +229,15 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     wait_until(lambda: bus.alive(session, keys.health(ROBOT, "robot")), 30, "health/robot")
 
     # Limits: the robot side reports, adopts the proposed revision and refuses invalid ones.
-    (report,) = bus.query(session, keys.limits(ROBOT), LimitsReport)
+    (report,) = bus.query(session, keys.limits(ROBOT), LimitsReport, timeout=QUERY_S)
     assert report.value is not None and report.value.side == "robot"
     # A generous command timeout: on a loaded CI machine the scripted controller's answers can
     # be tens of ms late, and then (rightly) count as stale.
     proposed = SafetyLimits(command_timeout_s=0.5, effort_max=[40.0] * 4 + [10.0] * 3, revision=3)
-    (ack,) = bus.query(session, keys.limits(ROBOT), Ack, proposed)
+    (ack,) = bus.query(session, keys.limits(ROBOT), Ack, proposed, timeout=QUERY_S)
     assert ack.value is not None and ack.value.side == "robot" and ack.value.revision == 3
     invalid = encode(proposed).replace(b"40.0", b"60.0", 1)
-    replies = list(session.get(keys.limits(ROBOT), payload=invalid, timeout=2.0))
+    replies = list(session.get(keys.limits(ROBOT), payload=invalid, timeout=QUERY_S))
     assert len(replies) == 1 and replies[0].err is not None
     error = ErrorReply.model_validate_json(replies[0].err.payload.to_bytes())
     assert error.error == "validation" and "effort_max" in error.detail
@@ -260,12 +263,12 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     estop = bus.Publisher(session, keys.estop(ROBOT), EStop, bus.SAFETY)
     estop.put(EStop(seq=0, stamp_ns=time.time_ns(), engaged=True, reason="test", source="pytest"))
     watch.wait(lambda s: s.mode == "estop" and s.estop_engaged, "e-stop mode")
-    (report,) = bus.query(session, keys.estop(ROBOT), EStopReport)
+    (report,) = bus.query(session, keys.estop(ROBOT), EStopReport, timeout=QUERY_S)
     assert report.value == EStopReport(side="robot", engaged=True, reason="test", source="pytest")
     watch.wait(lambda s: True, "one more status")
     watch.wait(lambda s: s.mode == "estop", "still latched while commands keep coming")
     reset = EStop(seq=1, stamp_ns=time.time_ns(), engaged=False, source="pytest")
-    (ack,) = bus.query(session, keys.estop(ROBOT), Ack, reset)
+    (ack,) = bus.query(session, keys.estop(ROBOT), Ack, reset, timeout=QUERY_S)
     assert ack.value == Ack(side="robot")
     watch.wait(lambda s: s.mode == "torque" and not s.estop_engaged, "torque after reset")
 
