@@ -157,6 +157,8 @@ class Launcher:
             while not stop.is_set() and self.exit_code == 0:
                 self._supervise_once()
                 stop.wait(self.poll_s)
+            order = [s.name for s in sorted(self.services, key=lambda s: s.stage) if s.running()]
+            self.say(f"stopping, in this order: {', '.join(order)}")
         finally:
             self.shutdown()
         return self.exit_code

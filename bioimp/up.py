@@ -218,11 +218,11 @@ def endpoint_address(endpoint: str) -> tuple[str, int] | None:
 class Console:
     """Serialised one-line messages: the launcher and the health watcher print concurrently.
 
-    Reentrant, because the signal handler prints too and may interrupt a print on its thread.
+    (The signal handler prints nothing: it could interrupt a print on the same thread.)
     """
 
     def __init__(self) -> None:
-        self._lock = threading.RLock()
+        self._lock = threading.Lock()
 
     def say(self, line: str) -> None:
         with self._lock:
@@ -358,11 +358,9 @@ def run(args: argparse.Namespace) -> int:
     )
     stop = threading.Event()
 
-    def on_signal(signum: int, _frame: Any) -> None:
+    def on_signal(_signum: int, _frame: Any) -> None:
         if stop.is_set():
             launcher.force.set()
-            return
-        console.say(f"{signal.Signals(signum).name}: stopping, robot side first ...")
         stop.set()
 
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
