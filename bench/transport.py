@@ -62,7 +62,7 @@ def os_floor(seconds: float) -> dict[str, Any]:
     What any inter-process round trip costs on this machine before a byte of Zenoh runs.
     """
     child = subprocess.Popen(
-        [sys.executable, "-m", "bench.transport_peer", "echo"],
+        [sys.executable, "-m", "bench.echo_peer"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         bufsize=0,
@@ -85,7 +85,11 @@ def os_floor(seconds: float) -> dict[str, Any]:
             rtts.append(time.perf_counter_ns() - sent)
     finally:
         child.stdin.close()
-        child.wait(5)
+        try:
+            child.wait(10)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait(5)
         child.stdout.close()
     return tails_us(rtts)
 

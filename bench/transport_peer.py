@@ -2,7 +2,6 @@
 
     python -m bench.transport_peer pong --connect EP --key K --reply-bytes N
     python -m bench.transport_peer ping --connect EP --key K --request-bytes N --out FILE ...
-    python -m bench.transport_peer echo     (the OS floor: a pipe echo, no Zenoh)
 
 ``pong`` answers every ping from inside Zenoh's callback (no thread hop, no decoding): the
 fastest any controller could answer. ``ping`` publishes from its main thread and records the
@@ -16,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import threading
 import time
@@ -122,29 +120,17 @@ class Pinger:
         }
 
 
-def echo() -> None:
-    """The OS floor: echo 8-byte messages on stdin/stdout until EOF (no Zenoh, no router)."""
-    stdin, stdout = sys.stdin.fileno(), sys.stdout.fileno()
-    while len(message := os.read(stdin, SEQ_BYTES)) == SEQ_BYTES:
-        os.write(stdout, message)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.transport_peer", description=__doc__)
-    parser.add_argument("role", choices=["ping", "pong", "echo"])
-    parser.add_argument("--connect", help="the router's endpoint")
-    parser.add_argument("--key", help="key prefix, e.g. bench/transport/<id>")
+    parser.add_argument("role", choices=["ping", "pong"])
+    parser.add_argument("--connect", required=True, help="the router's endpoint")
+    parser.add_argument("--key", required=True, help="key prefix, e.g. bench/transport/<id>")
     parser.add_argument("--reply-bytes", type=int, default=256, help="pong payload size")
     parser.add_argument("--request-bytes", type=int, default=512, help="ping payload size")
     parser.add_argument("--paced-s", type=float, default=5.0, help="seconds of 1 kHz pings")
     parser.add_argument("--b2b-s", type=float, default=5.0, help="seconds of back-to-back pings")
     parser.add_argument("--out", type=Path, help="ping: write the raw samples here as JSON")
     args = parser.parse_args(argv)
-    if args.role == "echo":
-        echo()
-        return 0
-    if not (args.connect and args.key):
-        parser.error("ping and pong need --connect and --key")
 
     stop = threading.Event()
     stop_on_signals(stop)
