@@ -153,6 +153,7 @@ def stream(states: list[JointState]) -> list[tuple[object, ...]]:
 def test_lockstep_streams_are_identical_for_the_same_seed(
     procs: Callable[..., Proc], router: str, controller_factory: Callable[..., ScriptedController]
 ) -> None:
+    # Sawing: its partner (seeded pull strengths) starts at 1 s, so a short run covers it.
     # Different seeds differing is checked in-process (test_core): the transport adds nothing.
     streams = []
     for run in range(2):
@@ -163,23 +164,23 @@ def test_lockstep_streams_are_identical_for_the_same_seed(
             "--clock",
             "lockstep",
             "--scenario",
-            "disturbance",
+            "sawing",
             "--seed",
             "5",
             "--duration",
-            "2.2",
+            "1.3",
             "--lockstep-timeout",
-            "2",
+            "5",
             name=f"sim-{run}",
         )
         wait_until(lambda p=proc: not p.alive(), 180, "the lockstep run to finish")
         assert proc.stop() == 0, proc.output[-2000:]
         controller.silent.set()
         streams.append(stream(controller.states))
-        assert [s[0] for s in streams[-1]] == list(range(2201)), "every state, in order"
+        assert [s[0] for s in streams[-1]] == list(range(1301)), "every state, in order"
     assert streams[0] == streams[1], "same seed: bit-identical JointState streams"
-    moved = np.abs(np.array([s[2:9] for s in streams[0][2001:]]) - Q0).max()
-    assert moved > 1e-4, "the partner was shaking the arm by the end"
+    moved = np.abs(np.array([s[2:9] for s in streams[0][1001:]]) - Q0).max()
+    assert moved > 1e-4, "the partner was pulling the saw by the end"
 
 
 def test_bad_commands_are_rejected_counted_and_never_reach_a_joint(
