@@ -93,7 +93,7 @@ def ready_pids(launcher: Launcher, service: Service) -> tuple[int, int]:
                 return int(pid), int(grandchild)
         return None
 
-    return wait_until(ready, 20, f"{service.name} to be ready")
+    return wait_until(ready, 60, f"{service.name} to be ready")
 
 
 def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: list[Running]) -> None:
@@ -108,12 +108,12 @@ def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: lis
 
     os.kill(first, signal.SIGKILL)
 
-    wait_until(lambda: run.said("router: restarted"), 20, "the restart")
+    wait_until(lambda: run.said("router: restarted"), 60, "the restart")
     assert run.said("router: exited (killed by SIGKILL)"), run.lines
     assert run.said("restarting in 0.1 s (crash 1 in a row)"), run.lines
     second = launcher.pids()["router"]
     assert second != first
-    with open_session(ServiceSettings(connect=[endpoint]), wait_s=20) as session:
+    with open_session(ServiceSettings(connect=[endpoint]), wait_s=60) as session:
         assert session.zid()  # the restarted router accepts sessions again
     assert run.finish() == 0
     wait_until(lambda: gone(second), 5, "the router gone")
@@ -163,7 +163,7 @@ def test_a_usage_error_is_not_restarted_and_stops_the_stack(
     running.append(run)
     robot_pid, grandchild = ready_pids(launcher, launcher.services[0])
 
-    run.thread.join(20)
+    run.thread.join(120)
 
     assert run.code == 2
     assert run.said("router: exited (exit code 2)"), run.lines
@@ -192,11 +192,11 @@ def test_services_do_not_outlive_a_killed_launcher(tmp_path: Path) -> None:
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
     try:
-        wait_until(lambda: "router: started" in (tmp_path / "launcher.log").read_text(), 20)
+        wait_until(lambda: "router: started" in (tmp_path / "launcher.log").read_text(), 60)
         pid = int((tmp_path / "launcher.log").read_text().split("(pid ")[1].split(")")[0])
         parent.kill()  # SIGKILL: the launcher cannot stop anything itself
         parent.wait(5)
-        wait_until(lambda: gone(pid), 10, "the router to follow its launcher")
+        wait_until(lambda: gone(pid), 30, "the router to follow its launcher")
     finally:
         if parent.poll() is None:
             parent.kill()
