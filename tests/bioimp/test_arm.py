@@ -21,7 +21,8 @@ from schemas.robot import (
     joint_names,
 )
 
-SOURCE = Path("/work/shared/baxter/left_arm.json")
+# CI lays a copy of shared/ beside the clone, as the workplace does beside the checkout.
+SOURCE = Path(__file__).resolve().parents[3] / "shared" / "baxter" / "left_arm.json"
 # Published cross-checks of the source figures (pinocchio on the xacro URDF with the electric
 # gripper; own FK): holding torques at the neutral pose, Nm, and the hand's position there, m.
 GRAVITY_AT_NEUTRAL = (0.0, -50.203, 0.026, -14.933, 0.197, -0.168, 0.001)
