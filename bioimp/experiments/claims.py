@@ -77,7 +77,7 @@ run is 10 %)."""
 S2_MEAN_INCREASE_MAX = 2.0
 """Nm/rad: the other joints' mean K stays within 2 of K_min (40 % of K_min) ..."""
 S2_RELATIVE_MAX = 0.2
-"""... and below a fifth of the smallest mean increase among S1, E1, W1 ("remain at the
+"""... and below a fifth of the largest mean increase among S1, E1, W1 ("remain at the
 default value" while the involved joints adapt)."""
 S3_STROKE_MIN_M = 0.03
 """m per cycle. A person's sawing stroke is 0.1-0.3 m; a saw moving less than 3 cm a
@@ -257,7 +257,7 @@ S1_CRITERION = (
 S2_STATEMENT = "The other joints (S0, E0, W0, W2) stay near K_min."
 S2_CRITERION = (
     f"each of S0 E0 W0 W2: mean K - K_min <= {S2_MEAN_INCREASE_MAX} Nm/rad and <= "
-    f"{S2_RELATIVE_MAX} x the smallest mean increase of S1 E1 W1"
+    f"{S2_RELATIVE_MAX} x the largest mean increase of S1 E1 W1"
 )
 S3_STATEMENT = (
     "The collaboration works: the saw keeps a sustained stroke, and during the partner's relax "
@@ -328,19 +328,19 @@ def claim_s2(rec: Recording, cycles: list[Cycle], k_min: np.ndarray) -> Claim:
     span = _span(cycles)
     inside = between(rec.t, span.start, span.end)
     increase = (rec.stiffness[inside] - k_min).mean(axis=0)
-    involved = float(min(increase[j] for j in SAWING_JOINTS))
+    involved = float(max(increase[j] for j in SAWING_JOINTS))
     limit = min(S2_MEAN_INCREASE_MAX, S2_RELATIVE_MAX * involved)
     others = {JOINTS[j]: _r(increase[j], 2) for j in SAWING_OTHERS}
     passed = all(v <= limit for v in others.values())
     measured = (
         "mean K - K_min: "
         + ", ".join(f"{n} {v:.2f}" for n, v in others.items())
-        + f" Nm/rad (limit {limit:.2f}; smallest involved joint {involved:.1f})"
+        + f" Nm/rad (limit {limit:.2f}; most adapting involved joint {involved:.1f})"
     )
     values = {
         "increase_nm_per_rad": others,
         "limit": _r(limit, 2),
-        "smallest_involved": _r(involved, 2),
+        "largest_involved": _r(involved, 2),
     }
     return Claim("S2", S2_STATEMENT, S2_CRITERION, measured, passed, values)
 

@@ -52,13 +52,18 @@ class ProgressBar:
         self.stream = stream
         self.width = width
         self.tty = stream.isatty()
-        self.started = time.monotonic()
+        self._first: tuple[float, float] | None = None
         self._last_decile = -1
 
     def __call__(self, done: float, total: float) -> None:
         fraction = min(1.0, done / total) if total > 0 else 1.0
-        elapsed = time.monotonic() - self.started
-        rate = f"{done / elapsed:.1f}x real time" if elapsed > 0 and done > 0 else ""
+        now = time.monotonic()
+        # The rate since the first report: the sim's start-up is not simulated time.
+        if self._first is None and done > 0:
+            self._first = (now, done)
+        rate = ""
+        if self._first is not None and now > self._first[0] and done > self._first[1]:
+            rate = f"{(done - self._first[1]) / (now - self._first[0]):.1f}x real time"
         filled = int(round(fraction * self.width))
         line = (
             f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "

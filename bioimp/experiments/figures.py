@@ -172,7 +172,13 @@ def sawing_figure(
     return path
 
 
-def ablation_figure(runs: dict[str, Recording], path: Path, title: str) -> Path:
+def ablation_figure(
+    runs: dict[str, Recording],
+    path: Path,
+    title: str,
+    window: Window | None = None,
+    cycles: Sequence[Cycle] = (),
+) -> Path:
     fig, (err, stiff) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True, constrained_layout=True)
     styles = {
         "fixed_k_min": ("#d62728", "fixed K = K_min"),
@@ -189,6 +195,7 @@ def ablation_figure(runs: dict[str, Recording], path: Path, title: str) -> Path:
     stiff.set_xlabel("time (s)")
     err.legend(loc="upper right", fontsize=8)
     for ax in (err, stiff):
+        _shade(ax, window, cycles)
         ax.grid(alpha=0.3, lw=0.5)
         ax.margins(x=0)
     fig.suptitle(title)

@@ -104,7 +104,11 @@ def build(
                 figures.append(fig)
         figures.append(
             ablation_figure(
-                recordings, out_dir / "fig_ablation.png", f"{experiment}: ablation"
+                recordings,
+                out_dir / "fig_ablation.png",
+                f"{experiment}: ablation",
+                contact_window(rec) if experiment == "disturbance" else None,
+                sawing_cycles(rec) if experiment == "sawing" else (),
             ).name
         )
         ablation = {

@@ -235,27 +235,41 @@ def test_sawing_claims_hold_for_the_law_and_fail_without_adaptation(
     assert not verdicts(broken)["S1"], broken[0].measured
 
 
-def test_report_embeds_figures_and_lists_every_claim(
-    disturbance_runs: dict[str, Path], tmp_path: Path
-) -> None:
+def test_sawing_report_has_fig5(sawing_runs: dict[str, Path], tmp_path: Path) -> None:
+    run = RunResult("adaptive", sawing_runs["adaptive"], preset("sawing"), 5.0)
+    summary = build(tmp_path, "sawing", {"seed": 1, "preset": "sawing"}, {"adaptive": run})
+    assert summary["passed"] and summary["figures"] == ["fig5_sawing.png"]
+    assert "![fig5_sawing.png](fig5_sawing.png)" in (tmp_path / "report.md").read_text()
+
+
+def test_report_embeds_figures_and_lists_every_claim(tmp_path: Path) -> None:
     gains = preset("disturbance")
     fixed_low = gains.model_copy(update={"k_max": gains.k_min})
     fixed_high = gains.model_copy(update={"k_min": gains.k_max})
-    runs = {"adaptive": RunResult("adaptive", disturbance_runs["adaptive"], gains, 5.0)}
-    for name, variant in (("fixed_k_min", fixed_low), ("fixed_k_max", fixed_high)):
+    runs = {}
+    # Short runs (D2 is not measurable in them): this checks the report, not the claims.
+    for name, variant in (
+        ("adaptive", gains),
+        ("fixed_k_min", fixed_low),
+        ("fixed_k_max", fixed_high),
+    ):
         path = tmp_path / f"{name}.mcap"
-        write_run(path, variant, 11.0, disturbance())
+        write_run(path, variant, 4.0, disturbance(1.0, 3.0))
         runs[name] = RunResult(name, path, variant, 5.0)
     summary = build(tmp_path, "disturbance", {"seed": 1, "preset": "disturbance"}, runs)
 
     assert [c["id"] for c in summary["claims"]] == ["D1", "D2", "D3", "A1"]
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["claims"] == summary["claims"]
-    assert set(saved["ablation"]["table"]) == {"adaptive", "fixed_k_min", "fixed_k_max"}
+    assert saved["passed"] is False  # D2 cannot be measured in 4 s
     table = saved["ablation"]["table"]
+    assert set(table) == {"adaptive", "fixed_k_min", "fixed_k_max"}
     # Prescribed motion: the same error in every variant, so only stiffness and torque differ.
     assert table["fixed_k_max"]["mean_stiffness_nm_per_rad"] == pytest.approx(200.0)
     assert table["fixed_k_min"]["mean_stiffness_nm_per_rad"] == pytest.approx(5.0)
+    assert table["adaptive"]["rms_error_rad"] == pytest.approx(
+        table["fixed_k_min"]["rms_error_rad"]
+    )
     report = (tmp_path / "report.md").read_text()
     for figure in summary["figures"]:
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,0 +1,131 @@
+"""Short versions of both experiments over the real processes, asserting the paper's claims.
+
+Same mechanics as ``bioimp experiment`` (router, recorder, controller, lockstep sim, each a
+process of its own), shorter runs: disturbance to 21 s (the shaking lasts 2-16 s and D2 needs
+release + 4 s + 1 s), sawing to 10 s (4 complete cycles). A law without adaptation (beta = 0,
+set through the controller's gains queryable) must fail D1 and S1: with it no joint's K moves.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from schemas import preset
+from tests.support import REPO, Proc, wait_until
+
+RUN_TIMEOUT_S = 240.0
+"""A generous bound for one short run on a loaded 2-core machine (typically 15-40 s)."""
+
+
+def experiment(procs: Callable[..., Proc], out: Path, *args: str) -> tuple[int, dict[str, Any]]:
+    proc = procs("experiment", *args, "--out", str(out), name=f"experiment-{out.name}")
+    wait_until(lambda: not proc.alive(), RUN_TIMEOUT_S, f"bioimp experiment {' '.join(args)}")
+    code = proc.stop()
+    assert (out / "summary.json").is_file(), proc.output[-4000:]
+    return code, json.loads((out / "summary.json").read_text())
+
+
+def verdicts(summary: dict[str, Any]) -> dict[str, str]:
+    return {c["id"]: c["verdict"] for c in summary["claims"]}
+
+
+def measured(summary: dict[str, Any]) -> str:
+    return "\n".join(f"{c['id']} {c['verdict']}: {c['measured']}" for c in summary["claims"])
+
+
+def info_counts(path: Path) -> dict[str, int]:
+    result = subprocess.run(
+        [sys.executable, "-m", "bioimp.cli", "record", "--info", str(path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    rows = [line.split() for line in result.stdout.splitlines() if line.startswith("  bioimp/")]
+    return {row[0].rsplit("/", 1)[1]: int(row[2]) for row in rows}
+
+
+def beta_zero(name: str, tmp_path: Path) -> Path:
+    path = tmp_path / f"{name}-beta0.json"
+    gains = preset(name).model_copy(update={"beta": [0.0] * 7})
+    path.write_text(gains.model_dump_json())
+    return path
+
+
+def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path) -> None:
+    out = tmp_path / "disturbance"
+    code, summary = experiment(procs, out, "disturbance", "--duration", "21", "--seed", "1")
+    assert verdicts(summary) == {"D1": "pass", "D2": "pass", "D3": "pass"}, measured(summary)
+    assert code == 0
+    run = summary["runs"]["adaptive"]
+    assert run["integrity"]["lossless"], run["integrity"]
+    assert run["exit_codes"] == {"sim": 0, "controller": 0, "recorder": 0, "router": 0}
+    # Lockstep: every state answered by exactly one command and one adaptation message.
+    counts = info_counts(out / "run.mcap")
+    assert counts["joint_state"] == counts["joint_command"] == counts["adaptation"] == 21_001
+    assert run["integrity"]["messages"]["ticks"] == 21_001
+    report = (out / "report.md").read_text()
+    assert "](fig3_disturbance.png)" in report and (out / "fig3_disturbance.png").stat().st_size > 0
+
+
+SIM_SAWING_GAPS = {"S1", "S3"}
+"""Claims the sim's sawing scenario does not meet with the paper's gains (docs/experiments.md,
+"Known gaps"): its guided saw travels ~2 cm a stroke (S3 wants 3 cm) and swings E1 and W1 by
+~0.2 and ~0.1 rad, below the ~0.35 rad at which their K can grow (beta 0.2 and 0.24 against
+a = 0.6, b = 12), so only S1's K rises and falls (S1 wants all three). Asserted as failing so
+that this test flags the day the scenario meets them; the parts that do hold are asserted."""
+
+
+def test_sawing_reproduces_fig5(procs: Callable[..., Proc], tmp_path: Path) -> None:
+    out = tmp_path / "sawing"
+    code, summary = experiment(procs, out, "sawing", "--duration", "10", "--seed", "1")
+    claims = {c["id"]: c for c in summary["claims"]}
+    expected = {k: "FAIL" if k in SIM_SAWING_GAPS else "pass" for k in ("S1", "S2", "S3")}
+    assert verdicts(summary) == expected, measured(summary)
+    assert code == (1 if SIM_SAWING_GAPS else 0)
+    s1 = claims["S1"]["values"]
+    partner = s1["partner_hz"]
+    assert s1["cycles"] >= 4
+    # The shoulder pitch: K rises and falls in every cycle, at the partner's frequency.
+    assert s1["joints"]["S1"]["cycles_swinging"] == 1.0
+    assert abs(s1["joints"]["S1"]["frequency_hz"] - partner) <= 0.15 * partner
+    s3 = claims["S3"]["values"]
+    assert s3["sustain_ratio"] >= 0.7
+    # The partner relaxes (no force) and the robot brings the saw back.
+    assert min(s3["return_fraction"]) >= 0.5 and max(s3["relax_force_ratio"]) < 0.3
+    assert summary["runs"]["adaptive"]["integrity"]["lossless"]
+    assert "](fig5_sawing.png)" in (out / "report.md").read_text()
+
+
+def test_a_law_that_does_not_adapt_fails_d1_and_s1(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    code, summary = experiment(
+        procs,
+        tmp_path / "d-beta0",
+        "disturbance",
+        "--duration",
+        "6",
+        "--gains",
+        str(beta_zero("disturbance", tmp_path)),
+    )
+    assert code == 1 and verdicts(summary)["D1"] == "FAIL", measured(summary)
+    assert summary["runs"]["adaptive"]["beta"] == [0.0] * 7
+    code, summary = experiment(
+        procs,
+        tmp_path / "s-beta0",
+        "sawing",
+        "--duration",
+        "8",
+        "--gains",
+        str(beta_zero("sawing", tmp_path)),
+    )
+    assert code == 1 and verdicts(summary)["S1"] == "FAIL", measured(summary)
+    s1 = next(c for c in summary["claims"] if c["id"] == "S1")["values"]["joints"]
+    assert all(joint["cycles_swinging"] == 0.0 for joint in s1.values()), s1
