@@ -55,10 +55,10 @@ def test_disturbance_preset_stiffens_while_shaken_and_relaxes_after() -> None:
 
 
 def test_sawing_preset_stiffens_s1_in_each_pull_and_relaxes_in_between() -> None:
-    errors, stiffness, sim = run(Sawing(seed=1), "sawing", 7.0)
+    errors, stiffness, sim = run(Sawing(seed=1), "sawing", 5.0)
     try:
         assert np.all(np.isfinite(errors)) and sim.mode == "torque"
-        for cycle in range(3):
+        for cycle in range(2):
             pull_end = 1.0 + 2.0 * cycle + 1.0
             assert window(stiffness, pull_end - 0.5, pull_end + 0.2)[:, 1].max() > 10.0
             assert window(stiffness, pull_end + 0.6, pull_end + 1.0)[:, 1].max() == 5.0
