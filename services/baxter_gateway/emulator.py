@@ -24,7 +24,8 @@ It behaves the way Baxter's SDK 1.2.0 documents the robot (docs/gateway.md has t
   Passive S1 springs carry 70% of S1's gravity load in every state, as Baxter's do.
 
 It is not Baxter: velocity mode, endpoint_state, gravity_compensation_torques, the head, the
-grippers and the cuffs are not emulated (suppress_cuff_interaction is accepted and ignored).
+grippers and the cuffs are not emulated (suppress_cuff_interaction is only tracked: an event
+says when it starts and lapses, 0.2 s after the last message as for gravity compensation).
 Until the first enable the arm rests where it starts; after a disable or stop it sinks under
 gravity against heavy joint damping (motors off, like Baxter's arms going limp).
 
@@ -63,14 +64,16 @@ TORSO_T0 = -12.566
 """What a real Baxter reports for torso_t0 (meaningless; included for realism)."""
 RIGHT_ARM_POSE = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 DEFAULT_COMMAND_TIMEOUT_S = 0.2
-GRAVITY_SUPPRESSION_LAPSE_S = 0.2
+SUPPRESSION_LAPSE_S = 0.2
 """Suppression must be renewed faster than 5 Hz."""
 HOLD_KP = (300.0, 300.0, 150.0, 150.0, 40.0, 40.0, 20.0)
 """Nm/rad, the emulated position controller (Baxter's own gains are not published)."""
-HOLD_KD = (25.0, 25.0, 10.0, 10.0, 2.0, 2.0, 1.0)
-"""Nm s/rad."""
-LIMP_DAMPING = (40.0, 40.0, 20.0, 20.0, 4.0, 4.0, 2.0)
-"""Nm s/rad with the motors off: the gearboxes make the arm sink slowly rather than drop."""
+HOLD_KD = (25.0, 25.0, 10.0, 10.0, 2.0, 2.0, 0.2)
+"""Nm s/rad. Damping is applied explicitly once per 1 ms step, so each joint's total (this plus
+its own 0.7) must stay well under 2 I / dt: W2 carries only ~0.0009 kg m^2 (bound 1.8)."""
+LIMP_DAMPING = (40.0, 40.0, 20.0, 20.0, 4.0, 4.0, 0.2)
+"""Nm s/rad with the motors off: the gearboxes make the arm sink slowly rather than drop
+(W2 again kept inside the explicit-damping bound)."""
 S1_SPRING_SHARE = 0.7
 """Share of S1's gravity load carried by Baxter's passive gravity-offload springs (their real
 curve is not published). Holding the arm at the neutral pose takes about 50 Nm at S1, at the
@@ -126,7 +129,7 @@ class Inputs:
     new_command: bool = False
     command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S
     gravity_suppressed_ns: int = 0
-    perturb_until_ns: int = 0
+    cuff_suppressed_ns: int = 0
 
 
 class Emulator:
@@ -144,10 +147,14 @@ class Emulator:
         self.torque_cmd = [0.0] * 7
         self.applied = [0.0] * 7
         self.gravity_on = True
+        self.cuff_suppressed = False
         self.perturbation = Perturbation(
             args.perturb_link, args.perturb_force, args.perturb_duration
         )
         self.perturbing = False
+        self.perturb_until_ns = 0
+        self.perturb_signals = self.perturbs_handled = 0
+        self.button_signals = self.buttons_handled = 0
         self.steps = 0
 
     # --- ROS callbacks (rospy threads) ---------------------------------------------------
@@ -178,6 +185,10 @@ class Emulator:
     def on_suppress_gravity(self, _msg: Any) -> None:
         with self.inputs.lock:
             self.inputs.gravity_suppressed_ns = time.monotonic_ns()
+
+    def on_suppress_cuff(self, _msg: Any) -> None:
+        with self.inputs.lock:
+            self.inputs.cuff_suppressed_ns = time.monotonic_ns()
 
     def on_enable(self, msg: Any) -> None:
         with self.inputs.lock:
@@ -218,31 +229,40 @@ class Emulator:
 
     # --- signals ---------------------------------------------------------------------------
 
+    # Signal handlers run on the main thread between two bytecodes, possibly while it holds
+    # the inputs lock: they only count, and the physics loop acts on the counts.
+
     def on_perturb_signal(self, _signum: int, _frame: object) -> None:
-        with self.inputs.lock:
-            self.inputs.perturb_until_ns = time.monotonic_ns() + int(
-                self.perturbation.duration_s * 1e9
-            )
+        self.perturb_signals += 1
 
     def on_button_signal(self, _signum: int, _frame: object) -> None:
-        with self.inputs.lock:
-            flags = self.inputs.flags
-            if flags.estop_button == AssemblyState.ESTOP_BUTTON_PRESSED:
-                flags.estop_button = AssemblyState.ESTOP_BUTTON_RELEASED
-                event = "estop_button_released"
-            else:
-                flags.stopped, flags.enabled = True, False
-                flags.estop_button = AssemblyState.ESTOP_BUTTON_PRESSED
-                flags.estop_source = AssemblyState.ESTOP_SOURCE_USER
-                self.inputs.enable_request = False
-                event = "estop_button_pressed"
-            self.inputs.flags_changed = True
-        emit(event)
+        self.button_signals += 1
+
+    def _handle_signals(self, now: int) -> None:
+        if self.perturb_signals != self.perturbs_handled:
+            self.perturbs_handled = self.perturb_signals
+            self.perturb_until_ns = now + int(self.perturbation.duration_s * 1e9)
+        while self.buttons_handled != self.button_signals:
+            self.buttons_handled += 1
+            with self.inputs.lock:
+                flags = self.inputs.flags
+                if flags.estop_button == AssemblyState.ESTOP_BUTTON_PRESSED:
+                    flags.estop_button = AssemblyState.ESTOP_BUTTON_RELEASED
+                    event = "estop_button_released"
+                else:
+                    flags.stopped, flags.enabled = True, False
+                    flags.estop_button = AssemblyState.ESTOP_BUTTON_PRESSED
+                    flags.estop_source = AssemblyState.ESTOP_SOURCE_USER
+                    self.inputs.enable_request = False
+                    event = "estop_button_pressed"
+                self.inputs.flags_changed = True
+            emit(event)
 
     # --- physics loop ------------------------------------------------------------------
 
     def step(self, now: int) -> tuple[Sequence[float], Sequence[float]]:
         """One 1 ms physics step; returns the arm's angles and velocities before it."""
+        self._handle_signals(now)
         angles, rates = self.arm.state()
         q, qd = angles.tolist(), rates.tolist()
         inputs = self.inputs
@@ -252,8 +272,8 @@ class Emulator:
             command_mode, command = inputs.command_mode, inputs.command
             silence_s = (now - inputs.command_ns) / 1e9
             timeout_s = inputs.command_timeout_s
-            suppressed = now - inputs.gravity_suppressed_ns < GRAVITY_SUPPRESSION_LAPSE_S * 1e9
-            perturbing = now < inputs.perturb_until_ns
+            suppressed = now - inputs.gravity_suppressed_ns < SUPPRESSION_LAPSE_S * 1e9
+            cuff_suppressed = now - inputs.cuff_suppressed_ns < SUPPRESSION_LAPSE_S * 1e9
         if enable_request is True:
             self._switch("position", "enabled: holding the current angles", q)
         elif enable_request is False:
@@ -275,10 +295,14 @@ class Emulator:
         if self.mode == "torque" and silence_s > timeout_s:
             self._switch("position", "command_timeout", q, timeout_s=timeout_s,
                          silence_s=round(silence_s, 4))  # fmt: skip
+        perturbing = now < self.perturb_until_ns
         gravity_on = self.mode in ("position", "torque") and not suppressed
         if gravity_on != self.gravity_on:
             self.gravity_on = gravity_on
             emit("gravity_compensation", on=gravity_on)
+        if cuff_suppressed != self.cuff_suppressed:
+            self.cuff_suppressed = cuff_suppressed
+            emit("cuff_interaction", suppressed=cuff_suppressed)
         if perturbing != self.perturbing:
             self.perturbing = perturbing
             p = self.perturbation
@@ -404,7 +428,7 @@ def run(args: argparse.Namespace) -> int:
                          queue_size=1, tcp_nodelay=True),
         rospy.Subscriber(f"{limb}/joint_command_timeout", Float64, emulator.on_command_timeout),
         rospy.Subscriber(f"{limb}/suppress_gravity_compensation", Empty, emulator.on_suppress_gravity),
-        rospy.Subscriber(f"{limb}/suppress_cuff_interaction", Empty, lambda _m: None),
+        rospy.Subscriber(f"{limb}/suppress_cuff_interaction", Empty, emulator.on_suppress_cuff),
         rospy.Subscriber("/robot/set_super_enable", Bool, emulator.on_enable),
         rospy.Subscriber("/robot/set_super_stop", Empty, emulator.on_stop),
         rospy.Subscriber("/robot/set_super_reset", Empty, emulator.on_reset),

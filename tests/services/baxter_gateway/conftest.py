@@ -29,6 +29,9 @@ from schemas.messages import EStop, JointState
 from schemas.status import RobotStatus
 from tests.support import REPO, Proc, free_port, wait_until
 
+STARTUP_S = 90.0
+"""Upper bound for a process to come up. A few seconds normally; on a 2-core machine shared
+with other test runs, Python imports alone have taken 20 s."""
 NO_ROS = (
     "no ROS-capable Python: set BIOIMP_ROS_PYTHON, or install python3-rospy python3-sensor-msgs "
     "python3-std-msgs python3-rosmaster and run ./dev (it creates .venv-ros)"
@@ -102,9 +105,7 @@ def ros_master(ros_python: str, tmp_path_factory: pytest.TempPathFactory) -> Ite
         start_new_session=True,
     )
     try:
-        wait_until(
-            lambda: _master_answers(uri) or proc.poll() is not None, 20, "rosmaster to answer"
-        )
+        wait_until(lambda: _master_answers(uri) or proc.poll() is not None, STARTUP_S, "rosmaster")
         assert proc.poll() is None, "rosmaster exited at start"
         yield master
     finally:
@@ -179,7 +180,7 @@ class Watch:
     def _on_estop(self, message: EStop, _sample: object) -> None:
         self.estops.append(message)
 
-    def next_status(self, timeout: float = 5.0) -> RobotStatus:
+    def next_status(self, timeout: float = 15.0) -> RobotStatus:
         """A status published after this call (status goes out once per second)."""
         seen = self.status.seq if self.status is not None else -1
         status = wait_until(
@@ -240,11 +241,11 @@ def start_stack(
             ["controller", "--connect", router, *controller_args], log_dir, "controller"
         )
         started.append(controller)
-    started[0].wait_output("router ready")
+    started[0].wait_output("router ready", STARTUP_S)
     session = open_session(ServiceSettings(connect=[router]), wait_s=10)
     stack = Stack(master, router, emulator, gateway, controller, session, Watch(session))
     try:
-        Events(emulator).wait("ready", timeout=30)
+        Events(emulator).wait("ready", timeout=STARTUP_S)
         wait_until(
             lambda: (
                 (s := stack.watch.status) is not None
@@ -252,7 +253,7 @@ def start_stack(
                 and s.ros_connected
                 or not gateway.alive()
             ),
-            30,
+            STARTUP_S,
             "the gateway to report Baxter enabled",
         )
         assert gateway.alive(), gateway.output[-3000:]

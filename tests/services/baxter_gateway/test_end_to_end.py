@@ -16,7 +16,13 @@ from bioimp.bus import query, subscribe
 from schemas import keys
 from schemas.messages import Ack, AdaptationState, SafetyLimits
 from schemas.robot import NEUTRAL_POSE
-from tests.services.baxter_gateway.conftest import RosMaster, Stack, start_stack, stop_stack
+from tests.services.baxter_gateway.conftest import (
+    STARTUP_S,
+    RosMaster,
+    Stack,
+    start_stack,
+    stop_stack,
+)
 from tests.support import Proc, wait_until
 
 ROBOT = "baxter-left"
@@ -58,7 +64,7 @@ def test_controller_holds_q0_adapts_under_a_push_and_its_loss_makes_baxter_hold(
         )
         controller = stack.controller
         assert controller is not None
-        controller.wait_output("controller ready", timeout=60)
+        controller.wait_output("controller ready", timeout=STARTUP_S)
         acks = query(stack.session, keys.limits(ROBOT), Ack, payload=TEST_LIMITS, timeout=5)
         assert sorted(a.value.side for a in acks if a.value) == ["controller", "robot"]
         events = stack.events
@@ -99,8 +105,14 @@ def test_controller_holds_q0_adapts_under_a_push_and_its_loss_makes_baxter_hold(
             "the arm back at q0 after the push",
         )
 
-        # 3. Kill the controller: the gateway stops forwarding, Baxter falls back to holding.
-        mark = events.count()
+        # 3. Kill the controller while Baxter is in torque mode: the gateway stops forwarding
+        # and Baxter falls back to holding its angles after its command timeout.
+        def in_torque_mode() -> int | None:
+            modes = [i for i, e in enumerate(events.all()) if e["event"] == "mode"]
+            last = modes[-1] if modes else None
+            return last + 1 if last is not None and events.all()[last]["mode"] == "torque" else None
+
+        mark = wait_until(in_torque_mode, 10, "the emulator in torque mode")
         controller.kill()
         status = wait_until(
             lambda: (s := stack.watch.next_status()).mode == "safe" and s, 10, "gateway safe"
@@ -108,7 +120,7 @@ def test_controller_holds_q0_adapts_under_a_push_and_its_loss_makes_baxter_hold(
         assert status.watchdog_trips >= 1
         assert stack.watch.next_status().commands_forwarded == status.commands_forwarded
         modes = events.matching("mode", mark)
-        assert modes, "the emulator never left torque mode"
+        assert modes, "the emulator did not leave torque mode"
         fallback = modes[-1]
         assert (fallback["mode"], fallback["reason"]) == ("position", "command_timeout")
         assert fallback["timeout_s"] == TEST_LIMITS.command_timeout_s

@@ -6,6 +6,8 @@ each leaves the robot enabled and idle, except the last, which stops the gateway
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import signal
 import threading
 import time
@@ -14,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.bus import CONTROL, SAFETY, Publisher, QueryReply, query
+from bioimp.bus import CONTROL, SAFETY, Publisher, QueryReply, alive, query
 from schemas import keys
 from schemas.messages import (
     Ack,
@@ -25,13 +27,32 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.robot import joint_names
-from tests.services.baxter_gateway.conftest import RosMaster, Stack, start_stack, stop_stack
+from tests.services.baxter_gateway.conftest import (
+    STARTUP_S,
+    RosMaster,
+    Stack,
+    start_stack,
+    stop_stack,
+)
 from tests.support import Proc, wait_until
 
 ROBOT = "baxter-left"
 LEFT = list(joint_names("left"))
 START_POSE = (0.1, -0.5, 0.2, 0.9, -0.3, 1.0, 0.4)
 """Every joint different, so a joint mapped by index instead of by name shows."""
+TOLERANT = {"command_timeout_s": 0.1, "state_timeout_s": 0.2}
+"""Timeouts for a shared 2-core test machine, where a Python process can stall for tens of ms
+(the defaults, 20 ms and 50 ms, are for a robot's dedicated host). Set over the limits
+queryable, as an operator would; the e-stop and rejection paths do not depend on them."""
+_revisions = itertools.count(1)
+
+
+def set_limits(stack: Stack, **fields: object) -> SafetyLimits:
+    limits = SafetyLimits.model_validate({**TOLERANT, **fields, "revision": next(_revisions)})
+    (ack,) = query(stack.session, keys.limits(ROBOT), Ack, payload=limits, timeout=5)
+    assert ack.value is not None
+    assert (ack.value.side, ack.value.revision) == ("robot", limits.revision)
+    return limits
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +69,7 @@ def stack(
             tmp_path_factory.mktemp("gateway"),
             emulator_args=("--start-pose", ",".join(map(str, START_POSE))),
         )
+        set_limits(running)
         yield running
     finally:
         stop_stack(started, running)
@@ -72,20 +94,17 @@ def test_joint_state_is_the_arm_by_name_in_s0_w2_order(stack: Stack) -> None:
     assert state.velocity == pytest.approx([0.0] * 7, abs=0.05)
     ready = stack.events.wait("ready")
     assert len(ready["names"]) == 17 and ready["names"] == sorted(ready["names"])
-
-
-def set_limits(stack: Stack, limits: SafetyLimits) -> None:
-    (ack,) = query(stack.session, keys.limits(ROBOT), Ack, payload=limits, timeout=5)
-    assert ack.value == Ack(
-        side="robot", revision=limits.revision, applied_at_state_seq=ack.value.applied_at_state_seq
-    )
+    status = stack.watch.next_status()
+    assert (status.backend, status.clock, status.mode) == ("gateway", "robot", "safe")
+    assert status.robot_enabled and status.ros_connected and not status.estop_engaged
+    assert alive(stack.session, keys.health(ROBOT, "robot")) == [keys.health(ROBOT, "robot")]
 
 
 def test_command_reaches_the_emulator_as_torque_mode_saturated(stack: Stack) -> None:
     # Small caps keep the arm slow (joint damping 0.7 Nm s/rad, gravity compensated) while
     # the test repeats the command until the gateway forwards one.
     caps = [1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1]
-    set_limits(stack, SafetyLimits(effort_max=caps, revision=1))
+    set_limits(stack, effort_max=caps)
     mark = stack.events.count()
     commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
     asked = [3.0, -3.0, 0.5, -0.5, 0.3, -0.3, 0.05]
@@ -99,7 +118,7 @@ def test_command_reaches_the_emulator_as_torque_mode_saturated(stack: Stack) -> 
         entered = wait_until(torque_mode_seen, 10, "the emulator to enter torque mode")[0]
     finally:
         commands.undeclare()
-        set_limits(stack, SafetyLimits(revision=2))
+        set_limits(stack)
 
     assert entered["command_mode"] == 3  # TORQUE_MODE
     assert entered["names"] == LEFT
@@ -150,21 +169,16 @@ def test_limits_queryable_is_the_robot_side_and_sets_baxter_timeout(stack: Stack
     mark = stack.events.count()
     (reply,) = query(stack.session, keys.limits(ROBOT), LimitsReport, timeout=5)
     assert reply.value is not None and reply.value.side == "robot"
-    assert reply.value.limits.model_copy(update={"revision": 0}) == SafetyLimits()
+    in_force = reply.value.limits
+    assert in_force == SafetyLimits(**TOLERANT, revision=in_force.revision)
 
-    proposed = SafetyLimits(command_timeout_s=0.05, revision=3)
-    assert reply.value.limits.revision == 2  # left by the previous test
-    (ack,) = query(stack.session, keys.limits(ROBOT), Ack, payload=proposed, timeout=5)
-    assert ack.value is not None and (ack.value.side, ack.value.revision) == ("robot", 3)
+    proposed = set_limits(stack, command_timeout_s=0.05)
     assert stack.events.wait("command_timeout", after=mark, seconds=0.05)
     (reply,) = query(stack.session, keys.limits(ROBOT), LimitsReport, timeout=5)
     assert reply.value is not None and reply.value.limits == proposed
 
-    (ack,) = query(
-        stack.session, keys.limits(ROBOT), Ack, payload=SafetyLimits(revision=4), timeout=5
-    )
-    assert ack.value is not None and ack.value.revision == 4
-    stack.events.wait("command_timeout", after=mark, seconds=0.02)
+    set_limits(stack)
+    stack.events.wait("command_timeout", after=mark, seconds=TOLERANT["command_timeout_s"])
 
 
 def estop_report(stack: Stack) -> EStopReport:
@@ -253,25 +267,35 @@ def test_estop_button_on_the_robot_is_raised_on_zenoh(stack: Stack) -> None:
     stack.events.wait("enabled", after=mark)
 
 
+@contextlib.contextmanager
+def commanding(stack: Stack, effort: list[float]) -> Iterator[None]:
+    """Answer the newest state with ``effort`` every 5 ms, like a (slow) controller."""
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.wait(0.005):
+            command_for_newest_state(stack, commands, effort)
+
+    thread = threading.Thread(target=loop, daemon=True)
+    thread.start()
+    try:
+        yield
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}\nlast gateway status: {stack.watch.status}") from None
+    finally:
+        stop.set()
+        thread.join()
+        commands.undeclare()
+
+
 def test_shutdown_leaves_torque_mode_and_holds_the_angles(stack: Stack, tmp_path: Path) -> None:
     mark = stack.events.count()
-    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
-    stop_commanding = threading.Event()
-
-    def command_zero_torque() -> None:
-        while not stop_commanding.wait(0.005):
-            command_for_newest_state(stack, commands, [0.0] * 7)
-
-    commander = threading.Thread(target=command_zero_torque, daemon=True)
-    commander.start()
-    try:
+    with commanding(stack, [0.0] * 7):
         stack.events.wait("mode", after=mark, mode="torque")
+        stack.events.wait("cuff_interaction", after=mark, suppressed=True)
         stack.gateway.signal(signal.SIGTERM)
         assert stack.gateway.popen.wait(10) == 0
-    finally:
-        stop_commanding.set()
-        commander.join()
-        commands.undeclare()
     stack.events.wait("command_timeout", after=mark, seconds=0.2)
     held = [
         e
@@ -283,3 +307,35 @@ def test_shutdown_leaves_torque_mode_and_holds_the_angles(stack: Stack, tmp_path
     assert stack.watch.state is not None
     # The angles of the gateway's last robot state (the arm floats slowly under zero torque).
     assert held[-1]["command"] == pytest.approx(stack.watch.state.position, abs=0.05)
+    assert alive(stack.session, keys.health(ROBOT, "robot")) == []
+
+
+def test_gateway_asked_to_suppresses_gravity_compensation_only_while_commanding(
+    stack: Stack, ros_python: str, tmp_path: Path
+) -> None:
+    """A second gateway, started with --suppress-gravity-compensation on the same robot."""
+    gateway = Proc(
+        ["gateway", "--connect", stack.router, "--suppress-gravity-compensation"],
+        tmp_path, "gateway-suppress", stack.master.env, ros_python,
+    )  # fmt: skip
+    try:
+        wait_until(
+            lambda: alive(stack.session, keys.health(ROBOT, "robot")) or not gateway.alive(),
+            STARTUP_S,
+            "the second gateway",
+        )
+        set_limits(stack)  # a new gateway starts from the default limits
+        mark = stack.events.count()
+        with commanding(stack, [0.0] * 7):
+            stack.events.wait("mode", after=mark, mode="torque")
+            stack.events.wait("gravity_compensation", after=mark, on=False)
+            wait_until(
+                lambda: stack.watch.next_status().gravity_compensation is False,
+                10,
+                "status to report gravity compensation off",
+            )
+        stack.events.wait("mode", after=mark, mode="position", reason="command_timeout")
+        # No more commands: the gateway stops suppressing and Baxter's compensation returns.
+        stack.events.wait("gravity_compensation", after=mark, on=True)
+    finally:
+        gateway.stop()
