@@ -37,7 +37,9 @@ def start_stack(
     group: Children, endpoint: str, clock: str, scenario: str, preset: str
 ) -> tuple[Child, Child]:
     common = ("--connect", endpoint, "--robot", DEFAULT_ROBOT, "--log-level", "warning")
-    controller = group.bioimp("controller", "controller", "--preset", preset, *common)
+    controller = group.bioimp(
+        f"controller-{clock}-{scenario}", "controller", "--preset", preset, *common
+    )
     sim = group.bioimp(
         f"sim-{clock}-{scenario}", "sim", "--clock", clock, "--scenario", scenario, *common
     )
