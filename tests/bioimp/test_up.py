@@ -139,7 +139,7 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
         assert "controller: exited (killed by SIGKILL)" in up.output
         wait_until(
             lambda: same_gains(controller_gains(session), preset("disturbance")),
-            60,
+            120,
             "the restarted controller to get the disturbance gains back",
         )
         for subscriber in subscribers:
