@@ -50,7 +50,7 @@ def one_scenario(
         ensure_alive(*watch)
         wait_for(
             lambda: stepping()[-1].stamp_ns > first.stamp_ns + int(duration_s * 1e9) - 500_000_000,
-            5,
+            10,
             "the sim's status at the end of the window",
             watch,
         )

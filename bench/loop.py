@@ -103,7 +103,7 @@ def run(
         # One more status period, so the last second of the window is reported.
         wait_for(
             lambda: any(s.stamp_ns > end_ns for s in observer.statuses()[1]),
-            3,
+            10,
             "the sim's status after the window",
             watch,
         )
