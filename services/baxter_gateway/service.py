@@ -343,7 +343,8 @@ class Gateway:
     def set_limits(self, limits: SafetyLimits) -> Ack:
         with self.lock:
             self.limits = limits
-            self.link.set_command_timeout(limits.command_timeout_s)
+            if self.link is not None:  # else attach() sends it once ROS is up
+                self.link.set_command_timeout(limits.command_timeout_s)
             applied = self.stamps.last_seq + 1
         log.info("limits revision %d in force", limits.revision)
         return Ack(side="robot", revision=limits.revision, applied_at_state_seq=applied)
