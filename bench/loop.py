@@ -93,13 +93,22 @@ def run(
         rss_start = {c.name: rss_kib(c.pid) for c in watch}
         start_ns = time.time_ns()
         observer.recording = True
-        end = time.monotonic() + duration_s
+        begin = time.monotonic()
+        end = begin + duration_s
+        # Growth is counted from 10 % into the window (at least 10 s when the window allows):
+        # the controller's mlockall makes every thread stack Zenoh spawns at start-up resident,
+        # which is start-up, not growth.
+        settle_at = begin + min(max(0.1 * duration_s, 10.0), 0.5 * duration_s)
+        rss_settled: dict[str, int | None] | None = None
         while (left := end - time.monotonic()) > 0:
             ensure_alive(*watch)
+            if rss_settled is None and time.monotonic() >= settle_at:
+                rss_settled = {c.name: rss_kib(c.pid) for c in watch}
             pause.wait(min(left, 0.5))
         observer.recording = False
         end_ns = time.time_ns()
         rss_end = {c.name: rss_kib(c.pid) for c in watch}
+        settled = rss_settled or rss_start
         # One more status period, so the last second of the window is reported.
         wait_for(
             lambda: any(s.stamp_ns > end_ns for s in observer.statuses()[1]),
@@ -177,15 +186,19 @@ def run(
             ),
             "raw_half_rtt": None if rtt.get("p50_us") is None else round(rtt["p50_us"] / 2, 3),
         },
-        "rss_kib": {name: {"start": rss_start[name], "end": rss_end[name]} for name in rss_start},
+        "rss_kib": {
+            name: {"start": rss_start[name], "settled": settled[name], "end": rss_end[name]}
+            for name in rss_start
+        },
         "rss_growth_kib": {
             name: (
                 None
-                if rss_start[name] is None or rss_end[name] is None
-                else rss_end[name] - rss_start[name]  # type: ignore[operator]
+                if settled[name] is None or rss_end[name] is None
+                else rss_end[name] - settled[name]  # type: ignore[operator]
             )
             for name in rss_start
         },
+        "rss_growth_from_s": round(settle_at - begin, 1),
         "exit_codes": exit_codes,
     }
 
@@ -219,5 +232,9 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
         ("  worst second", result["controller_compute"].get("p99_us_worst"), ""),
     ]
     for name, rss in result["rss_kib"].items():
-        out.append((f"RSS {name} KiB", rss["start"], f"-> {rss['end']} at the end"))
+        growth = result["rss_growth_kib"][name]
+        note = f"start {rss['start']}, end {rss['end']}, growth {growth} KiB"
+        out.append(
+            (f"RSS {name} KiB", rss["settled"], f"at {result['rss_growth_from_s']} s; {note}")
+        )
     return out
