@@ -43,8 +43,14 @@ def find_ros_python() -> str | None:
     candidate = os.environ.get("BIOIMP_ROS_PYTHON") or str(REPO / ".venv-ros" / "bin" / "python")
     if not Path(candidate).is_file():
         return None
+    # Locating the packages is enough (importing rospy takes seconds on a busy machine).
     probe = subprocess.run(
-        [candidate, "-c", "import rospy, sensor_msgs.msg, std_msgs.msg, zenoh, bioimp"],
+        [
+            candidate,
+            "-c",
+            "import importlib.util as u, sys; sys.exit(not all(u.find_spec(m) for m in "
+            "('rospy', 'sensor_msgs', 'std_msgs', 'genpy', 'zenoh', 'pybullet', 'bioimp')))",
+        ],
         capture_output=True,
         timeout=60,
     )
