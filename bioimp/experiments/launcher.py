@@ -44,6 +44,18 @@ STOP_TIMEOUT_S = 10.0
 RECORDER_CLOSE_TIMEOUT_S = 120.0
 """The recorder drains its queue before closing: generous, a backlog is written, not lost."""
 PR_SET_PDEATHSIG = 1
+ROUTER_CONFIG = """{
+  // The experiment's private router. In lockstep one state is in flight at a time, so a
+  // router that waits for a starved subscriber (the recorder on a loaded machine) costs
+  // nothing, while Zenoh's default (drop a DROP-congestion sample after 1 ms with 2 batches
+  // queued) loses samples from the recording. Everything else is Zenoh's default.
+  scouting: { multicast: { enabled: false } },
+  transport: { link: { tx: { queue: {
+    size: { real_time: 16, data: 16, data_low: 4 },
+    congestion_control: { drop: { wait_before_drop: 100000 } },
+  } } } },
+}
+"""
 LOCKSTEP_STATE_TIMEOUT_S = 1.0
 """The controller's state_timeout_s for the run (the contract's maximum; default 0.05 s).
 In lockstep simulated time stands still while the controller thinks, so a state's wall-clock
@@ -178,7 +190,11 @@ def run_stack(
 
     exit_codes: dict[str, int] = {}
     try:
-        router = start("router", "router", "--listen", endpoint)
+        router_config = config.log_dir / "router.json5"
+        router_config.write_text(ROUTER_CONFIG)
+        router = start(
+            "router", "router", "--listen", endpoint, "--zenoh-config", str(router_config)
+        )
         _wait("the router", lambda: "router ready" in router.output(), started, stop)
         with open_session(ServiceSettings(connect=[endpoint]), stop=stop, wait_s=10) as session:
             recorder_status: list[RecorderStatus] = []
