@@ -13,7 +13,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -38,6 +38,7 @@ def make_config(
     *,
     mode: str | None = None,
     listen: list[str] | None = None,
+    extra: Mapping[str, str] | None = None,
 ) -> zenoh.Config:
     """A Zenoh config from settings: file first, then mode/endpoints; multicast scouting off.
 
@@ -61,6 +62,8 @@ def make_config(
     config.insert_json5(
         "connect/retry", "{period_init_ms: 100, period_max_ms: 500, period_increase_factor: 2}"
     )
+    for path, value in (extra or {}).items():  # JSON5 values by config path, e.g. downsampling
+        config.insert_json5(path, value)
     return config
 
 
@@ -70,6 +73,7 @@ def open_session(
     stop: threading.Event | None = None,
     wait_s: float = 30.0,
     mode: str | None = None,
+    extra: Mapping[str, str] | None = None,
 ) -> zenoh.Session:
     """Open a session, waiting up to ``wait_s`` for the router to come up. Use with ``with``."""
     deadline = time.monotonic() + wait_s
@@ -77,7 +81,7 @@ def open_session(
     warned = False
     while True:
         try:
-            return zenoh.open(make_config(settings, mode=mode))
+            return zenoh.open(make_config(settings, mode=mode, extra=extra))
         except zenoh.ZError as exc:
             if time.monotonic() + delay > deadline or (stop is not None and stop.is_set()):
                 raise ConnectionError(

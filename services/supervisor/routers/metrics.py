@@ -67,6 +67,16 @@ def render(sup: Supervisor) -> str:
         ((dict(robot=r), link.estops) for r, link in links),
     )
     out.family(
+        "bioimp_supervisor_samples_received_total",
+        "counter",
+        "Telemetry samples that reached the supervisor (after downsampling to the stream rate).",
+        (
+            (dict(robot=r, stream=name), raw.received)
+            for r, link in links
+            for name, raw in (("joint_state", link.joint_state), ("adaptation", link.adaptation))
+        ),
+    )
+    out.family(
         "bioimp_estop_engaged",
         "gauge",
         "The supervisor's e-stop latch (1 engaged).",

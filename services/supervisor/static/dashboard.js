@@ -156,16 +156,25 @@ function onFrame(frame) {
       k: ad.stiffness[j],
     };
     rings[j].push(t, values);
-    const r = readouts[j];
-    r.name.textContent = js.name[j];
-    r.q.textContent = fmt(values.q, 3);
-    r.q0.textContent = fmt(values.q0, 3);
-    r.tau.textContent = fmt(values.tau, 2);
-    r.k.textContent = fmt(values.k, 1);
-    r.u.textContent = fmt(values.u, 2);
   }
   state.samples += 1;
   dirty = true;
+}
+
+function updateReadouts() {
+  const frame = state.last;
+  if (!frame) return;
+  const js = frame.joint_state;
+  const ad = frame.adaptation;
+  for (let j = 0; j < JOINTS.length; j++) {
+    const r = readouts[j];
+    r.name.textContent = js.name[j];
+    r.q.textContent = fmt(js.position[j], 3);
+    r.q0.textContent = fmt(ad.q_desired[j], 3);
+    r.tau.textContent = fmt(ad.torque[j], 2);
+    r.k.textContent = fmt(ad.stiffness[j], 1);
+    r.u.textContent = fmt(ad.feedforward[j], 2);
+  }
 }
 
 function sizeCanvas(canvas) {
@@ -205,9 +214,22 @@ const STRIPS = [
   { keys: ["k"], label: "Nm/rad", minSpan: 1, dashed: {} },
 ];
 
-function draw() {
+// Plots redraw at most PLOT_HZ and the numbers at READOUT_HZ: the stream brings 50 frames/s,
+// and redrawing or relaying out on each would keep a slow machine's renderer busy enough
+// to delay the operator's clicks (the e-stop button among them).
+const PLOT_HZ = 20;
+const READOUT_HZ = 4;
+let lastPlot = 0;
+let lastReadout = 0;
+
+function draw(frameMs) {
   requestAnimationFrame(draw);
-  if (!dirty) return;
+  if (frameMs - lastReadout >= 1000 / READOUT_HZ) {
+    lastReadout = frameMs;
+    updateReadouts();
+  }
+  if (!dirty || frameMs - lastPlot < 1000 / PLOT_HZ) return;
+  lastPlot = frameMs;
   dirty = false;
   const now = performance.now() / 1000;
   canvases.forEach((canvas, j) => {
@@ -583,6 +605,14 @@ async function chooseRobot() {
   });
 }
 
+// Poll again only after the previous answer: a slow supervisor gets one request at a time.
+function every(ms, poll) {
+  const run = async () => {
+    try { await poll(); } finally { setTimeout(run, ms); }
+  };
+  setTimeout(run, ms);
+}
+
 async function start() {
   buildJoints();
   buildGainsForm();
@@ -600,9 +630,9 @@ async function start() {
   connectStream();
   pollLimits();
   pollAudit();
-  setInterval(pollStatus, 1000);
-  setInterval(pollLimits, 3000);
-  setInterval(pollAudit, 3000);
+  every(1000, pollStatus);
+  every(3000, pollLimits);
+  every(3000, pollAudit);
   requestAnimationFrame(draw);
 }
 

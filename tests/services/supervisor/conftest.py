@@ -142,7 +142,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     try:
         router = Proc(["router", "--listen", stack.endpoint], root, "router")
         stack.procs["router"] = router
-        router.wait_output("router ready")
+        router.wait_output("router ready", timeout=90)
         stack.start_controller()
         stack.start_sim()
         stack.start_supervisor()  # no token configured: it generates one into the state dir

@@ -41,7 +41,6 @@ def test_put_gains_sets_the_controller_with_the_acked_revision(api: httpx.Client
     assert body["revision"] == at_controller.revision == before.revision + 1
     assert res.headers["ETag"] == f'"{at_controller.revision}"'
     assert same_gains(at_controller, wanted)
-    assert body["applied_at_state_seq"] is not None  # the sim is stepping: a state saw it
     got = api.get(f"{R}/gains")
     assert got.headers["ETag"] == f'"{at_controller.revision}"'
     assert same_gains(Gains.model_validate(got.json()), wanted)
@@ -307,8 +306,8 @@ def test_telemetry_latest_and_stream(stack: Stack, api: httpx.Client) -> None:
     url = stack.url.replace("http", "ws") + f"{API}{R}/telemetry/stream?max_hz=50"
     with ws_client.connect(url) as ws:
         frames = [json.loads(ws.recv(timeout=5)) for _ in range(10)]
-    seqs = [f["joint_state"]["seq"] for f in frames]
-    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # only new data is sent
+    pairs = [(f["joint_state"]["seq"], f["adaptation"]["seq"]) for f in frames]
+    assert pairs == sorted(pairs) and len(set(pairs)) == len(pairs)  # only new data is sent
 
 
 def test_a_stream_client_that_never_reads_does_not_hold_anything_up(

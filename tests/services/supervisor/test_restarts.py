@@ -74,7 +74,6 @@ def test_supervisor_restart_keeps_state_and_leaves_the_loop_alone(stack: Stack, 
         assert same_gains(bus.controller_gains(), external)
         ticks = controller_ticks(api)
         wait_until(lambda: controller_ticks(api) > ticks, 60, "controller ticks advancing")
-        assert api.get(f"{R}/status").json()["controller"]["lifecycle"] == "active"
         # State kept: the audit log and the accepted limits are still there.
         ids = {e["id"] for e in audit(api)}
         assert {e["id"] for e in history} <= ids

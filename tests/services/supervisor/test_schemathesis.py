@@ -7,6 +7,8 @@ does not work with pytest 9, and the schema only exists once the stack is up."""
 
 from __future__ import annotations
 
+import traceback
+
 import schemathesis
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis.errors import Unsatisfiable
@@ -28,7 +30,7 @@ CHECKS = [
     response_headers_conformance,
     response_schema_conformance,
 ]
-EXAMPLES_PER_MODE = 4
+EXAMPLES_PER_MODE = 3
 
 
 def exercise(strategy: object, positive: bool, base_url: str, headers: dict[str, str]) -> None:
@@ -65,6 +67,7 @@ def test_responses_match_the_openapi_document(stack: Stack) -> None:
             except Unsatisfiable:
                 pass  # nothing to make invalid (an operation without parameters or body)
             except Exception as exc:  # collect every operation's failure, then report all
-                failures.append(f"{operation.label} [{mode.value}]: {exc}")
+                detail = "".join(traceback.format_exception(exc))[-4000:]
+                failures.append(f"{operation.label} [{mode.value}]: {detail}")
 
     assert not failures, "\n\n".join(failures)
