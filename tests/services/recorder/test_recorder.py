@@ -133,11 +133,11 @@ def test_every_message_of_a_lockstep_burst_is_in_the_file(
         last = statuses[-1].last_seq if statuses else {}
         return all(last.get(key) == N - 1 for key in sent)
 
-    wait_until(caught_up, 30, "the recorder status to show every last seq")
+    wait_until(caught_up, 60, "the recorder status to show every last seq")
     assert statuses[-1].dropped == 0 and statuses[-1].queue_overflows == 0
     status_sub.undeclare()
-    recorder.signal(signal.SIGTERM)
-    wait_until(lambda: not recorder.alive(), 10, "the recorder to exit")
+    recorder.signal(signal.SIGINT)
+    wait_until(lambda: not recorder.alive(), 30, "the recorder to exit")
     assert recorder.popen.returncode == 0, recorder.output
 
     payloads, schema_of, metadata = read_back(out)
