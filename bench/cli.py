@@ -44,8 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out",
         type=Path,
         metavar="FILE.json",
-        default=Path("bench-results.json"),
-        help="where to write the JSON results (default ./bench-results.json)",
+        default=Path("runs/bench-results.json"),
+        help="where to write the JSON results (default runs/bench-results.json, git-ignored)",
     )
     parser.add_argument(
         "--keep-logs",
