@@ -344,8 +344,8 @@ def run(args: argparse.Namespace) -> int:
         console.say(f"  recording: {out} (after a recorder restart: {numbered(out, 2).name}, ...)")
     console.say(f"  dashboard: {the_plan.dashboard_url}")
     console.say(
-        f"  API token: {the_plan.token_path} (the supervisor writes it on first start; "
-        "send it as `Authorization: Bearer <token>`)"
+        f"  API token: {the_plan.token_path} (written by the supervisor on first start unless "
+        "BIOIMP_TOKENS is set; send it as `Authorization: Bearer <token>`)"
     )
     console.say(f"  logs:      {log_dir}/<service>.log")
 
