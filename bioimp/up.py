@@ -64,8 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ros-python",
         metavar="PYTHON",
-        help="with --backend gateway: a Python that can import rospy (default: this one if it "
-        "can, else the project's .venv-ros/bin/python made by ./dev)",
+        help="with --backend gateway: a Python that can import rospy (default: "
+        "$BIOIMP_ROS_PYTHON, else this one if it can, else the project's .venv-ros/bin/python "
+        "made by ./dev)",
     )
     parser.add_argument("--record", metavar="FILE", help="also record bioimp/** into this MCAP")
     parser.add_argument("--port", type=int, default=8000, help="dashboard/API port (default 8000)")
@@ -116,10 +117,14 @@ def bioimp_command(*args: str, python: str | None = None) -> list[str]:
 
 
 def has_rospy(python: str) -> bool:
-    probe = "import rospy, sensor_msgs.msg, std_msgs.msg"
+    # Locating the packages is enough: importing rospy takes seconds on a busy machine.
+    probe = (
+        "import importlib.util as u, sys; "
+        "sys.exit(not all(u.find_spec(m) for m in ('rospy', 'sensor_msgs', 'std_msgs')))"
+    )
     try:
         return (
-            subprocess.run([python, "-c", probe], capture_output=True, timeout=30).returncode == 0
+            subprocess.run([python, "-c", probe], capture_output=True, timeout=60).returncode == 0
         )
     except (OSError, subprocess.TimeoutExpired):
         return False
@@ -127,7 +132,8 @@ def has_rospy(python: str) -> bool:
 
 def ros_python(explicit: str | None) -> str | None:
     """The interpreter for the gateway: one that imports rospy (Debian's, via .venv-ros)."""
-    candidates = [explicit] if explicit else [sys.executable, str(PROJECT / ".venv-ros/bin/python")]
+    given = explicit or os.environ.get("BIOIMP_ROS_PYTHON")
+    candidates = [given] if given else [sys.executable, str(PROJECT / ".venv-ros/bin/python")]
     return next((c for c in candidates if Path(c).exists() and has_rospy(c)), None)
 
 
@@ -153,7 +159,14 @@ def plan(args: argparse.Namespace) -> Plan:
         robot_side,
         Service(
             "controller",
-            bioimp_command("controller", "--preset", PRESET_OF_SCENARIO[args.scenario], *common),
+            bioimp_command(
+                "controller",
+                *("--preset", PRESET_OF_SCENARIO[args.scenario]),
+                # The law's increments are per 1 ms tick: Baxter publishes state at ~100 Hz,
+                # so with hardware the controller ticks on its own 1 kHz deadline timer.
+                *(("--clock", "internal") if args.backend == "gateway" else ()),
+                *common,
+            ),
         ),
         Service(
             "supervisor",
