@@ -6,6 +6,8 @@ import argparse
 import os
 import re
 import signal
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -155,3 +157,15 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
     assert stopped == ["robot", "controller", "supervisor", "recorder", "router"], up.output
     assert all(gone(pid) for pid in pids.values()), up.output[-3000:]
     assert (tmp_path / "run.mcap").stat().st_size > 0
+
+
+def test_the_gateway_backend_without_ros_stops_before_starting_anything(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "bioimp.cli", "up", "--backend", "gateway",
+         "--ros-python", str(tmp_path / "no-python"), "--state-dir", str(tmp_path),
+         "--router", f"tcp/127.0.0.1:{free_port()}", "--port", str(free_port())],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 3, result.stdout + result.stderr
+    assert "needs a Python with ROS 1" in result.stderr
+    assert "started" not in result.stdout
