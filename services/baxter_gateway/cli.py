@@ -14,6 +14,7 @@ topics over the pybullet arm model.
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import threading
 
@@ -88,4 +89,14 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(settings.log_level, "gateway")
     stop = threading.Event()
     stop_on_signals(stop)
-    return main(settings, stop)
+    code = main(settings, stop)
+    exit_quickly()
+    return code
+
+
+def exit_quickly() -> None:
+    """Everything is closed: spare the interpreter's final collections over rospy's many
+    objects. On a busy machine they took 0.9-4.2 s after the last atexit handler, 0.2-0.8 s
+    with the GC frozen (the process must be gone within about a second of SIGTERM)."""
+    gc.freeze()
+    gc.disable()

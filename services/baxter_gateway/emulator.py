@@ -402,6 +402,7 @@ def run(args: argparse.Namespace) -> int:
     from bioimp.process import setup_logging
     from bioimp.realtime import DeadlineTimer
 
+    from .cli import exit_quickly
     from .ros_link import init_node
 
     setup_logging(args.log_level, "emulator")
@@ -423,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
     limb = f"/robot/limb/{SIDE}"
     states = rospy.Publisher("/robot/joint_states", JointState, queue_size=1, tcp_nodelay=True)
     robot_state = rospy.Publisher("/robot/state", AssemblyState, queue_size=1, latch=True)
-    subscribers = [
+    _subscribers = [  # referenced for the node's lifetime
         rospy.Subscriber(f"{limb}/joint_command", JointCommand, emulator.on_command,
                          queue_size=1, tcp_nodelay=True),
         rospy.Subscriber(f"{limb}/joint_command_timeout", Float64, emulator.on_command_timeout),
@@ -457,10 +458,9 @@ def run(args: argparse.Namespace) -> int:
             if robot_schedule.due(now) or changed:
                 robot_state.publish(flags)
     finally:
-        for subscriber in subscribers:
-            subscriber.unregister()
-        rospy.signal_shutdown("emulator stopping")
+        rospy.signal_shutdown("emulator stopping")  # unregisters every topic
         emit("stopped", steps=emulator.steps, missed_ticks=timer.missed)
+        exit_quickly()
     return 0
 
 

@@ -141,6 +141,5 @@ class BaxterLink:
         self.stop.publish(self._empty)
 
     def shutdown(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.unregister()
+        # Unregisters every topic with the master and closes the connections.
         rospy.signal_shutdown("bioimp gateway stopping")
