@@ -16,7 +16,7 @@ from bioimp.bus import query, subscribe
 from schemas import keys
 from schemas.messages import Ack, AdaptationState, SafetyLimits
 from schemas.robot import NEUTRAL_POSE
-from tests.services.baxter_gateway.conftest import (
+from tests.services.baxter_gateway.ros_stack import (
     STARTUP_S,
     RosMaster,
     Stack,

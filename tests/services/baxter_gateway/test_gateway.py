@@ -1,7 +1,8 @@
 """The gateway between a real rosmaster + the Baxter emulator and a real Zenoh router.
 
 One stack for the module (starting it is the slow part); the tests run in file order and
-each leaves the robot enabled and idle, except the last, which stops the gateway.
+each leaves the robot enabled and idle, until the shutdown test stops the gateway and the
+last one starts a second gateway of its own.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.robot import joint_names
-from tests.services.baxter_gateway.conftest import (
+from tests.services.baxter_gateway.ros_stack import (
     STARTUP_S,
     RosMaster,
     Stack,
