@@ -60,12 +60,16 @@ def same_gains(actual: Gains | None, expected: Gains) -> bool:
     )
 
 
-def test_the_backend_swaps_the_robot_side_and_nothing_else() -> None:
+def test_the_backend_swaps_the_robot_side_and_the_controllers_clock_only() -> None:
     sim = plan(parse_up("--state-dir", "/tmp/x"))
     gateway = plan(parse_up("--state-dir", "/tmp/x", "--backend", "gateway"))
     assert [s.name for s in sim.services] == [s.name for s in gateway.services]
     for a, b in zip(sim.services, gateway.services, strict=True):
-        assert (a.argv == b.argv) == (a.name != "robot"), a.name
+        if a.name == "controller":
+            # Baxter's states arrive at ~100 Hz: the law ticks on its own 1 kHz timer there.
+            assert b.argv == [*a.argv[:6], "--clock", "internal", *a.argv[6:]]
+        else:
+            assert (a.argv == b.argv) == (a.name != "robot"), a.name
     robot_argv = next(s.argv for s in sim.services if s.name == "robot")
     assert robot_argv[3:8] == ["sim", "--clock", "realtime", "--scenario", "sawing"]
     presets = {
