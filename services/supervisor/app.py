@@ -207,9 +207,16 @@ def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
         try:
             yield
         finally:
+            started = time.monotonic()
             ticker.cancel()
             supervisor.close()
+            closed = time.monotonic()
             session.close()
+            log.debug(
+                "shutdown: undeclared in %.3f s, session closed in %.3f s",
+                closed - started,
+                time.monotonic() - closed,
+            )
             store.close()
 
     app = FastAPI(

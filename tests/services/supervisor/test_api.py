@@ -314,7 +314,8 @@ def test_a_stream_client_that_never_reads_does_not_hold_anything_up(
     stack: Stack, api: httpx.Client
 ) -> None:
     url = stack.url.replace("http", "ws") + f"{API}{R}/telemetry/stream"
-    with ws_client.connect(url, max_queue=1):
+    # close_timeout: a client that never read has the server's close frame behind its backlog.
+    with ws_client.connect(url, max_queue=1, close_timeout=0.2):
         ticks = api.get(f"{R}/status").json()["controller"]["ticks"]
         wait_until(
             lambda: api.get(f"{R}/status").json()["controller"]["ticks"] > ticks,
