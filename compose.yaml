@@ -4,7 +4,8 @@
 #   docker compose up --build                          # router, sim, controller, supervisor, recorder
 #   COMPOSE_PROFILES=gateway docker compose up --build # the Baxter gateway instead of the sim
 #
-# The robot side is chosen by profile (.env enables `sim` by default). Every service connects
+# The robot side is chosen by profile (.env enables `sim` by default); with the gateway the
+# controller runs on its internal clock (gateway-controller), as with `bioimp up`. Every service connects
 # to the router by name; across machines only --connect changes (docs/deploy.md). The
 # service command lines below are the ones tests/deploy runs (with only the endpoints changed).
 
@@ -46,8 +47,9 @@ services:
       start_period: 10s
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/*/router"]
 
-  controller:
+  controller: &controller
     <<: *bioimp
+    profiles: [sim]
     command: ["controller", "--preset", "sawing", "--connect", "tcp/router:7447"]
     # Real-time scheduling: SCHED_FIFO within rtprio and mlockall within memlock. Where the
     # host refuses (e.g. no RT budget for containers), the controller falls back and its
@@ -77,6 +79,14 @@ services:
       <<: *health
       test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
 
+  # With Baxter the controller ticks on its own 1 kHz clock: the robot publishes its state at
+  # about 100 Hz, and the law's increments are per 1 ms tick.
+  gateway-controller:
+    <<: *controller
+    profiles: [gateway]
+    command:
+      ["controller", "--preset", "sawing", "--clock", "internal", "--connect", "tcp/router:7447"]
+
   gateway:
     <<: *bioimp
     profiles: [gateway]
@@ -94,7 +104,7 @@ services:
     extra_hosts: ["router:127.0.0.1"]
     depends_on:
       <<: *needs-router
-      controller:
+      gateway-controller:
         condition: service_healthy
     healthcheck:
       <<: *health

@@ -39,6 +39,7 @@ BIOIMP_SERVICES = {
     "sim": "robot",
     "gateway": "robot",
     "controller": "controller",
+    "gateway-controller": "controller",
     "supervisor": "supervisor",
     "recorder": "recorder",
 }
@@ -94,8 +95,9 @@ def test_every_bioimp_service_connects_to_the_router_by_name_and_is_supervised()
         check = healthcheck_argv(service)
         assert check[:2] == ["health", health_name], name
         assert check[check.index("--connect") + 1] == ROUTER_BY_NAME, name
-    for robot_side in ("sim", "gateway"):  # last up, first down
-        assert services[robot_side]["depends_on"]["controller"] == {"condition": "service_healthy"}
+    for robot_side, controller in (("sim", "controller"), ("gateway", "gateway-controller")):
+        # The robot side is the last up, and so the first down.
+        assert services[robot_side]["depends_on"][controller] == {"condition": "service_healthy"}
 
 
 def test_the_api_token_is_required() -> None:
@@ -107,9 +109,10 @@ def test_the_api_token_is_required() -> None:
 
 def test_controller_may_schedule_in_real_time_and_state_lives_on_volumes() -> None:
     document = load(ENV)
-    controller = document["services"]["controller"]
-    assert controller["cap_add"] == ["SYS_NICE"]
-    assert controller["ulimits"] == {"rtprio": 99, "memlock": {"soft": -1, "hard": -1}}
+    for name in ("controller", "gateway-controller"):
+        controller = document["services"][name]
+        assert controller["cap_add"] == ["SYS_NICE"], name
+        assert controller["ulimits"] == {"rtprio": 99, "memlock": {"soft": -1, "hard": -1}}, name
     supervisor, recorder = document["services"]["supervisor"], document["services"]["recorder"]
     state_dir = bioimp_argv(supervisor)[bioimp_argv(supervisor).index("--state-dir") + 1]
     assert supervisor["volumes"] == [f"state:{state_dir}"]
@@ -120,17 +123,33 @@ def test_controller_may_schedule_in_real_time_and_state_lives_on_volumes() -> No
 
 
 @pytest.mark.parametrize(
-    ("profiles", "robot_side"),
-    [(dotenv()["COMPOSE_PROFILES"], "sim"), ("gateway", "gateway")],
+    ("profiles", "robot_side", "controller"),
+    [
+        (dotenv()["COMPOSE_PROFILES"], "sim", "controller"),
+        ("gateway", "gateway", "gateway-controller"),
+    ],
     ids=["default", "gateway"],
 )
-def test_a_profile_picks_the_robot_side_and_nothing_else(profiles: str, robot_side: str) -> None:
-    active = active_services(load(ENV), set(profiles.split(",")))
-    assert set(active) == {"router", robot_side, "controller", "supervisor", "recorder"}
+def test_a_profile_picks_the_robot_side_and_the_controllers_clock(
+    profiles: str, robot_side: str, controller: str
+) -> None:
+    services = load(ENV)["services"]
+    active = active_services({"services": services}, set(profiles.split(",")))
+    assert set(active) == {"router", robot_side, controller, "supervisor", "recorder"}
     for name, service in active.items():
         missing = set(service.get("depends_on", {})) - set(active)
         assert not missing, f"{name} depends on disabled {missing}"
     assert set(dotenv()) == {"COMPOSE_PROFILES"}, ".env is committed: no secrets in it"
+    # The two controllers differ by the clock only, as in `bioimp up --backend gateway`.
+    sim_argv, hw_argv = (
+        bioimp_argv(services["controller"]),
+        bioimp_argv(services["gateway-controller"]),
+    )
+    assert hw_argv == [*sim_argv[:3], "--clock", "internal", *sim_argv[3:]]
+    ignore = {"command", "profiles"}
+    assert {k: v for k, v in services["controller"].items() if k not in ignore} == {
+        k: v for k, v in services["gateway-controller"].items() if k not in ignore
+    }
 
 
 def every_command_line() -> list[list[str]]:
