@@ -27,7 +27,9 @@ def audit(api: httpx.Client, **params: object) -> list[dict]:
 
 
 def controller_ticks(api: httpx.Client) -> int:
-    return int(api.get(f"{R}/status").json()["controller"]["ticks"])
+    """Ticks in the latest controller status; -1 until a (1 Hz) status arrived."""
+    status = api.get(f"{R}/status").json()["controller"]
+    return -1 if status is None else int(status["ticks"])
 
 
 def test_generated_token_file_is_private(stack: Stack) -> None:
@@ -72,7 +74,7 @@ def test_supervisor_restart_keeps_state_and_leaves_the_loop_alone(stack: Stack, 
         # The controller stayed the truth: nothing was re-applied, the loop kept running.
         assert bus.controller_gains().revision == revision_outside
         assert same_gains(bus.controller_gains(), external)
-        ticks = controller_ticks(api)
+        ticks = wait_until(lambda: controller_ticks(api) + 1, 60, "a controller status") - 1
         wait_until(lambda: controller_ticks(api) > ticks, 60, "controller ticks advancing")
         # State kept: the audit log and the accepted limits are still there.
         ids = {e["id"] for e in audit(api)}
