@@ -1,12 +1,322 @@
-"""Not implemented yet."""
+"""Soak the whole stack: a realtime sawing run with a gain change over HTTP every second and
+random perturbations, then print what happened and judge it.
+
+    bioimp soak --duration 600
+
+Starts its own Zenoh router on a free loopback port, the realtime sawing simulator, the
+controller and the supervisor (each its own process, logs in --log-dir), then for --duration
+seconds: every --gain-period s it PUTs alternating gains through the supervisor's REST API
+(each must be acknowledged with the next revision: an error, a timeout or a skipped revision
+is a lost ack); every 0.5-2 s it publishes a random perturbation (10-60 N on a forearm or
+upper-arm link, 0.1-0.5 s); every second it samples each service's resident memory.
+
+Passes (exit 0) when no service exited, no ack was lost, and each service's RSS over the last
+fifth of the run is within --rss-growth-mb of the second fifth (the first is warm-up). Prints
+the figures either way (and writes them as JSON with --json FILE).
+"""
+
+from __future__ import annotations
 
 import argparse
+import json
+import os
+import random
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
 
-from bioimp.cli_common import not_implemented
+PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
+SERVICES = ("router", "sim", "controller", "supervisor")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    pass
+    parser.add_argument("--duration", type=float, default=600.0, help="seconds (default 600)")
+    parser.add_argument(
+        "--gain-period", type=float, default=1.0, help="seconds between gain changes (default 1)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    parser.add_argument(
+        "--rss-growth-mb",
+        type=float,
+        default=20.0,
+        help="largest accepted RSS growth per service, MB (default 20)",
+    )
+    parser.add_argument("--log-dir", type=Path, help="service logs (default: a temporary dir)")
+    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
 
 
-run = not_implemented
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+@dataclass
+class Figures:
+    duration_s: float = 0.0
+    gain_writes: int = 0
+    gain_acks: int = 0
+    lost_acks: list[str] = field(default_factory=list)
+    ack_latency_ms: dict[str, float] = field(default_factory=dict)
+    perturbations: int = 0
+    exited: dict[str, int] = field(default_factory=dict)
+    rss_mb: dict[str, dict[str, float]] = field(default_factory=dict)
+    rss_growth_mb: dict[str, float] = field(default_factory=dict)
+    controller: dict[str, Any] = field(default_factory=dict)
+    robot: dict[str, Any] = field(default_factory=dict)
+    verdict: list[str] = field(default_factory=list)
+
+
+class Stack:
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        self.http_port = _free_port()
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.token = "soak-" + os.urandom(16).hex()
+
+    def start(self, name: str, args: list[str], ready: str, timeout: float = 90.0) -> None:
+        log = self.log_dir / f"{name}.log"
+        with log.open("wb") as out:
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "bioimp.cli", *args],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                start_new_session=True,
+            )
+        deadline = time.monotonic() + timeout
+        stop = threading.Event()
+        while ready not in log.read_text(errors="replace"):
+            if self.procs[name].poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{name} did not start; see {log}")
+            stop.wait(0.05)
+
+    def start_all(self) -> None:
+        connect = ["--connect", self.endpoint]
+        self.start("router", ["router", "--listen", self.endpoint], "router ready")
+        self.start(
+            "sim", ["sim", "--clock", "realtime", "--scenario", "sawing", *connect], "sim ready"
+        )
+        self.start("controller", ["controller", "--preset", "sawing", *connect], "controller ready")
+        tokens = self.log_dir / "tokens"
+        tokens.write_text(f"soak:{self.token}\n")
+        tokens.chmod(0o600)
+        args = ["supervisor", "--port", str(self.http_port), "--token-file", str(tokens)]
+        args += ["--state-dir", str(self.log_dir / "supervisor"), *connect]
+        self.start("supervisor", args, "supervisor ready")
+
+    def exited(self) -> dict[str, int]:
+        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+
+    def stop(self) -> None:
+        for name in reversed(SERVICES):
+            proc = self.procs.get(name)
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    proc.wait(5)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(5)
+
+
+def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
+    import httpx
+
+    from bioimp import bus
+    from bioimp.settings import ServiceSettings
+    from schemas import keys
+    from schemas.messages import Perturbation, Vec3
+    from schemas.presets import preset
+    from schemas.status import ControllerStatus, RobotStatus
+
+    figures = Figures()
+    stack = Stack(log_dir)
+    rng = random.Random(args.seed)
+    robot = "baxter-left"
+    latest: dict[str, Any] = {}
+    try:
+        stack.start_all()
+        settings = ServiceSettings(connect=[stack.endpoint])
+        with bus.open_session(settings, wait_s=10) as session:
+            rejects = bus.RejectCounter("soak")
+            subs = [
+                bus.subscribe(
+                    session,
+                    keys.status(robot, "controller"),
+                    ControllerStatus,
+                    lambda m, _s: latest.__setitem__("controller", m),
+                    rejects,
+                ),
+                bus.subscribe(
+                    session,
+                    keys.status(robot, "robot"),
+                    RobotStatus,
+                    lambda m, _s: latest.__setitem__("robot", m),
+                    rejects,
+                ),
+            ]
+            perturb = bus.Publisher(session, keys.perturb(robot), Perturbation, bus.TELEMETRY)
+            gains = [preset("sawing"), preset("sawing").model_copy(update={"a": 0.5, "b": 10.0})]
+            api = httpx.Client(
+                base_url=f"http://127.0.0.1:{stack.http_port}/api/v1",
+                headers={"Authorization": f"Bearer {stack.token}"},
+                timeout=5.0,
+            )
+            samples: dict[str, list[float]] = {name: [] for name in SERVICES}
+            latencies: list[float] = []
+            revision: int | None = None
+            ticker = threading.Event()
+            started = time.monotonic()
+            next_gain = next_rss = started
+            next_perturb = started + rng.uniform(0.5, 2.0)
+            while (now := time.monotonic()) - started < args.duration and not stack.exited():
+                if now >= next_gain:
+                    next_gain += args.gain_period
+                    body = gains[figures.gain_writes % 2].model_dump(mode="json")
+                    figures.gain_writes += 1
+                    sent = time.perf_counter()
+                    try:
+                        reply = api.put(f"/robots/{robot}/gains", json=body)
+                    except httpx.HTTPError as exc:
+                        figures.lost_acks.append(f"write {figures.gain_writes}: {exc!r}")
+                    else:
+                        latencies.append((time.perf_counter() - sent) * 1e3)
+                        got = reply.json().get("revision") if reply.status_code == 200 else None
+                        if got is None or (revision is not None and got != revision + 1):
+                            figures.lost_acks.append(
+                                f"write {figures.gain_writes}: {reply.status_code} "
+                                f"revision {got} after {revision}: {reply.text[:200]}"
+                            )
+                        else:
+                            figures.gain_acks += 1
+                        revision = got if got is not None else revision
+                if now >= next_perturb:
+                    next_perturb = now + rng.uniform(0.5, 2.0)
+                    force = rng.uniform(10.0, 60.0)
+                    direction = rng.choice(((1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, -1)))
+                    perturb.put(
+                        Perturbation(
+                            seq=perturb.next_seq(),
+                            stamp_ns=time.time_ns(),
+                            link=rng.choice(PERTURB_LINKS),
+                            force=Vec3(
+                                **dict(zip("xyz", (force * d for d in direction), strict=True))
+                            ),
+                            duration_s=rng.uniform(0.1, 0.5),
+                        )
+                    )
+                    figures.perturbations += 1
+                if now >= next_rss:
+                    next_rss += 1.0
+                    for name, proc in stack.procs.items():
+                        value = rss_mb(proc.pid)
+                        if value is not None:
+                            samples[name].append(value)
+                ticker.wait(max(0.0, min(next_gain, next_perturb, next_rss) - time.monotonic()))
+            figures.duration_s = time.monotonic() - started
+            figures.exited = stack.exited()
+            api.close()
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        stack.stop()
+    if latencies:
+        ordered = sorted(latencies)
+        figures.ack_latency_ms = {
+            "p50": round(statistics.median(ordered), 1),
+            "p99": round(ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))], 1),
+            "max": round(ordered[-1], 1),
+        }
+    for name, values in samples.items():
+        if len(values) >= 5:
+            fifth = max(1, len(values) // 5)
+            early = statistics.median(values[fifth : 2 * fifth])
+            late = statistics.median(values[-fifth:])
+            figures.rss_mb[name] = {
+                "start": round(values[0], 1),
+                "early": round(early, 1),
+                "late": round(late, 1),
+            }
+            figures.rss_growth_mb[name] = round(late - early, 1)
+    if "controller" in latest:
+        c = latest["controller"]
+        figures.controller = {
+            "lifecycle": c.lifecycle,
+            "ticks": c.ticks,
+            "commands": c.commands,
+            "tick_rate_hz": round(c.tick_rate_hz, 1),
+            "deadline_misses": c.deadline_misses,
+            "latency_p99_us": round(c.latency.p99_us),
+            "gains_revision": c.gains_revision,
+            "rejected": c.rejected,
+        }
+    if "robot" in latest:
+        r = latest["robot"]
+        figures.robot = {
+            "mode": r.mode,
+            "steps": r.steps,
+            "real_time_factor": r.real_time_factor and round(r.real_time_factor, 3),
+            "missed_commands": r.missed_commands,
+            "watchdog_trips": r.watchdog_trips,
+            "rejected": r.rejected,
+        }
+    judge(figures, args)
+    return figures
+
+
+def judge(figures: Figures, args: argparse.Namespace) -> None:
+    if figures.exited:
+        figures.verdict.append(f"services exited: {figures.exited}")
+    if figures.lost_acks:
+        figures.verdict.append(f"{len(figures.lost_acks)} lost acks: {figures.lost_acks[:5]}")
+    if figures.gain_writes == 0:
+        figures.verdict.append("no gain change was made")
+    for name, growth in figures.rss_growth_mb.items():
+        if growth > args.rss_growth_mb:
+            figures.verdict.append(f"{name} RSS grew {growth} MB > {args.rss_growth_mb} MB")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log_dir is not None:
+        args.log_dir.mkdir(parents=True, exist_ok=True)
+        figures = soak(args, args.log_dir)
+    else:
+        with tempfile.TemporaryDirectory(prefix="bioimp-soak-") as tmp:
+            figures = soak(args, Path(tmp))
+    print(f"soak: {figures.duration_s:.1f} s of realtime sawing")
+    print(
+        f"  gain changes over HTTP: {figures.gain_writes} sent, {figures.gain_acks} acked, "
+        f"{len(figures.lost_acks)} lost; ack latency ms {figures.ack_latency_ms}"
+    )
+    print(f"  perturbations: {figures.perturbations}")
+    print(f"  controller: {figures.controller}")
+    print(f"  robot side: {figures.robot}")
+    for name, rss in figures.rss_mb.items():
+        print(f"  RSS {name}: {rss} MB, growth {figures.rss_growth_mb[name]} MB")
+    if args.json is not None:
+        args.json.write_text(json.dumps(asdict(figures), indent=2))
+    if figures.verdict:
+        print("soak FAILED: " + "; ".join(figures.verdict))
+        return 1
+    print("soak passed: no crash, no lost ack, RSS flat")
+    return 0
