@@ -247,11 +247,11 @@ class Runner:
         """
         current = self.gains.revision
         if gains.expected_revision is not None and gains.expected_revision != current:
-            return ErrorReply(
-                error="revision_conflict",
-                detail=f"expected_revision {gains.expected_revision} but the current revision is {current}",
-                side="controller",
+            detail = (
+                f"expected_revision {gains.expected_revision} but the current revision is {current}"
             )
+            self._rejects.reject("revision_conflict", detail)
+            return ErrorReply(error="revision_conflict", detail=detail, side="controller")
         value = gains.model_copy(update={"revision": current + 1, "expected_revision": None})
         return self._submit(Change(value))
 
