@@ -126,3 +126,13 @@ def performance(rec: Recording) -> Performance:
         mean_stiffness=float(rec.stiffness.mean()),
         mean_abs_torque=float(np.abs(rec.torque).mean()),
     )
+
+
+def median_stroke(rec: Recording) -> float:
+    """Median over complete cycles of the saw's travel (max - min displacement), m; NaN if none."""
+    strokes = [
+        float(np.ptp(rec.saw_position[between(rec.scenario_t, c.start, c.end)]))
+        for c in sawing_cycles(rec)
+    ]
+    strokes = [s for s in strokes if np.isfinite(s)]
+    return float(np.median(strokes)) if strokes else float("nan")

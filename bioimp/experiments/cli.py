@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 EXPERIMENTS = ("disturbance", "sawing")
 
@@ -53,6 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(e.g. beta = 0 to see the claims fail without adaptation)",
     )
     parser.add_argument(
+        "--analyse",
+        type=Path,
+        metavar="DIR",
+        help="run nothing: analyse the recordings of an earlier run in DIR again and rewrite "
+        "its figures, summary.json and report.md",
+    )
+    parser.add_argument(
         "--ablation",
         action="store_true",
         help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
@@ -63,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from bioimp.experiments.experiment import DEFAULT_DURATION_S, run_experiment
+    from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse, run_experiment
     from bioimp.experiments.launcher import StackError
     from bioimp.process import setup_logging, stop_on_signals
     from schemas.messages import Gains
@@ -80,6 +88,12 @@ def run(args: argparse.Namespace) -> int:
     if duration <= 0:
         print("bioimp experiment: --duration must be > 0", file=sys.stderr)
         return 2
+    if args.analyse is not None:
+        if not (args.analyse / "summary.json").is_file():
+            print(f"bioimp experiment: no summary.json in {args.analyse}", file=sys.stderr)
+            return 2
+        started = time.monotonic()
+        return _conclude(args.experiment, args.analyse, reanalyse(args.analyse), started)
     out = args.out or Path("runs") / f"{args.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     stop = threading.Event()
     stop_on_signals(stop)
@@ -102,10 +116,14 @@ def run(args: argparse.Namespace) -> int:
     except StackError as exc:
         print(f"bioimp experiment: the stack failed: {exc}", file=sys.stderr)
         return 3
+    return _conclude(args.experiment, out, summary, started)
+
+
+def _conclude(experiment: str, out: Path, summary: dict[str, Any], started: float) -> int:
     for claim in summary["claims"]:
         print(f"  {claim['id']}: {claim['verdict']:4}  {claim['measured']}")
     print(
-        f"{args.experiment}: {'all claims hold' if summary['passed'] else 'SOME CLAIMS FAIL'}; "
+        f"{experiment}: {'all claims hold' if summary['passed'] else 'SOME CLAIMS FAIL'}; "
         f"report {out / 'report.md'} ({time.monotonic() - started:.0f} s)"
     )
     return 0 if summary["passed"] else 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import threading
 import time
@@ -126,3 +127,24 @@ def run_experiment(
         "label": label,
     }
     return build(out_dir, experiment, config_out, runs)
+
+
+def reanalyse(out_dir: Path) -> dict[str, Any]:
+    """Analyse the recordings of an earlier run again (e.g. after a threshold changed)."""
+    previous = json.loads((out_dir / "summary.json").read_text())
+    runs = {
+        name: RunResult(
+            variant=name,
+            mcap=out_dir / run["mcap"],
+            gains=Gains.model_validate(run["gains"])
+            if "gains" in run
+            else preset(previous["config"]["preset"]).model_copy(
+                update={key: run[key] for key in ("k_min", "k_max", "beta")}
+            ),
+            wall_s=run["wall_s"],
+            recorder=run.get("recorder") or recorder_metadata(out_dir / run["mcap"]),
+            exit_codes=run["exit_codes"],
+        )
+        for name, run in previous["runs"].items()
+    }
+    return build(out_dir, previous["experiment"], previous["config"], runs)

@@ -8,7 +8,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 from bioimp.experiments import claims as claims_module
-from bioimp.experiments.analysis import contact_window, performance, sawing_cycles
+from bioimp.experiments.analysis import (
+    contact_window,
+    median_stroke,
+    performance,
+    sawing_cycles,
+)
 from bioimp.experiments.claims import Claim, ablation_claim, disturbance_claims, sawing_claims
 from bioimp.experiments.figures import ablation_figure, disturbance_figure, sawing_figure
 from bioimp.experiments.recording import Recording
@@ -111,8 +116,12 @@ def build(
                 sawing_cycles(rec) if experiment == "sawing" else (),
             ).name
         )
+        table: dict[str, dict[str, float]] = {name: rows[name].as_dict() for name in runs}
+        if experiment == "sawing":  # what stiffness costs the task: the saw's travel
+            for name in runs:
+                table[name]["median_saw_stroke_m"] = median_stroke(recordings[name])
         ablation = {
-            "table": {name: rows[name].as_dict() for name in runs},
+            "table": table,
             "claim": claim.as_dict(),
         }
 
@@ -132,6 +141,8 @@ def build(
                 "beta": run.gains.beta,
                 "exit_codes": run.exit_codes,
                 "integrity": _integrity(recordings[name], run),
+                "gains": run.gains.model_dump(mode="json"),
+                "recorder": run.recorder,
             }
             for name, run in runs.items()
         },
@@ -198,14 +209,17 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
             "Same scenario and seed; fixed K is the same law with k_min = k_max (the "
             "feedforward u still learns), set through the gains queryable.",
             "",
-            "| variant | RMS error (rad) | peak error (rad) | mean K (Nm/rad) | mean abs tau (Nm) |",
-            "|---|---|---|---|---|",
+            "| variant | RMS error (rad) | peak error (rad) | mean K (Nm/rad) | mean abs tau (Nm) |"
+            + (" median saw stroke (cm) |" if experiment == "sawing" else ""),
+            "|---|---|---|---|---|" + ("---|" if experiment == "sawing" else ""),
         ]
         for name, row in summary["ablation"]["table"].items():
+            stroke = row.get("median_saw_stroke_m")
             lines.append(
                 f"| {VARIANT_TITLES.get(name, name)} | {row['rms_error_rad']:.4f} | "
                 f"{row['peak_error_rad']:.4f} | {row['mean_stiffness_nm_per_rad']:.1f} | "
                 f"{row['mean_abs_torque_nm']:.2f} |"
+                + ("" if stroke is None else f" {stroke * 100:.1f} |")
             )
         lines.append("")
     lines += [

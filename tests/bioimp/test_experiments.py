@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -17,6 +18,7 @@ import pytest
 from mcap.writer import Writer
 
 from bioimp.experiments.analysis import contact_window, sawing_cycles
+from bioimp.experiments.experiment import reanalyse
 from bioimp.experiments.recording import load
 from bioimp.experiments.report import RunResult, build, evaluate
 from schemas import AdaptationState, Gains, JointState, ScenarioState, preset
@@ -235,11 +237,18 @@ def test_sawing_claims_hold_for_the_law_and_fail_without_adaptation(
     assert not verdicts(broken)["S1"], broken[0].measured
 
 
-def test_sawing_report_has_fig5(sawing_runs: dict[str, Path], tmp_path: Path) -> None:
-    run = RunResult("adaptive", sawing_runs["adaptive"], preset("sawing"), 5.0)
+def test_sawing_report_has_fig5_and_can_be_redone(
+    sawing_runs: dict[str, Path], tmp_path: Path
+) -> None:
+    mcap = tmp_path / "run.mcap"
+    shutil.copy(sawing_runs["adaptive"], mcap)
+    run = RunResult("adaptive", mcap, preset("sawing"), 5.0)
     summary = build(tmp_path, "sawing", {"seed": 1, "preset": "sawing"}, {"adaptive": run})
     assert summary["passed"] and summary["figures"] == ["fig5_sawing.png"]
     assert "![fig5_sawing.png](fig5_sawing.png)" in (tmp_path / "report.md").read_text()
+    (tmp_path / "fig5_sawing.png").unlink()
+    again = reanalyse(tmp_path)  # bioimp experiment sawing --analyse DIR
+    assert again["claims"] == summary["claims"] and (tmp_path / "fig5_sawing.png").is_file()
 
 
 def test_report_embeds_figures_and_lists_every_claim(tmp_path: Path) -> None:
