@@ -1,0 +1,33 @@
+"""One live stack (router, realtime sawing sim, controller, supervisor) shared by the fault
+tests that leave it as they found it: the fuzzers and the REST checks. The kill and restart
+tests start their own."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.faults.stack import ModuleProcs, Observer, Stack, wait_loop_closed
+
+
+@pytest.fixture(scope="package")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Stack, Observer]]:
+    log_dir: Path = tmp_path_factory.mktemp("live")
+    procs = ModuleProcs(log_dir)
+    observer: Observer | None = None
+    try:
+        stack = Stack(procs, log_dir)
+        stack.router()
+        observer = Observer(stack.endpoint)
+        stack.sim()
+        stack.controller()
+        stack.supervisor()
+        wait_loop_closed(observer, time.monotonic_ns(), "start")
+        yield stack, observer
+    finally:
+        if observer is not None:
+            observer.close()
+        procs.close()

@@ -1,0 +1,340 @@
+"""The real stack for fault tests, and an observer that records what the robot side did.
+
+``Stack`` starts ``bioimp router``, ``sim``, ``controller`` and ``supervisor`` as subprocesses
+(through the ``procs`` fixture, so they are always stopped) and can kill -9 / restart each.
+``Observer`` is a Zenoh session in the test process that records every JointState, every
+JointCommand and the 1 Hz statuses, so each figure is measured from the robot side's own
+streams: its ``seq`` counts physics ticks (1 ms of simulated time each), its ``effort`` is the
+torque it applied.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import zenoh
+
+from bioimp import bus
+from bioimp.settings import ServiceSettings
+from schemas import keys
+from schemas.messages import EStopReport, Gains, JointCommand, JointState, LimitsReport
+from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
+from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
+from tests.support import Proc, free_port, wait_until
+
+ROBOT = "baxter-left"
+API = "/api/v1"
+TOKEN = "fault-tests-write-token-0123456789"
+
+
+@dataclass(frozen=True, slots=True)
+class StateRecord:
+    received_ns: int
+    seq: int
+    sim_time: float
+    position: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRecord:
+    received_ns: int
+    state_seq: int
+    effort: tuple[float, ...]
+
+
+class Observer:
+    """Records the robot side's streams from the test process (never drives anything)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = bus.open_session(ServiceSettings(connect=[endpoint]), wait_s=10)
+        self.rejects = bus.RejectCounter("observer")
+        self._lock = threading.Lock()
+        self.states: list[StateRecord] = []
+        self.commands: list[CommandRecord] = []
+        self.robot_status: list[RobotStatus] = []
+        self.controller_status: list[ControllerStatus] = []
+        self.supervisor_status: list[SupervisorStatus] = []
+        self._subs = [
+            bus.subscribe(
+                self.session, keys.joint_state(ROBOT), JointState, self._on_state, self.rejects
+            ),
+            bus.subscribe(
+                self.session,
+                keys.joint_command(ROBOT),
+                JointCommand,
+                self._on_command,
+                self.rejects,
+            ),
+            bus.subscribe(
+                self.session,
+                keys.status(ROBOT, "robot"),
+                RobotStatus,
+                lambda m, _s: self._append(self.robot_status, m),
+                self.rejects,
+            ),
+            bus.subscribe(
+                self.session,
+                keys.status(ROBOT, "controller"),
+                ControllerStatus,
+                lambda m, _s: self._append(self.controller_status, m),
+                self.rejects,
+            ),
+            bus.subscribe(
+                self.session,
+                keys.status(ROBOT, "supervisor"),
+                SupervisorStatus,
+                lambda m, _s: self._append(self.supervisor_status, m),
+                self.rejects,
+            ),
+        ]
+
+    def _append(self, target: list[Any], value: Any) -> None:
+        with self._lock:
+            target.append(value)
+
+    def _on_state(self, state: JointState, _sample: zenoh.Sample) -> None:
+        if state.sim_time is None or abs(time.time_ns() - state.stamp_ns) > 10**9:
+            return  # not the simulator's: a fuzzer's well-formed but stale state
+        record = StateRecord(
+            time.monotonic_ns(),
+            state.seq,
+            state.sim_time or 0.0,
+            tuple(state.position),
+            tuple(state.effort),
+        )
+        self._append(self.states, record)
+
+    def _on_command(self, command: JointCommand, _sample: zenoh.Sample) -> None:
+        self._append(
+            self.commands,
+            CommandRecord(time.monotonic_ns(), command.state_seq, tuple(command.effort)),
+        )
+
+    # --- reading ------------------------------------------------------------------------
+
+    def states_since(self, since_ns: int) -> list[StateRecord]:
+        with self._lock:
+            states = list(self.states)
+        index = bisect.bisect_left([s.received_ns for s in states], since_ns)
+        return states[index:]
+
+    def commands_since(self, since_ns: int) -> list[CommandRecord]:
+        with self._lock:
+            return [c for c in self.commands if c.received_ns >= since_ns]
+
+    def last_state(self) -> StateRecord | None:
+        with self._lock:
+            return self.states[-1] if self.states else None
+
+    def latest_robot_status(self) -> RobotStatus | None:
+        with self._lock:
+            return self.robot_status[-1] if self.robot_status else None
+
+    def latest_controller_status(self) -> ControllerStatus | None:
+        with self._lock:
+            return self.controller_status[-1] if self.controller_status else None
+
+    def robot_status_since(self, since_ns: int) -> list[RobotStatus]:
+        with self._lock:
+            return [s for s in self.robot_status if s.stamp_ns >= since_ns]
+
+    def controller_status_since(self, since_ns: int) -> list[ControllerStatus]:
+        with self._lock:
+            return [s for s in self.controller_status if s.stamp_ns >= since_ns]
+
+    def answering(self, last: int = 20) -> bool:
+        """Each of the last ``last`` states received was answered by a command."""
+        with self._lock:
+            states = [s.seq for s in self.states[-last:]]
+            answered = {c.state_seq for c in self.commands[-3 * last :]}
+        return len(states) == last and all(seq in answered for seq in states[:-2])
+
+    def commanding(self, since_ns: int, count: int = 50) -> bool:
+        """At least ``count`` commands were seen since ``since_ns`` (monotonic)."""
+        return len(self.commands_since(since_ns)) >= count
+
+    def robot_mode_since(self, since_wall_ns: int, mode: str) -> RobotStatus | None:
+        for status in self.robot_status_since(since_wall_ns):
+            if status.mode == mode:
+                return status
+        return None
+
+    # --- asking the enforcing processes directly ------------------------------------------
+
+    def controller_gains(self, timeout: float = 1.0) -> Gains | None:
+        replies = bus.query(self.session, keys.gains(ROBOT), Gains, timeout=timeout)
+        values = [r.value for r in replies if r.value is not None]
+        return values[0] if values else None
+
+    def limits(self) -> dict[str, Any]:
+        replies = bus.query(self.session, keys.limits(ROBOT), LimitsReport, timeout=1.0)
+        return {r.value.side: r.value.limits for r in replies if r.value is not None}
+
+    def estops(self) -> dict[str, EStopReport]:
+        replies = bus.query(self.session, keys.estop(ROBOT), EStopReport, timeout=1.0)
+        return {r.value.side: r.value for r in replies if r.value is not None}
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+
+class Gravity:
+    """The robot side's gravity channel, recomputed here from the same arm model.
+
+    With it, ``effort - g(q)`` of a JointState is exactly the robot side's command channel
+    (the saturated command in torque mode, the hold torque in safe mode).
+    """
+
+    def __init__(self, tool: str = "saw") -> None:
+        from bioimp.arm import connect, load
+
+        self._client = connect(gui=False)
+        self._arm = load(self._client, tool, NEUTRAL_POSE)
+
+    def torques(self, q: tuple[float, ...]) -> np.ndarray:
+        return self._arm.gravity_torques(q)
+
+    def close(self) -> None:
+        import pybullet as pb
+
+        pb.disconnect(physicsClientId=self._client)
+
+
+def command_channel(states: list[StateRecord], gravity: Gravity) -> list[tuple[int, np.ndarray]]:
+    """(seq, effort - g(q before the step)) for each state whose predecessor is known."""
+    out = []
+    for before, after in zip(states, states[1:], strict=False):
+        if after.seq == before.seq + 1:
+            out.append((after.seq, np.asarray(after.effort) - gravity.torques(before.position)))
+    return out
+
+
+def clipped(effort: tuple[float, ...]) -> np.ndarray:
+    cap = np.asarray(EFFORT_LIMIT)
+    return np.clip(np.asarray(effort), -cap, cap)
+
+
+@dataclass
+class Stack:
+    """Router, sim, controller and supervisor as subprocesses, each killable and restartable."""
+
+    start_proc: Callable[..., Proc]
+    tmp_path: Path
+    port: int = field(default_factory=free_port)
+    http_port: int = field(default_factory=free_port)
+    procs: dict[str, Proc] = field(default_factory=dict)
+    starts: int = 0
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.http_port}{API}"
+
+    @property
+    def state_dir(self) -> Path:
+        return self.tmp_path / "supervisor-state"
+
+    def _start(self, name: str, args: list[str], ready: str, timeout: float = 90.0) -> Proc:
+        self.starts += 1
+        proc = self.start_proc(*args, name=f"{name}-{self.starts}")
+        self.procs[name] = proc
+        proc.wait_output(ready, timeout)
+        return proc
+
+    def router(self) -> Proc:
+        return self._start("router", ["router", "--listen", self.endpoint], "router ready")
+
+    def sim(self, *extra: str) -> Proc:
+        args = ["sim", "--clock", "realtime", "--scenario", "sawing", "--connect", self.endpoint]
+        return self._start("sim", [*args, *extra], "sim ready")
+
+    def controller(self, *extra: str) -> Proc:
+        # Real-time scheduling as deployed: without it, on a loaded 2-core machine the loop
+        # starves and the robot side's 20 ms watchdog trips now and then.
+        args = ["controller", "--preset", "sawing", "--connect", self.endpoint]
+        return self._start("controller", [*args, *extra], "controller ready")
+
+    def supervisor(self, *extra: str) -> Proc:
+        self.state_dir.mkdir(exist_ok=True)
+        token_file = self.tmp_path / "tokens"
+        token_file.write_text(f"fault-tests:{TOKEN}\n")
+        token_file.chmod(0o600)
+        args = [
+            "supervisor",
+            "--port",
+            str(self.http_port),
+            "--state-dir",
+            str(self.state_dir),
+            "--token-file",
+            str(token_file),
+            "--connect",
+            self.endpoint,
+        ]
+        return self._start("supervisor", [*args, *extra], "supervisor ready")
+
+    def kill(self, name: str) -> int:
+        """kill -9 the service's process; returns the monotonic time of the kill, ns."""
+        proc = self.procs.pop(name)
+        assert proc.alive(), f"{name} died before the kill:\n{proc.output[-3000:]}"
+        killed_ns = time.monotonic_ns()
+        os.kill(proc.popen.pid, signal.SIGKILL)
+        proc.popen.wait(5)
+        return killed_ns
+
+    def alive(self, name: str) -> bool:
+        return name in self.procs and self.procs[name].alive()
+
+    def assert_alive(self, *names: str) -> None:
+        for name in names:
+            proc = self.procs[name]
+            assert proc.alive(), (
+                f"{name} crashed (exit {proc.popen.returncode}):\n{proc.output[-3000:]}"
+            )
+
+    def http(self, token: str | None = TOKEN) -> httpx.Client:
+        headers = {} if token is None else {"Authorization": f"Bearer {token}"}
+        return httpx.Client(base_url=self.url, headers=headers, timeout=10.0)
+
+
+def wait_loop_closed(observer: Observer, since_ns: int, what: str, timeout: float = 30.0) -> None:
+    """Commands flowing (≥ 200 since ``since_ns``) and the robot side in torque mode."""
+    wall_since = time.time_ns()
+    wait_until(lambda: observer.commanding(since_ns, 200), timeout, f"commands ({what})")
+    wait_until(
+        lambda: observer.robot_mode_since(wall_since, "torque"),
+        timeout,
+        f"the robot side in torque mode ({what})",
+    )
+
+
+class ModuleProcs:
+    """``procs`` for a module-scoped stack: every process started is stopped by ``close``."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.started: list[Proc] = []
+
+    def __call__(self, *args: str, name: str | None = None) -> Proc:
+        proc = Proc(list(args), self.log_dir, name or f"{args[0]}-{len(self.started)}")
+        self.started.append(proc)
+        return proc
+
+    def close(self) -> None:
+        for proc in reversed(self.started):
+            proc.stop()
