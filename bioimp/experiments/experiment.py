@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
@@ -108,6 +109,7 @@ def run_experiment(
             gains=None if variant == preset(preset_name) else variant,
         )
         say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
+        load_average = round(os.getloadavg()[0], 2)
         stack = run_stack(config, stop, ProgressBar(f"{experiment} [{name}]"))
         runs[name] = RunResult(
             variant=name,
@@ -116,6 +118,8 @@ def run_experiment(
             wall_s=stack.wall_s,
             recorder=recorder_metadata(mcap),
             exit_codes=stack.exit_codes,
+            cpu_s=stack.cpu_s,
+            load_average=load_average,
         )
     say(f"{experiment}: analysing {', '.join(r.mcap.name for r in runs.values())}")
     config_out = {
@@ -144,6 +148,8 @@ def reanalyse(out_dir: Path) -> dict[str, Any]:
             wall_s=run["wall_s"],
             recorder=run.get("recorder") or recorder_metadata(out_dir / run["mcap"]),
             exit_codes=run["exit_codes"],
+            cpu_s=run.get("cpu_s", {}),
+            load_average=run.get("load_average"),
         )
         for name, run in previous["runs"].items()
     }

@@ -14,6 +14,7 @@ import contextlib
 import ctypes
 import logging
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -100,9 +101,20 @@ class Process:
             preexec_fn=_die_with_parent,
         )
         self.started = time.monotonic()
+        self.cpu_s: float | None = None
+        """CPU seconds (user + system) the process used, known once it is reaped."""
+
+    def _reap(self, wait: float | None) -> int | None:
+        """poll/wait; the process's CPU time is the children's-usage delta across the reap."""
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        code = self.popen.poll() if wait is None else self.popen.wait(wait)
+        if code is not None and self.cpu_s is None:
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            self.cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return code
 
     def alive(self) -> bool:
-        return self.popen.poll() is None
+        return self._reap(None) is None
 
     def output(self) -> str:
         self._log.flush()
@@ -116,12 +128,12 @@ class Process:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.popen.pid, signal.SIGTERM)
             try:
-                self.popen.wait(timeout)
+                self._reap(timeout)
             except subprocess.TimeoutExpired:
                 log.warning("%s did not stop within %.0f s: killing it", self.name, timeout)
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(5)
+                self._reap(5)
         self._log.close()
         return int(self.popen.returncode)
 
@@ -133,6 +145,8 @@ class StackRun:
     """From the sim's start to its exit, s."""
     exit_codes: dict[str, int] = field(default_factory=dict)
     gains_ack: Ack | None = None
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    """CPU seconds each process used over its whole life (start-up included)."""
 
 
 @dataclass(frozen=True)
@@ -286,7 +300,8 @@ def run_stack(
             raise StackError(
                 f"the recorder exited with {exit_codes['recorder']}:\n{recorder.tail()}"
             )
-        return StackRun(config.mcap, wall, exit_codes, ack)
+        cpu = {p.name: round(p.cpu_s, 2) for p in started if p.cpu_s is not None}
+        return StackRun(config.mcap, wall, exit_codes, ack, cpu)
     finally:
         for proc in reversed(started):  # robot side first: never a commanded arm without a sim
             if proc.alive():

@@ -39,6 +39,10 @@ class RunResult:
     recorder: dict[str, Any] = field(default_factory=dict)
     """The recorder's loss accounting from the file's metadata."""
     exit_codes: dict[str, int] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
+    """CPU seconds per process (router, recorder, controller, sim)."""
+    load_average: float | None = None
+    """The machine's 1-minute load average when the run started (the RTF depends on it)."""
 
 
 def evaluate(experiment: Experiment, rec: Recording, gains: Gains) -> list[Claim]:
@@ -140,6 +144,8 @@ def build(
                 "k_max": run.gains.k_max,
                 "beta": run.gains.beta,
                 "exit_codes": run.exit_codes,
+                "cpu_s": run.cpu_s,
+                "load_average": run.load_average,
                 "integrity": _integrity(recordings[name], run),
                 "gains": run.gains.model_dump(mode="json"),
                 "recorder": run.recorder,
@@ -182,7 +188,11 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         f"- **Verdict: {verdict}** ({sum(c.passed for c in claims)}/{len(claims)} pass)",
         f"- seed {config.get('seed')}, {main['sim_s']:.1f} s simulated at "
         f"{main['real_time_factor']:.2f}x real time (lockstep; the sim process ran "
-        f"{main['wall_s']:.1f} s including start-up)",
+        f"{main['wall_s']:.1f} s including start-up; 1-minute load average "
+        f"{main['load_average'] if main['load_average'] is not None else '?'} at its start; "
+        "CPU seconds: "
+        + (", ".join(f"{k} {v:.1f}" for k, v in main["cpu_s"].items()) or "?")
+        + ")",
         f"- gains: preset `{config.get('preset')}`"
         + (f", {config['label']}" if config.get("label") else "")
         + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Literal
@@ -35,6 +35,10 @@ _COMPRESSION = {
 _SEQ_PREFIX = b'{"seq":'
 _STAMP_PREFIX = b'"stamp_ns":'
 _Item = tuple[str, bytes, str, int]  # key, payload, zenoh encoding, receive time ns
+WRITER_PERIOD_S = 0.01
+"""The writer drains the queue every 10 ms instead of waking per sample: at 1 kHz lockstep
+(3 samples per ms arriving one by one) a wake-up per sample cost a thread switch each, about
+two thirds of the recorder's CPU. 10 ms of samples is ~30 records, far below a chunk."""
 
 
 @dataclass(slots=True)
@@ -107,7 +111,9 @@ class McapSink:
     ) -> None:
         self.path = path
         self._keys = keys
-        self._queue: queue.Queue[_Item | None] = queue.Queue(maxsize=queue_size)
+        self._pending: deque[_Item] = deque()
+        self._capacity = queue_size
+        self._closing = threading.Event()
         self._overflow_lock = threading.Lock()
         self._overflows = 0
         self._messages = 0
@@ -132,21 +138,28 @@ class McapSink:
             str(sample.encoding),
             time.time_ns(),
         )
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
+        # deque.append is atomic; the length check may let a few past the bound under a race
+        # between Zenoh threads, which is harmless: the bound is against unbounded growth.
+        if len(self._pending) < self._capacity:
+            self._pending.append(item)
+        else:
             with self._overflow_lock:
                 self._overflows += 1
 
     # --- writer thread ---------------------------------------------------------------------
 
     def _run(self) -> None:
-        get = self._queue.get
-        while (item := get()) is not None:
-            try:
-                self._write(*item)
-            except Exception:  # one bad sample must not end the recording
-                log.exception("cannot write a sample from %s", item[0])
+        pending, write = self._pending, self._write
+        while True:
+            closing = self._closing.wait(WRITER_PERIOD_S)
+            while pending:
+                item = pending.popleft()
+                try:
+                    write(*item)
+                except Exception:  # one bad sample must not end the recording
+                    log.exception("cannot write a sample from %s", item[0])
+            if closing:
+                return
 
     def _channel(self, key: str, encoding: str, payload: bytes) -> _Channel:
         model = model_for_key(key)
@@ -203,7 +216,7 @@ class McapSink:
             queue_overflows=self._overflows,
             seq_gaps=sum(c.seq_gaps for _, c in channels),
             publisher_restarts=sum(c.restarts for _, c in channels),
-            queue_depth=self._queue.qsize(),
+            queue_depth=len(self._pending),
             last_seq={k: c.last_seq for k, c in channels if c.last_seq is not None},
         )
 
@@ -218,7 +231,7 @@ class McapSink:
         if self._closed:
             return self.counts()
         self._closed = True
-        self._queue.put(None)
+        self._closing.set()  # the writer drains what is queued, then stops
         self._thread.join()
         counts = self.counts()
         self._writer.add_metadata(
