@@ -31,7 +31,7 @@ def write_routes(openapi: dict[str, Any]) -> list[tuple[str, str]]:
 BAD_CREDENTIALS: dict[str, dict[str, str]] = {
     "no token": {},
     "wrong token": {"Authorization": "Bearer not-the-token-0123456789abcdef"},
-    "empty bearer": {"Authorization": "Bearer "},
+    "empty bearer": {"Authorization": "Bearer"},
     "token prefix": {"Authorization": f"Bearer {TOKEN[:-1]}"},
     "token plus a character": {"Authorization": f"Bearer {TOKEN}x"},
     "token upper case": {"Authorization": f"Bearer {TOKEN.upper()}"},
