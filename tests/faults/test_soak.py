@@ -35,5 +35,6 @@ def test_short_soak_passes(procs: Callable[..., Proc], tmp_path: Path) -> None:
     assert figures["perturbations"] >= 5, figures
     assert not figures["exited"], figures
     assert set(figures["rss_growth_mb"]) == {"router", "sim", "controller", "supervisor"}, figures
-    assert figures["controller"]["gains_revision"] >= figures["gain_acks"], figures
+    # The controller's last 1 Hz status may predate the soak's last acked change.
+    assert figures["controller"]["gains_revision"] >= figures["gain_acks"] - 1, figures
     print("\n" + output[output.index("soak:") :])
