@@ -85,9 +85,26 @@ def env(live: tuple[Stack, Observer]) -> Iterator[Env]:
         fuzz_env.close()
 
 
+class Corpora:
+    """Each key's payloads, generated when first asked for: one key's generation per test,
+    so no single test's setup carries all six (pytest-timeout counts setup too)."""
+
+    def __init__(self) -> None:
+        self._made: dict[str, payloads.Corpus] = {}
+
+    def __getitem__(self, key: str) -> payloads.Corpus:
+        if key not in self._made:
+            corpus = payloads.generate(key, COUNT)
+            assert len(set(corpus.payloads)) >= COUNT, f"{key}: {len(set(corpus.payloads))}"
+            assert len(corpus.kinds) >= 8, f"{key}: only kinds {corpus.kinds}"
+            print(f"\n{key}: {corpus.kinds} ({corpus.schema_invalid} refused by the decoder)")
+            self._made[key] = corpus
+        return self._made[key]
+
+
 @pytest.fixture(scope="module")
-def corpora() -> dict[str, payloads.Corpus]:
-    return {key: payloads.generate(key, COUNT) for key in payloads.KEYS}
+def corpora() -> Corpora:
+    return Corpora()
 
 
 def total(rejected: dict[str, int], reasons: set[str]) -> int:
@@ -179,14 +196,7 @@ def no_handler_errors(*statuses: ControllerStatus | RobotStatus | SupervisorStat
         assert status.rejected.get("handler_error", 0) == 0, f"handler failed: {status}"
 
 
-def test_corpora_are_large_varied_and_all_refused(corpora: dict[str, payloads.Corpus]) -> None:
-    for key, corpus in corpora.items():
-        assert len(set(corpus.payloads)) >= COUNT, f"{key}: {len(set(corpus.payloads))} distinct"
-        assert len(corpus.kinds) >= 8, f"{key}: kinds {corpus.kinds}"
-        print(f"\n{key}: {corpus.kinds} ({corpus.schema_invalid} refused by the decoder)")
-
-
-def test_fuzzed_commands(env: Env, corpora: dict[str, payloads.Corpus]) -> None:
+def test_fuzzed_commands(env: Env, corpora: Corpora) -> None:
     corpus = corpora["command"]
     wall, mono = time.time_ns(), time.monotonic_ns()
     _, robot0, _ = env.statuses_after(wall)
@@ -208,7 +218,7 @@ def test_fuzzed_commands(env: Env, corpora: dict[str, payloads.Corpus]) -> None:
     print(f"\ncommands: {COUNT} sent in {elapsed:.2f} s, sim rejected {fuzz}; {figures}")
 
 
-def test_fuzzed_states(env: Env, corpora: dict[str, payloads.Corpus]) -> None:
+def test_fuzzed_states(env: Env, corpora: Corpora) -> None:
     corpus = corpora["state"]
     wall, mono = time.time_ns(), time.monotonic_ns()
     ctl0, _, sup0 = env.statuses_after(wall)
@@ -238,9 +248,7 @@ def test_fuzzed_states(env: Env, corpora: dict[str, payloads.Corpus]) -> None:
 
 
 @pytest.mark.parametrize("key", ["estop", "perturb"])
-def test_fuzzed_estop_and_perturb_samples(
-    env: Env, corpora: dict[str, payloads.Corpus], key: str
-) -> None:
+def test_fuzzed_estop_and_perturb_samples(env: Env, corpora: Corpora, key: str) -> None:
     corpus = corpora[key]
     wall, mono = time.time_ns(), time.monotonic_ns()
     ctl0, robot0, sup0 = env.statuses_after(wall)
@@ -268,9 +276,7 @@ def test_fuzzed_estop_and_perturb_samples(
 
 
 @pytest.mark.parametrize("key", ["gains", "limits"])
-def test_fuzzed_gains_and_limits_sets(
-    env: Env, corpora: dict[str, payloads.Corpus], key: str
-) -> None:
+def test_fuzzed_gains_and_limits_sets(env: Env, corpora: Corpora, key: str) -> None:
     corpus = corpora[key]
     wall, mono = time.time_ns(), time.monotonic_ns()
     ctl0, robot0, _ = env.statuses_after(wall)
