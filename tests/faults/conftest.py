@@ -1,6 +1,7 @@
-"""One live stack (router, realtime sawing sim, controller, supervisor) shared by the fault
-tests that leave it as they found it: the fuzzers and the REST checks. The kill and restart
-tests start their own."""
+"""A live stack (router, realtime sawing sim, controller, supervisor) shared by the tests of
+one module that leave it as they found it (the fuzzers, the REST checks). Module scope, not
+package: a stack left running beside the kill tests' own would load the 2 cores they share.
+The kill and restart tests start their own."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from tests.faults.stack import ModuleProcs, Observer, Stack, wait_loop_closed
 
 
-@pytest.fixture(scope="package")
+@pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Stack, Observer]]:
     log_dir: Path = tmp_path_factory.mktemp("live")
     procs = ModuleProcs(log_dir)
