@@ -77,10 +77,14 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+_prctl = ctypes.CDLL(None, use_errno=True).prctl
+"""Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
+threads) must do as little as possible, so it makes this one call and nothing else."""
+
+
 def _die_with_parent() -> None:
     """Children get SIGTERM if the experiment itself is killed, leaving no stack behind."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 class Process:
