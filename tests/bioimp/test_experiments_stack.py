@@ -111,18 +111,20 @@ def test_a_law_that_does_not_adapt_fails_d1_and_s1(
         tmp_path / "d-beta0",
         "disturbance",
         "--duration",
-        "6",
+        "4.5",
         "--gains",
         str(beta_zero("disturbance", tmp_path)),
     )
     assert code == 1 and verdicts(summary)["D1"] == "FAIL", measured(summary)
     assert summary["runs"]["adaptive"]["beta"] == [0.0] * 7
+    d1 = next(c for c in summary["claims"] if c["id"] == "D1")["values"]["joints"]
+    assert all(joint["rise_s"] is None for joint in d1.values()), d1  # K never left K_min
     code, summary = experiment(
         procs,
         tmp_path / "s-beta0",
         "sawing",
         "--duration",
-        "8",
+        "7.5",
         "--gains",
         str(beta_zero("sawing", tmp_path)),
     )
