@@ -16,7 +16,7 @@ from typing import Any
 from bench.report import tails_us
 from bioimp.bus import RejectCounter
 from schemas.codec import decode, encode, encoding_of
-from schemas.messages import AdaptationState, JointCommand, JointState, SafetyLimits
+from schemas.messages import JointCommand, JointState, SafetyLimits
 from schemas.presets import preset
 from schemas.robot import joint_names
 
@@ -85,19 +85,8 @@ def measure(ticks: int) -> dict[str, Any]:
             out = runner.output
             assert out is not None and isinstance(command, JointCommand)
             encode(
-                AdaptationState(
-                    seq=tick,
-                    stamp_ns=time.time_ns(),
-                    state_seq=state.seq,
-                    error=out.error,
-                    error_rate=out.error_rate,
-                    sliding_error=out.sliding_error,
-                    gamma=out.gamma,
-                    feedforward=out.feedforward,
-                    stiffness=out.stiffness,
-                    damping=out.damping,
-                    torque=command_torque,
-                    q_desired=out.q_desired,
+                out.message(
+                    seq=tick, stamp_ns=time.time_ns(), state_seq=state.seq, torque=command_torque
                 )
             )
             t7 = clock()

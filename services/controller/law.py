@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from schemas.messages import Gains
+from schemas.messages import AdaptationState, Gains
 from schemas.robot import N_JOINTS
 
 
@@ -45,6 +45,25 @@ class LawOutput:
     damping: list[float]
     torque: list[float]
     q_desired: list[float]
+
+    def message(
+        self, *, seq: int, stamp_ns: int, state_seq: int, torque: list[float]
+    ) -> AdaptationState:
+        """This tick as an AdaptationState, with the torque actually commanded (saturated)."""
+        return AdaptationState(
+            seq=seq,
+            stamp_ns=stamp_ns,
+            state_seq=state_seq,
+            error=self.error,
+            error_rate=self.error_rate,
+            sliding_error=self.sliding_error,
+            gamma=self.gamma,
+            feedforward=self.feedforward,
+            stiffness=self.stiffness,
+            damping=self.damping,
+            torque=torque,
+            q_desired=self.q_desired,
+        )
 
 
 class BiomimeticLaw:

@@ -154,19 +154,11 @@ class ControlLoop:
         out = runner.output
         if runner.stepped and out is not None:
             self._adaptation.put(
-                AdaptationState(
+                out.message(
                     seq=self._adaptation.next_seq(),
                     stamp_ns=time.time_ns(),
                     state_seq=runner.state_seq,
-                    error=out.error,
-                    error_rate=out.error_rate,
-                    sliding_error=out.sliding_error,
-                    gamma=out.gamma,
-                    feedforward=out.feedforward,
-                    stiffness=out.stiffness,
-                    damping=out.damping,
                     torque=torque,
-                    q_desired=out.q_desired,
                 )
             )
 
