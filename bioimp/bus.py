@@ -37,26 +37,25 @@ def make_config(
     settings: ServiceSettings,
     *,
     mode: str | None = None,
-    listen: list[str] | None = None,
     extra: Mapping[str, str] | None = None,
 ) -> zenoh.Config:
     """A Zenoh config from settings: file first, then mode/endpoints; multicast scouting off.
 
-    Scouting is off because every deployment names its router explicitly; discovery by
+    With a config file, its endpoints stand unless --connect / --listen (or their BIOIMP_*
+    variables) were given: a default must not override what the file says. Without a file,
+    scouting is off because every deployment names its router explicitly; discovery by
     multicast would make tests and multi-host setups depend on the network they happen to be on.
     """
-    config = (
-        zenoh.Config.from_file(str(settings.zenoh_config))
-        if settings.zenoh_config
-        else zenoh.Config()
-    )
-    config.insert_json5("mode", json.dumps(mode or settings.mode))
-    if settings.connect and (mode or settings.mode) != "router":
+    from_file = settings.zenoh_config is not None
+    config = zenoh.Config.from_file(str(settings.zenoh_config)) if from_file else zenoh.Config()
+    mode = mode or settings.mode
+    config.insert_json5("mode", json.dumps(mode))
+    given = settings.model_fields_set
+    if settings.connect and mode != "router" and (not from_file or "connect" in given):
         config.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    endpoints = settings.listen if listen is None else listen
-    if endpoints:
-        config.insert_json5("listen/endpoints", json.dumps(endpoints))
-    if not settings.zenoh_config:
+    if settings.listen and (not from_file or "listen" in given):
+        config.insert_json5("listen/endpoints", json.dumps(settings.listen))
+    if not from_file:
         config.insert_json5("scouting/multicast/enabled", "false")
     # Reconnect quickly after a router restart (defaults back off to several seconds).
     config.insert_json5(
@@ -65,6 +64,14 @@ def make_config(
     for path, value in (extra or {}).items():  # JSON5 values by config path, e.g. downsampling
         config.insert_json5(path, value)
     return config
+
+
+def listen_endpoints(config: zenoh.Config, mode: str) -> list[str]:
+    """The endpoints a config listens on in ``mode`` (a list, or a per-mode mapping)."""
+    endpoints = json.loads(config.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):
+        endpoints = endpoints.get(mode, [])
+    return [str(e) for e in endpoints]
 
 
 def open_session(

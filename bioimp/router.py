@@ -12,7 +12,7 @@ import threading
 
 from pydantic import Field
 
-from bioimp.bus import open_session
+from bioimp.bus import listen_endpoints, make_config, open_session
 from bioimp.cli_common import settings_from_args
 from bioimp.process import setup_logging, stop_on_signals
 from bioimp.settings import ServiceSettings
@@ -27,7 +27,10 @@ class RouterSettings(ServiceSettings):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447"
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="default tcp/127.0.0.1:7447, or the --zenoh-config file's endpoints",
     )
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="peer routers")
     parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 router config")
@@ -35,9 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(settings: RouterSettings, stop: threading.Event) -> int:
+    endpoints = ", ".join(listen_endpoints(make_config(settings, mode="router"), "router"))
     with open_session(settings, mode="router", wait_s=0.0) as session:
-        log.info("zenoh router %s listening on %s", session.zid(), ", ".join(settings.listen))
-        print(f"router ready on {', '.join(settings.listen)}", flush=True)
+        log.info("zenoh router %s listening on %s", session.zid(), endpoints)
+        print(f"router ready on {endpoints}", flush=True)
         stop.wait()
     return 0
 

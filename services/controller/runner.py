@@ -6,10 +6,11 @@ either clock and tests drive it directly. It never learns what produced the stat
 
 Lifecycle:
 
-- ``inactive``: no fresh state yet, the held state aged past ``state_timeout_s``, or e-stop.
+- ``inactive``: no state yet since start, or e-stop.
 - ``active``: a good state was admitted; every tick commands.
-- ``faulted``: ``fault_after`` bad inputs in a row (stale, seq backwards, rejected by the
-  decoder, non-finite torque); commands nothing until the next good state.
+- ``faulted``: the robot side went silent (the held state aged past ``state_timeout_s`` while
+  active), or ``fault_after`` bad inputs in a row (stale, seq backwards, rejected by the
+  decoder, non-finite torque); commands nothing until the next good state, then resumes.
 
 Leaving ``active`` forgets the seq baseline, so a restarted robot (seq back at 0) is accepted
 again once it sends fresh state. K and u are only reset at start and by an e-stop reset
@@ -194,7 +195,11 @@ class Runner:
         held = self._held
         if held is not None and now_ns - held.stamp_ns > self._timeout_ns:
             if self.lifecycle == "active":
-                self._stand_down("inactive", f"no fresh state since seq {held.seq}")
+                silent_ms = (now_ns - held.stamp_ns) / 1e6
+                self._stand_down(
+                    "faulted",
+                    f"robot side silent: no fresh state since seq {held.seq} ({silent_ms:.0f} ms)",
+                )
             else:
                 self._held = None
 

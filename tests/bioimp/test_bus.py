@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
+from pathlib import Path
 
 import zenoh
 from pydantic import BaseModel
@@ -14,15 +16,19 @@ from bioimp.bus import (
     RejectCounter,
     alive,
     declare_token,
+    listen_endpoints,
+    make_config,
+    open_session,
     query,
     serve,
     subscribe,
     watch_liveliness,
 )
+from bioimp.settings import ServiceSettings
 from schemas import Ack, ErrorReply, Gains, keys, preset
 from schemas.messages import Message
 from tests.schemas.test_messages import examples
-from tests.support import wait_until
+from tests.support import Proc, free_port, wait_until
 
 ROBOT = "test-bot"
 
@@ -145,3 +151,22 @@ def test_latest_keeps_only_the_newest_and_wake_releases_a_waiter() -> None:
     box.wake()
     waiter.join(10)
     assert results == [None]
+
+
+def test_a_config_files_endpoints_stand_unless_a_flag_overrides_them(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    port = free_port()
+    config = tmp_path / "router.json5"
+    config.write_text(
+        json.dumps({"mode": "router", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}})
+    )
+    router = procs("router", "--zenoh-config", str(config), name="router")
+    router.wait_output(f"router ready on tcp/127.0.0.1:{port}", timeout=60)
+    with open_session(ServiceSettings(connect=[f"tcp/127.0.0.1:{port}"]), wait_s=10) as s:
+        assert s.zid()
+
+    flagged = ServiceSettings(zenoh_config=config, listen=["tcp/127.0.0.1:1"], connect=["tcp/h:2"])
+    assert listen_endpoints(make_config(flagged, mode="router"), "router") == ["tcp/127.0.0.1:1"]
+    client = make_config(ServiceSettings(zenoh_config=config, connect=["tcp/h:2"]), mode="client")
+    assert json.loads(client.get_json("connect/endpoints")) == ["tcp/h:2"]

@@ -252,7 +252,7 @@ def test_robot_side_killed_controller_stops_then_resumes_by_itself(stack: Stack)
             f"{stopped.commands} -> {after_stop.commands} commands"
         )
         last_command_ms = (late[-1].received_ns - killed_ns) / 1e6 if late else 0.0
-        assert stopped.lifecycle in ("inactive", "faulted"), stopped
+        assert stopped.lifecycle == "faulted" and "silent" in stopped.lifecycle_reason, stopped
         restarted = time.monotonic_ns()
         stack.sim()
         wait_loop_closed(observer, restarted, "after the robot side returned")

@@ -107,13 +107,18 @@ def test_a_repeated_state_is_answered_again_without_stepping_the_law() -> None:
     assert runner.output is not None and runner.output.stiffness == stiffness
 
 
-def test_no_state_for_the_timeout_makes_it_inactive() -> None:
+def test_no_state_for_the_timeout_faults_it_and_a_fresh_state_resumes() -> None:
     runner = make()
     runner.update(state(0, T0), T0)
     runner.update(None, T0 + 10 * MS)
     assert runner.lifecycle == "active"
-    runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1)
-    assert runner.lifecycle == "inactive"
+    silent = T0 + int(runner.limits.state_timeout_s * 1e9) + 1
+    assert runner.update(None, silent) is None
+    assert runner.lifecycle == "faulted"
+    assert "robot side silent" in runner.lifecycle_reason
+    # A restarted robot side starts its seq at 0 again: accepted, the loop resumes.
+    assert runner.update(state(0, silent + MS), silent + MS) is not None
+    assert runner.lifecycle == "active"
 
 
 def test_internal_clock_reuses_the_freshest_state_until_it_is_too_old() -> None:
@@ -128,7 +133,7 @@ def test_internal_clock_reuses_the_freshest_state_until_it_is_too_old() -> None:
     assert runner.update(Rejected("validation", "x"), T0 + 10 * MS) is not None
     # ... but the held state ageing out does.
     assert runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1) is None
-    assert runner.lifecycle == "inactive"
+    assert runner.lifecycle == "faulted"
 
 
 def test_latched_posture_when_q_desired_is_null() -> None:

@@ -171,7 +171,7 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     assert adaptation.torque == run[-1][1].effort
 
     status = robot_side.wait_status(
-        lambda s: s.lifecycle == "inactive", what="inactive after the robot stops"
+        lambda s: s.lifecycle == "faulted", what="faulted after the robot stops"
     )
     assert status.last_state_seq == last_state.seq
     assert status.gains_revision == 1 and status.limits_revision == 7
@@ -377,7 +377,7 @@ def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_i
     assert pairs and all(a.effort != b.effort for a, b in pairs)
 
     stopped = robot_side.wait_status(
-        lambda s: s.lifecycle == "inactive", what="inactive without states"
+        lambda s: s.lifecycle == "faulted", what="faulted without states"
     )
     assert stopped.clock == "internal" and stopped.last_state_seq == last
     received = len(robot_side.commands)
