@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Final
 
 from schemas.messages import Gains
+from schemas.robot import SAWING_POSE
 
 DEFAULT_ETA: Final = (1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.05)
 
@@ -41,6 +42,7 @@ SAWING: Final = Gains(
     eta=list(DEFAULT_ETA),
     k_min=[5.0] * 7,
     k_max=[100.0] * 7,
+    q_desired=list(SAWING_POSE),
 )
 
 PRESETS: Final[dict[str, Gains]] = {"disturbance": DISTURBANCE, "sawing": SAWING}

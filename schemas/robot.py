@@ -28,6 +28,13 @@ EFFORT_LIMIT: Final = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
 """Nm, the hard torque caps: no layer may ever command more."""
 NEUTRAL_POSE: Final = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 """rad, baxter_interface's ``move_to_neutral`` angles."""
+SAWING_POSE: Final = (0.0, -0.4, 0.0, 2.0, 0.0, 0.0, 0.0)
+"""rad, the sawing posture: elbow well bent, forearm forward, the saw's blade 8 degrees below
+horizontal along the reach. From the neutral pose (elbow at 0.75 rad) a stroke along the blade
+needs the shoulder to move about half as much as the elbow, and the shoulder stiffens first
+(its beta is 10x the elbow's), so the saw travels ~2 cm and E1 and W1 never pass the ~0.35 rad
+at which their K grows. Bent like this a stroke is mostly elbow and wrist, as in a person's
+sawing, and 85 N pulls give ~11 cm strokes with S1, E1 and W1 all adapting (docs/robot_sim.md)."""
 STIFFNESS_HARD_CAP: Final = 500.0
 """Nm/rad: the largest K_max accepted. At 1 kHz with D = eta*sqrt(K) this stays well inside
 the sampled-data stability margin of the lightest (wrist) links; the paper uses 100-200."""

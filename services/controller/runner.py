@@ -17,6 +17,12 @@ again once it sends fresh state. K and u are only reset at start and by an e-sto
 (re-arm from K⁰ = 0, u⁰ = 0); a posture latched from the robot (gains without q_desired) is
 latched at the first activation after either.
 
+Posture moves are ramped: when new gains move q_desired, or the first state after activation
+stands, by more than ``POSTURE_JUMP_MAX`` rad on some joint away from it, the law keeps holding
+where it was (or where the arm stands) and q0 walks to the target at ``POSTURE_RATE`` rad/s per
+joint. The law itself would pull the arm there at once, with torques near the caps (u grows
+like alpha eps e^|eps|), which is what a preset button next to a person must not do.
+
 Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage`` and
 ``reset_estop`` may be called from any thread; they hand requests to the loop, which applies
 them at the top of a tick, so a change never lands in the middle of one.
@@ -27,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -39,6 +46,14 @@ from .law import BiomimeticLaw, LawOutput
 
 log = logging.getLogger("bioimp.controller")
 Lifecycle = Literal["inactive", "active", "faulted"]
+
+POSTURE_JUMP_MAX = 0.1
+"""rad: a posture change at most this large on every joint is taken at once."""
+POSTURE_RATE = 0.25
+"""rad/s per joint: how fast q0 walks to a farther posture (5 s for the 1.25 rad elbow move
+between the neutral and the sawing posture)."""
+POSTURE_STEP = POSTURE_RATE / 1000.0
+"""rad per tick: the law's ticks are 1 ms (the paper's rate; --rate is 1000 by default)."""
 
 
 @dataclass(eq=False)
@@ -91,6 +106,8 @@ class Runner:
         self.last_state_seq: int | None = None
         """seq of the last JointState received, whatever became of it (for status)."""
 
+        self._posture_goal: list[float] | None = None
+        """Where q0 is walking to (None: q0 is where it should be)."""
         self._held: JointState | None = None
         self._baseline_seq: int | None = None
         self._bad_in_row = 0
@@ -157,12 +174,18 @@ class Runner:
         self._baseline_seq = item.seq
         self._held = item
         if self.lifecycle != "active":
-            if self._law.q_desired is None:
+            target = self._posture_goal or self._law.q_desired
+            if target is None:
                 self._law.latch(item.position)
+            else:
+                self._law.latch(item.position)
+                self._walk_to(target)
             self._set_lifecycle("active", f"fresh state from seq {item.seq}")
         return "good"
 
     def _step(self, state: JointState) -> list[float] | None:
+        if self._posture_goal is not None:
+            self._advance_posture()
         out = self._law.step(state.position, state.velocity)
         torque: list[float] = []
         isfinite = math.isfinite
@@ -184,6 +207,30 @@ class Runner:
                 change.handled.set()
             self._awaiting.clear()
         return torque
+
+    def _walk_to(self, target: Sequence[float]) -> None:
+        """Hold q0 as it is now and walk it to ``target``, or take ``target`` at once if near."""
+        current = self._law.q_desired
+        assert current is not None
+        if max(abs(t - q) for t, q in zip(target, current, strict=True)) <= POSTURE_JUMP_MAX:
+            self._law.latch(target)
+            self._posture_goal = None
+        else:
+            self._posture_goal = [float(t) for t in target]
+            log.info("posture: walking q0 to %s at %g rad/s", self._posture_goal, POSTURE_RATE)
+
+    def _advance_posture(self) -> None:
+        goal, current = self._posture_goal, self._law.q_desired
+        assert goal is not None and current is not None
+        step = POSTURE_STEP
+        if all(abs(g - q) <= step for g, q in zip(goal, current, strict=True)):
+            self._law.latch(goal)
+            self._posture_goal = None
+            log.info("posture: q0 reached %s", goal)
+        else:
+            self._law.latch(
+                [q + max(-step, min(step, g - q)) for g, q in zip(goal, current, strict=True)]
+            )
 
     def _bad(self, reason: str, detail: str) -> None:
         self._rejects.reject(reason, detail)
@@ -229,7 +276,15 @@ class Runner:
             log.info("re-armed from K0 = 0, u0 = 0")
         for change in changes:
             if isinstance(change.value, Gains):
-                self._law.configure(change.value)
+                held = self._law.q_desired
+                self._law.configure(change.value, q_desired=held)
+                target = change.value.q_desired
+                if target is None:
+                    self._posture_goal = None  # keep holding the posture as it is
+                elif held is None:
+                    self._law.latch(target)
+                else:
+                    self._walk_to(target)
                 self.gains = change.value
             else:
                 self._set_limits(change.value)

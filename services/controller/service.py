@@ -9,15 +9,11 @@ Threads:
   state. It is the only thread that touches the law.
 - Query handlers (gains, limits, e-stop) run on the helper's serve threads; a set hands its
   change to the loop and waits, bounded, until the loop applied it and handled a state.
-- The main thread publishes status once per second and then collects garbage: the loop runs
-  with the collector disabled (no collection pause at a random tick), so reference cycles made
-  by queries, logging and rejected input are reclaimed here, at a known moment, instead of
-  accumulating (a 600 s soak grew the RSS by 18.6 MB before this).
+- The main thread publishes status once per second.
 """
 
 from __future__ import annotations
 
-import gc
 import logging
 import threading
 import time
@@ -333,7 +329,6 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         reporter.publish()
         while not stop.wait(settings.status_period_s):
             reporter.publish()
-            collect_garbage()
 
         # Stop commanding first, then leave the bus.
         loop.thread.join(timeout=0.5)
@@ -345,24 +340,6 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         reporter.publish()
     log.info("controller stopped after %d ticks, %d commands", loop.ticks, loop.commands_sent)
     return 0
-
-
-GC_SLOW_S = 0.001
-
-
-def collect_garbage() -> None:
-    """A full collection of what is not frozen: the objects made since start-up that survived.
-
-    Takes the GIL, so the loop waits for it; it stays well under a tick while the process
-    keeps little beyond what was frozen at start (logged when it does not).
-    """
-    if gc.isenabled():
-        return  # realtime off: the collector runs by itself
-    started = time.perf_counter()
-    found = gc.collect()
-    took = time.perf_counter() - started
-    if took > GC_SLOW_S:
-        log.info("garbage collection took %.1f ms (%d unreachable objects)", took * 1e3, found)
 
 
 class StatusReporter:

@@ -40,7 +40,7 @@ import pybullet as pb
 
 from bioimp.arm import DT, ArmHandle, connect, load
 from schemas.messages import SafetyLimits
-from schemas.robot import EFFORT_LIMIT, N_JOINTS, NEUTRAL_POSE
+from schemas.robot import EFFORT_LIMIT, N_JOINTS
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
 Mode = Literal["torque", "safe", "estop"]
@@ -72,7 +72,7 @@ class ArmSim:
         gravity_compensation: bool = True,
         limits: SafetyLimits | None = None,
         saw_frequency_hz: float = 0.5,
-        start: Sequence[float] = NEUTRAL_POSE,
+        start: Sequence[float] | None = None,
         gui: bool = False,
     ) -> None:
         self.scenario = (
@@ -80,6 +80,7 @@ class ArmSim:
             if isinstance(scenario, Scenario)
             else make_scenario(scenario, seed, saw_frequency_hz)
         )
+        start = self.scenario.start_pose if start is None else start
         self.client = connect(gui=gui)
         self.arm: ArmHandle = load(self.client, self.scenario.tool, start)
         self.scenario.setup(self.arm)

@@ -10,15 +10,17 @@ disturbance (Fig. 3 of the paper)
     direction-changing), 10 N RMS per axis, magnitude limited to 40 N (a firm one-handed
     shake), faded in and out over 0.5 s with a raised cosine. Zero before and after.
 sawing (Figs. 4-5)
-    The saw on the hand sits in a guide block on a table whose slot runs along the blade as it
-    lies at the start pose: horizontal, along the arm's reach, so sawing moves the arm in its
-    pitch plane (S1, E1, W1). The guide is a stiff spring-damper on three blade points (two
-    on the blade's line, held laterally and vertically; one on its back, held laterally),
-    which leaves the saw one free direction: its cut line. The cut resists sliding with
-    viscous plus smoothed Coulomb friction. From 1 s on the partner, holding the far handle,
-    pulls along the line during the first half of every cycle (a half-sine of 75 N +-15 %,
-    seeded per cycle) and is compliant (no force) during the second half, so the robot has to
-    pull the saw back itself.
+    The arm starts in the sawing posture (schemas.robot.SAWING_POSE, the sawing preset's q0:
+    elbow bent, forearm forward). The saw on the hand sits in a guide block on a table whose
+    slot runs along the blade as it lies at that pose: 8 degrees below horizontal, along the
+    arm's reach, so sawing moves the arm in its pitch plane (S1, E1, W1). The guide is a stiff
+    spring-damper on three blade points (two on the blade's line, held laterally and
+    vertically; one on its back, held laterally), which leaves the saw one free direction: its
+    cut line. The cut resists sliding with viscous plus smoothed Coulomb friction (70 N s/m,
+    8 N: a blade cutting wood). From 1 s on the partner, holding the far handle, pulls along
+    the line during the first half of every cycle (a half-sine of 85 N +-15 %, seeded per
+    cycle) and is compliant (no force) during the second half, so the robot has to pull the
+    saw back itself.
 none
     No partner.
 """
@@ -34,6 +36,7 @@ import pybullet as pb
 
 from bioimp.arm import DT, ArmHandle
 from bioimp.arm.tools import SAW_BLADE_LENGTH, SAW_BLADE_START, SAW_BLADE_WIDTH
+from schemas.robot import NEUTRAL_POSE, SAWING_POSE
 
 SCENARIOS: Final = ("none", "disturbance", "sawing")
 ZERO3: Final = np.zeros(3)
@@ -54,6 +57,8 @@ class PartnerSample:
 class Scenario:
     name = "none"
     tool = "gripper"
+    start_pose: tuple[float, ...] = NEUTRAL_POSE
+    """rad, where the arm starts (and what the scenario's preset holds as q0)."""
 
     def setup(self, arm: ArmHandle) -> None:
         """Build the scene once the arm stands at its start pose."""
@@ -108,15 +113,17 @@ class Disturbance(Scenario):
 class Sawing(Scenario):
     name = "sawing"
     tool = "saw"
+    start_pose = SAWING_POSE
     link = "saw"
     start_s = 1.0
-    pull_n, pull_spread = 75.0, 0.15
+    pull_n, pull_spread = 85.0, 0.15
+    """N: with 75 N the wrist's K (beta 0.24) swings by under 5 Nm/rad in some cycles."""
     guide_stiffness = 50000.0
     """N/m per blade point: the slot holds the blade within ~1 mm against the arm's pushes."""
     guide_damping = 250.0
     """N s/m per blade point."""
-    cut_viscous = 15.0
-    """N s/m along the cut."""
+    cut_viscous = 70.0
+    """N s/m along the cut: it also keeps the pull below the elbow's 1.5 rad/s limit."""
     cut_coulomb, coulomb_speed = 8.0, 0.01
     """N, and the speed (m/s) over which the Coulomb friction is smoothed (tanh)."""
 
@@ -199,7 +206,7 @@ class Sawing(Scenario):
         position, rotation, v, omega = arm.link_state(self.link)
         arms = self.points @ rotation.T
         points = position + arms
-        velocities = v + np.cross(omega, arms)
+        velocities = v + cross_rows(omega, arms)
         along = np.outer(velocities @ self.direction, self.direction)
         offsets = points - self.origin
         offsets -= np.outer(offsets @ self.direction, self.direction)
@@ -214,9 +221,17 @@ class Sawing(Scenario):
         forces[4] = pull * self.direction
         # One net force at the frame origin plus its moment: the same wrench in two calls.
         arm.apply_force(self.link, forces.sum(axis=0), position)
-        arm.apply_torque(self.link, np.cross(arms, forces).sum(axis=0))
+        arm.apply_torque(self.link, cross_rows(arms, forces).sum(axis=0))
         saw_position = float((points[3] - self.origin) @ self.direction)
         return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b for (3,) or (n, 3) operands: the same as np.cross, which spends
+    ~20-50 us per call on axis handling, where this spends a few (it runs every step)."""
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), axis=-1)
 
 
 def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5) -> Scenario:

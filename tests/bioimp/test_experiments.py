@@ -22,12 +22,11 @@ from bioimp.experiments.experiment import reanalyse
 from bioimp.experiments.recording import load
 from bioimp.experiments.report import RunResult, build, evaluate
 from schemas import AdaptationState, Gains, JointState, ScenarioState, preset
-from schemas.robot import NEUTRAL_POSE, joint_names
+from schemas.robot import joint_names
 from services.controller.law import BiomimeticLaw
 
 DT = 0.001
 ROBOT = "baxter-left"
-Q0 = np.array(NEUTRAL_POSE)
 # Error amplitude per joint while the partner acts (rad): the shoulder and elbow are pushed
 # far more than the wrist, as the partner's force acts on the forearm.
 DISTURBANCE_AMPLITUDE = np.array([0.25, 0.3, 0.2, 0.25, 0.05, 0.05, 0.04])
@@ -42,6 +41,7 @@ ErrorAt = Callable[
 def write_run(path: Path, gains: Gains, duration: float, partner: ErrorAt) -> None:
     """Drive the law with the prescribed error and write state/adaptation/scenario to MCAP."""
     law = BiomimeticLaw(gains)
+    q0 = np.array(gains.q_desired)
     names = list(joint_names())
     with path.open("wb") as f:
         writer = Writer(f)
@@ -59,7 +59,7 @@ def write_run(path: Path, gains: Gains, duration: float, partner: ErrorAt) -> No
         for n in range(int(duration / DT)):
             t = n * DT
             error, error_rate, phase, force, saw, cycle = partner(t)
-            q, qd = Q0 - error, -error_rate
+            q, qd = q0 - error, -error_rate
             out = law.step(q.tolist(), qd.tolist())
             stamp = 1_700_000_000_000_000_000 + n * 1_000_000
             messages = {

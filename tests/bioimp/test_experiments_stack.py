@@ -74,29 +74,21 @@ def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path)
     assert "](fig3_disturbance.png)" in report and (out / "fig3_disturbance.png").stat().st_size > 0
 
 
-SIM_SAWING_GAPS = {"S1", "S3"}
-"""Claims the sim's sawing scenario does not meet with the paper's gains (docs/experiments.md,
-"Known gaps"): its guided saw travels ~2 cm a stroke (S3 wants 3 cm) and swings E1 and W1 by
-~0.2 and ~0.1 rad, below the ~0.35 rad at which their K can grow (beta 0.2 and 0.24 against
-a = 0.6, b = 12), so only S1's K rises and falls (S1 wants all three). Asserted as failing so
-that this test flags the day the scenario meets them; the parts that do hold are asserted."""
-
-
 def test_sawing_reproduces_fig5(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "sawing"
     code, summary = experiment(procs, out, "sawing", "--duration", "10", "--seed", "1")
     claims = {c["id"]: c for c in summary["claims"]}
-    expected = {k: "FAIL" if k in SIM_SAWING_GAPS else "pass" for k in ("S1", "S2", "S3")}
-    assert verdicts(summary) == expected, measured(summary)
-    assert code == (1 if SIM_SAWING_GAPS else 0)
+    assert verdicts(summary) == {"S1": "pass", "S2": "pass", "S3": "pass"}, measured(summary)
+    assert code == 0
     s1 = claims["S1"]["values"]
     partner = s1["partner_hz"]
     assert s1["cycles"] >= 4
-    # The shoulder pitch: K rises and falls in every cycle, at the partner's frequency.
-    assert s1["joints"]["S1"]["cycles_swinging"] == 1.0
-    assert abs(s1["joints"]["S1"]["frequency_hz"] - partner) <= 0.15 * partner
+    # S1, E1 and W1: K rises and falls in every cycle, at the partner's frequency.
+    for joint in ("S1", "E1", "W1"):
+        assert s1["joints"][joint]["cycles_swinging"] == 1.0, s1["joints"][joint]
+        assert abs(s1["joints"][joint]["frequency_hz"] - partner) <= 0.15 * partner
     s3 = claims["S3"]["values"]
-    assert s3["sustain_ratio"] >= 0.7
+    assert s3["sustain_ratio"] >= 0.7 and min(s3["strokes_m"]) >= 0.05
     # The partner relaxes (no force) and the robot brings the saw back.
     assert min(s3["return_fraction"]) >= 0.5 and max(s3["relax_force_ratio"]) < 0.3
     assert summary["runs"]["adaptive"]["integrity"]["lossless"]

@@ -69,7 +69,7 @@ def test_disturbance_first_two_ticks_by_hand() -> None:
 
 def test_sawing_first_tick_by_hand() -> None:
     # sawing: pi=1.3 delta=0.008 alpha=5 beta[E1]=0.2 a=0.6 b=12 K in [5, 100] eta[E1]=0.6
-    law = BiomimeticLaw(preset("sawing"))
+    law = BiomimeticLaw(preset("sawing"), Q0)
     eta = preset("sawing").eta[3]
     # E1 (index 3) is 0.2 rad beyond q0 (e = -0.2), moving back at -1 rad/s (e_dot = +1)
     out = law.step(offset(3, -0.2), velocity(3, -1.0))

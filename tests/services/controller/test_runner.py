@@ -17,7 +17,7 @@ from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
 from schemas.presets import preset
 from schemas.robot import NEUTRAL_POSE, joint_names
 from services.controller.law import BiomimeticLaw
-from services.controller.runner import Change, Runner
+from services.controller.runner import POSTURE_STEP, Change, Runner
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 10**9
@@ -160,8 +160,8 @@ def test_torque_is_saturated_to_the_active_limits() -> None:
 
 def test_non_finite_torque_faults_and_rearms() -> None:
     runner = make()
-    huge = [1e308] * 7
-    assert runner.update(state(0, T0, huge), T0) is None
+    racing = state(0, T0).model_copy(update={"velocity": [1e308] * 7})
+    assert runner.update(racing, T0) is None
     assert runner.lifecycle == "faulted"
     assert runner._rejects.snapshot() == {"nonfinite_torque": 1}
     assert runner.update(state(1, T0 + MS), T0 + MS) is not None
@@ -169,7 +169,8 @@ def test_non_finite_torque_faults_and_rearms() -> None:
 
 def test_gains_apply_between_ticks_with_the_first_state_that_uses_them() -> None:
     runner = make()
-    old, new = runner.gains, preset("sawing")
+    old = runner.gains
+    new = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE)})
     states = [state(n, T0 + n * MS) for n in range(6)]
     for s in states[:3]:
         runner.update(s, s.stamp_ns)
@@ -244,3 +245,42 @@ def test_requests_from_other_threads_land_between_ticks(reuse: bool) -> None:
     seqs = [c.state_seq for c in changes if c.state_seq is not None]
     assert all(c.applied for c in changes) and len(seqs) == 20
     assert seqs == sorted(seqs) and runner.limits.revision == 20
+
+
+def test_a_far_posture_in_new_gains_is_walked_to_not_jumped_to() -> None:
+    runner = make()
+    for n in range(5):
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    sawing = preset("sawing")  # q_desired: the sawing posture, 1.25 rad from neutral on E1
+    change = runner.submit_gains(sawing)
+    assert isinstance(change, Change)
+    seen = []
+    for n in range(5, 5 + 6000):
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+        assert runner.output is not None
+        seen.append(runner.output.q_desired)
+    steps = [max(abs(b - a) for a, b in zip(p, q, strict=True)) for p, q in zip(seen, seen[1:])]
+    assert max(steps) <= POSTURE_STEP + 1e-12, "q0 moves at most POSTURE_RATE per joint"
+    assert seen[0] != sawing.q_desired and seen[-1] == sawing.q_desired
+    first_at_goal = seen.index(sawing.q_desired)
+    distance = max(abs(a - b) for a, b in zip(NEUTRAL_POSE, sawing.q_desired or [], strict=True))
+    assert first_at_goal == pytest.approx(distance / POSTURE_STEP, abs=2)
+
+
+def test_a_near_posture_is_taken_at_once_and_activation_far_away_walks_from_the_arm() -> None:
+    runner = make()
+    runner.update(state(0, T0), T0)
+    near = preset("disturbance").model_copy(update={"q_desired": [q + 0.05 for q in NEUTRAL_POSE]})
+    runner.submit_gains(near)
+    runner.update(state(1, T0 + MS), T0 + MS)
+    assert runner.output is not None and runner.output.q_desired == near.q_desired
+
+    # A controller started with the sawing preset next to an arm standing at neutral: it
+    # holds where the arm stands and walks q0 to the preset's posture.
+    runner = make(gains=preset("sawing"))
+    standing = list(NEUTRAL_POSE)
+    runner.update(state(0, T0, standing), T0)
+    assert runner.output is not None
+    assert max(abs(a - b) for a, b in zip(runner.output.q_desired, standing, strict=True)) <= (
+        POSTURE_STEP + 1e-12
+    )

@@ -117,7 +117,9 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
             n += 1
 
     step_while(lambda: False, 100)
-    sawing = preset("sawing").model_copy(update={"expected_revision": 0})
+    # The sawing gains at this run's posture: a farther q_desired is walked to (test_runner).
+    sawing_here = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE)})
+    sawing = sawing_here.model_copy(update={"expected_revision": 0})
     thread, replies = in_background(lambda: query(session, gains_key, Ack, sawing, timeout=5))
     step_while(thread.is_alive, 20)
     ack = only(replies).value
@@ -136,7 +138,7 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     stale = preset("disturbance").model_copy(update={"expected_revision": 0})
     error = only(query(session, gains_key, Ack, stale)).error
     assert error is not None and error.error == "revision_conflict"
-    assert only(query(session, gains_key, Gains)).value == preset("sawing").model_copy(
+    assert only(query(session, gains_key, Gains)).value == sawing_here.model_copy(
         update={"revision": 1}
     )
     step_while(lambda: False, 30)
@@ -158,7 +160,7 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     reference, never_switched = Algorithm1(preset("disturbance")), Algorithm1(preset("disturbance"))
     for state, command in run:
         if state.seq == switch:
-            reference.use(preset("sawing"))
+            reference.use(sawing_here)
             untorn = never_switched.step(state.position, state.velocity)
         if state.seq == saturate_from:
             reference.caps = np.array(tight.effort_max)

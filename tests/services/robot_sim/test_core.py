@@ -20,9 +20,10 @@ DAMPING = np.array([15.0, 12.0, 4.0, 4.0, 0.6, 0.6, 0.05])
 so a 1 ms loop must keep its damping well under 2 I/dt = 1.8 Nm s/rad)."""
 
 
-def hold_neutral(sim: ArmSim) -> np.ndarray:
-    """A plain joint PD to the neutral pose: a deterministic stand-in for the controller."""
-    return STIFFNESS * (Q0 - sim.q) - DAMPING * sim.qd
+def hold_start(sim: ArmSim) -> np.ndarray:
+    """A plain joint PD to the scenario's start pose: a deterministic stand-in for the
+    controller."""
+    return STIFFNESS * (np.array(sim.scenario.start_pose) - sim.q) - DAMPING * sim.qd
 
 
 @pytest.fixture
@@ -158,7 +159,7 @@ def test_disturbance_force_is_zero_outside_about_2_to_16_s() -> None:
 
 def test_disturbance_pushes_the_arm_and_lockstep_is_deterministic(make_sim) -> None:
     runs = [make_sim("disturbance", seed=seed) for seed in (7, 7, 8)]
-    trajectories = [run(sim, 3000, hold_neutral) for sim in runs]
+    trajectories = [run(sim, 3000, hold_start) for sim in runs]
     assert np.array_equal(trajectories[0], trajectories[1]), "same seed, bit-identical"
     assert not np.array_equal(trajectories[0], trajectories[2]), "different seeds differ"
     before = trajectories[0][:2000]
@@ -174,7 +175,7 @@ def test_sawing_force_is_periodic_and_the_saw_stays_on_its_cut_line(make_sim) ->
     steps = round((saw.start_s + 4 / frequency) / DT)
     pull, offsets, positions, phases, angles = [], [], [], [], []
     for _ in range(steps):
-        sim.step(hold_neutral(sim))
+        sim.step(hold_start(sim))
         pull.append(float(sim.partner.force @ saw.direction))
         position, rotation = sim.arm.link_pose("saw")
         for point in saw.line_points:

@@ -6,12 +6,9 @@ import numpy as np
 
 from bioimp.arm import DT
 from schemas.presets import preset
-from schemas.robot import NEUTRAL_POSE
 from services.controller.law import BiomimeticLaw
 from services.robot_sim.core import ArmSim
 from services.robot_sim.scenarios import Disturbance, Sawing, Scenario
-
-Q0 = np.array(NEUTRAL_POSE)
 
 
 class ShortShake(Disturbance):
@@ -27,10 +24,11 @@ def run(
     law = BiomimeticLaw(preset(preset_name))
     steps = round(seconds / DT)
     errors, stiffness = np.empty((steps, 7)), np.empty((steps, 7))
+    q0 = np.array(scenario.start_pose)
     for i in range(steps):
         out = law.step(sim.q.tolist(), sim.qd.tolist())
         sim.step(out.torque)
-        errors[i], stiffness[i] = sim.q - Q0, out.stiffness
+        errors[i], stiffness[i] = sim.q - q0, out.stiffness
     return errors, stiffness, sim
 
 
@@ -54,14 +52,18 @@ def test_disturbance_preset_stiffens_while_shaken_and_relaxes_after() -> None:
         sim.close()
 
 
-def test_sawing_preset_stiffens_s1_in_each_pull_and_relaxes_in_between() -> None:
+def test_sawing_preset_stiffens_s1_e1_w1_in_each_pull_and_relaxes_in_between() -> None:
     errors, stiffness, sim = run(Sawing(seed=1), "sawing", 5.0)
     try:
         assert np.all(np.isfinite(errors)) and sim.mode == "torque"
+        assert sim.limit_ticks == {"position": 0, "velocity": 0}
+        involved = [1, 3, 5]  # S1, E1, W1
         for cycle in range(2):
             pull_end = 1.0 + 2.0 * cycle + 1.0
-            assert window(stiffness, pull_end - 0.5, pull_end + 0.2)[:, 1].max() > 10.0
-            assert window(stiffness, pull_end + 0.6, pull_end + 1.0)[:, 1].max() == 5.0
+            peak = window(stiffness, pull_end - 0.5, pull_end + 0.2)[:, involved].max(axis=0)
+            assert np.all(peak > 10.0), f"cycle {cycle}: S1 E1 W1 peak K {peak}"
+            late = window(stiffness, pull_end + 0.6, pull_end + 1.0)[:, involved].max(axis=0)
+            assert np.all(late == 5.0), f"cycle {cycle}: S1 E1 W1 K {late} late in the relax"
         motion = np.ptp(errors, axis=0)
         assert motion[[0, 2, 4, 6]].max() < 0.1 * motion[[1, 3, 5]].max()
     finally:

@@ -57,7 +57,14 @@ class Stack:
         self.stopped.append(proc)
 
     def start_controller(self) -> Proc:
-        return self.start("controller", "controller", "--no-realtime", ready="controller ready")
+        return self.start(
+            "controller",
+            "controller",
+            "--preset",
+            "sawing",
+            "--no-realtime",
+            ready="controller ready",
+        )
 
     def start_sim(self) -> Proc:
         # Sawing: the partner keeps pulling, so the law keeps adapting and the plots move.
