@@ -29,14 +29,14 @@ SCENARIOS = ("sawing", "disturbance")
 
 
 def one_scenario(
-    group: Children, endpoint: str, scenario: str, duration_s: float
+    group: Children, endpoint: str, scenario: str, duration_s: float, direct: bool = False
 ) -> dict[str, Any]:
     pause = threading.Event()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
         observer = Observer(session, DEFAULT_ROBOT, streams=False)
         preset = scenario if scenario in ("sawing", "disturbance") else "sawing"
         started = time.monotonic()
-        controller, sim = start_stack(group, endpoint, "lockstep", scenario, preset)
+        controller, sim = start_stack(group, endpoint, "lockstep", scenario, preset, direct)
         watch = (controller, sim)
 
         def stepping() -> list[RobotStatus]:
@@ -66,6 +66,7 @@ def one_scenario(
     )
     return {
         "scenario": scenario,
+        "link": "direct" if direct else "router",
         "load_average_1m": round(os.getloadavg()[0], 2),
         "startup_s": round(startup_s, 1),
         "seconds": round(wall_s, 3),
@@ -103,15 +104,21 @@ def run(
     predicted_period = (
         None if None in (raw_rate, work, hop) else round(1e6 / raw_rate + work + hop, 1)
     )
+    direct = transport.get("direct", {}).get("back_to_back", {})
+    raw_direct_rate = direct.get("round_trips_per_s")
     runs = []
     for scenario in scenarios:
-        result = one_scenario(group, endpoint, scenario, duration_s)
-        result["ratio_to_raw"] = ratio(result["steps_per_s"], raw_rate)
-        if result["steps_per_s"]:
-            result["step_period_us"] = round(1e6 / result["steps_per_s"], 1)
-        runs.append(result)
+        # Through the router (the deployment) and direct (the experiments' configuration),
+        # each against the raw ping-pong over the same kind of link.
+        for on_direct, raw in ((False, raw_rate), (True, raw_direct_rate)):
+            result = one_scenario(group, endpoint, scenario, duration_s, on_direct)
+            result["ratio_to_raw"] = ratio(result["steps_per_s"], raw)
+            if result["steps_per_s"]:
+                result["step_period_us"] = round(1e6 / result["steps_per_s"], 1)
+            runs.append(result)
     return {
         "raw_round_trips_per_s": raw_rate,
+        "raw_direct_round_trips_per_s": raw_direct_rate,
         "raw_rtt_p50_us": raw_p50,
         "raw_period_us": None if not raw_rate else round(1e6 / raw_rate, 1),
         "predicted_step_period_us": predicted_period,
@@ -126,10 +133,11 @@ def run(
 def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     out: list[tuple[str, Any, str]] = [
         ("raw round trips/s", result["raw_round_trips_per_s"], "back-to-back, same router"),
+        ("raw direct round trips/s", result.get("raw_direct_round_trips_per_s"), "peers"),
         ("predicted ratio", result["predicted_ratio"], "raw period / (raw + work + 1 hop)"),
     ]
     for r in result["runs"]:
-        name = r["scenario"]
+        name = f"{r['scenario']} ({r.get('link', 'router')})"
         out += [
             (f"{name} steps/s", r["steps_per_s"], f"{r['steps']} steps over {r['seconds']} s"),
             (f"{name} ratio to raw", r["ratio_to_raw"], f"target >= {TARGET_RATIO}x"),

@@ -23,6 +23,7 @@ from bench.observer import Observer
 from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
 from bioimp.bus import open_session
+from bioimp.experiments.launcher import DIRECT_LINK
 from bioimp.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
 from schemas.status import Summary
@@ -34,14 +35,22 @@ PERIOD_NS = 1_000_000
 
 
 def start_stack(
-    group: Children, endpoint: str, clock: str, scenario: str, preset: str
+    group: Children,
+    endpoint: str,
+    clock: str,
+    scenario: str,
+    preset: str,
+    direct: bool = False,
 ) -> tuple[Child, Child]:
-    common = ("--connect", endpoint, "--robot", DEFAULT_ROBOT, "--log-level", "warning")
+    """Controller and sim through the router, or (``direct``) as peers on their own link."""
+    common: tuple[str, ...] = ("--connect", endpoint, "--robot", DEFAULT_ROBOT)
+    common += ("--log-level", "warning", *(DIRECT_LINK if direct else ()))
+    link = "direct" if direct else "router"
     controller = group.bioimp(
-        f"controller-{clock}-{scenario}", "controller", "--preset", preset, *common
+        f"controller-{clock}-{scenario}-{link}", "controller", "--preset", preset, *common
     )
     sim = group.bioimp(
-        f"sim-{clock}-{scenario}", "sim", "--clock", clock, "--scenario", scenario, *common
+        f"sim-{clock}-{scenario}-{link}", "sim", "--clock", clock, "--scenario", scenario, *common
     )
     return controller, sim
 

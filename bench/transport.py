@@ -122,12 +122,16 @@ def thread_hop(seconds: float) -> dict[str, Any]:
     return tails_us(delays)
 
 
-def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
-    """Ping-pong through the router at ``endpoint``; the peers are stopped afterwards."""
+def measure(
+    group: Children, endpoint: str, paced_s: float, b2b_s: float, mode: str = "client"
+) -> dict[str, Any]:
+    """Ping-pong through the router at ``endpoint`` (mode client), or over a direct link
+    between two peers that found each other through it (mode peer, as the experiments' sim
+    and controller run); the peers are stopped afterwards."""
     sizes = wire_sizes()
     key = f"bench/transport/{uuid.uuid4().hex[:8]}"
     out = group.log_dir / f"ping-{key.rsplit('/', 1)[1]}.json"
-    common = ("--connect", endpoint, "--key", key)
+    common = ("--connect", endpoint, "--key", key, "--mode", mode)
     pong = group.python(
         "pong",
         "-m",
@@ -156,11 +160,11 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
     ping.wait_exit(timeout=paced_s + b2b_s + 60)
     pong.stop()
     raw = json.loads(Path(out).read_text())
-    floor_s = min(paced_s / 3, 5.0)
     paced, b2b = raw["paced"], raw["back_to_back"]
     b2b_rate = b2b["round_trips"] / b2b["elapsed_s"] if b2b["elapsed_s"] else None
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
+        "mode": mode,
         **sizes,
         "qos": "CONTROL (REAL_TIME, DROP, express)",
         "paced_1khz": {
@@ -175,14 +179,18 @@ def measure(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dic
             "round_trips_per_s": None if b2b_rate is None else round(b2b_rate, 1),
             "seconds": b2b_s,
         },
-        "os_pipe_rtt_1khz": os_floor(floor_s),
-        "thread_hop_1khz": thread_hop(floor_s),
     }
 
 
 def run(group: Children, quick: bool) -> dict[str, Any]:
     endpoint, _router = start_router(group)
-    return measure(group, endpoint, *((2.0, 1.0) if quick else (15.0, 10.0)))
+    paced_s, b2b_s = (2.0, 1.0) if quick else (15.0, 10.0)
+    result = measure(group, endpoint, paced_s, b2b_s)
+    floor_s = min(paced_s / 3, 5.0)
+    result["os_pipe_rtt_1khz"] = os_floor(floor_s)
+    result["thread_hop_1khz"] = thread_hop(floor_s)
+    result["direct"] = measure(group, endpoint, paced_s, b2b_s, mode="peer")
+    return result
 
 
 def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
@@ -201,4 +209,11 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     out.append(("OS pipe RTT p99 us", floor.get("p99_us"), ""))
     out.append(("thread hop p50 us", hop.get("p50_us"), "1 kHz, bus.Latest put -> take"))
     out.append(("thread hop p99 us", hop.get("p99_us"), ""))
+    direct = result.get("direct")
+    if direct:
+        d_paced, d_b2b = direct["paced_1khz"]["rtt"], direct["back_to_back"]
+        out.append(("direct 1 kHz RTT p50 us", d_paced.get("p50_us"), "peers, own loopback link"))
+        out.append(("direct 1 kHz RTT p99 us", d_paced.get("p99_us"), ""))
+        out.append(("direct b2b RTT p50 us", d_b2b["rtt"].get("p50_us"), ""))
+        out.append(("direct b2b round trips/s", d_b2b["round_trips_per_s"], ""))
     return out

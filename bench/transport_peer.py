@@ -124,6 +124,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.transport_peer", description=__doc__)
     parser.add_argument("role", choices=["ping", "pong"])
     parser.add_argument("--connect", required=True, help="the router's endpoint")
+    parser.add_argument(
+        "--mode",
+        choices=["client", "peer"],
+        default="client",
+        help="client: through the router; peer: a direct loopback link found through it",
+    )
     parser.add_argument("--key", required=True, help="key prefix, e.g. bench/transport/<id>")
     parser.add_argument("--reply-bytes", type=int, default=256, help="pong payload size")
     parser.add_argument("--request-bytes", type=int, default=512, help="ping payload size")
@@ -134,7 +140,12 @@ def main(argv: list[str] | None = None) -> int:
 
     stop = threading.Event()
     stop_on_signals(stop)
-    with open_session(ServiceSettings(connect=[args.connect]), stop=stop, wait_s=20) as session:
+    settings = ServiceSettings(
+        connect=[args.connect],
+        mode=args.mode,
+        listen=["tcp/127.0.0.1:0"] if args.mode == "peer" else [],
+    )
+    with open_session(settings, stop=stop, wait_s=20) as session:
         if args.role == "pong":
             pong(session, args.key, args.reply_bytes, stop)
             return 0

@@ -62,6 +62,12 @@ LOCKSTEP_STATE_TIMEOUT_S = 1.0
 In lockstep simulated time stands still while the controller thinks, so a state's wall-clock
 age says nothing about the arm; on a loaded machine the 0.05 s default would make the
 controller skip states and the run depend on the machine's load instead of the seed."""
+DIRECT_LINK = ("--mode", "peer", "--listen", "tcp/127.0.0.1:0")
+"""The sim and the controller run as Zenoh peers: they still find each other through the
+router (gossip), but states and commands then take their own loopback link instead of two
+hops through the router; lockstep ran ~30 % faster this way on a 2-core machine
+(docs/experiments.md). The recorder stays the router's client: the router's queue settings
+above are what keeps the recording lossless."""
 LOCKSTEP_COMMAND_WAIT_S = 3.0
 """The sim's --lockstep-timeout (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
 same reason: a slow answer delays the run instead of becoming a missed command."""
@@ -241,7 +247,13 @@ def run_stack(
             recorder = start("recorder", "record", "--out", str(config.mcap), *connect)
             _wait("the recorder's subscription", token("recorder"), started, stop)
             controller = start(
-                "controller", "controller", "--preset", config.preset, "--no-realtime", *connect
+                "controller",
+                "controller",
+                "--preset",
+                config.preset,
+                "--no-realtime",
+                *connect,
+                *DIRECT_LINK,
             )
             _wait("the controller", token("controller"), started, stop)
             limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
@@ -264,6 +276,7 @@ def run_stack(
                 "--lockstep-timeout",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,
+                *DIRECT_LINK,
             )
             sim_start = time.monotonic()
             others = [p for p in started if p is not sim]
