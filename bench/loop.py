@@ -174,7 +174,10 @@ def run(
             "ratio_p99": TARGET_P99,
             "on_time_pct": TARGET_ON_TIME,
         },
-        "on_time_pct": round(100.0 * on_time / checked, 3) if checked else None,
+        "on_time_pct": None
+        if missed is None or not steps
+        else round(100.0 * (1.0 - missed / steps), 3),
+        "observer_on_time_pct": round(100.0 * on_time / checked, 3) if checked else None,
         "sim_steps": steps,
         "sim_missed_commands": missed,
         "sim_missed_pct": round(100.0 * missed / steps, 3)
@@ -229,7 +232,8 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
         ("ratio p99.9", result["ratio_p99.9"], ""),
         ("predicted p50 us", result["predicted_p50_us"], "raw RTT + stack work + 1 hop"),
         ("predicted ratio p50", result["predicted_ratio_p50"], "if only the work added"),
-        ("command before next step %", result["on_time_pct"], f"target >= {TARGET_ON_TIME}"),
+        ("command before next step %", result["on_time_pct"], f"sim's count, >= {TARGET_ON_TIME}"),
+        ("  observer: before next state %", result["observer_on_time_pct"], "one more hop"),
         ("sim missed commands %", result["sim_missed_pct"], "sim's own count"),
         ("sim lateness p99 us", result["sim_lateness"].get("p99_us_median"), "median second"),
         ("  worst second", result["sim_lateness"].get("p99_us_worst"), ""),

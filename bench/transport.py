@@ -184,7 +184,11 @@ def measure(
 
 def run(group: Children, quick: bool) -> dict[str, Any]:
     endpoint, _router = start_router(group)
-    paced_s, b2b_s = (2.0, 1.0) if quick else (15.0, 10.0)
+    return measure_all(group, endpoint, *((2.0, 1.0) if quick else (15.0, 10.0)))
+
+
+def measure_all(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
+    """Through the router, the OS and thread-hop floors, then the direct link."""
     result = measure(group, endpoint, paced_s, b2b_s)
     floor_s = min(paced_s / 3, 5.0)
     result["os_pipe_rtt_1khz"] = os_floor(floor_s)

@@ -24,7 +24,7 @@ import zenoh
 
 from bioimp.bus import CONTROL, Publisher, open_session
 from bioimp.process import stop_on_signals
-from bioimp.realtime import DeadlineTimer
+from bioimp.realtime import DeadlineTimer, prioritise_io
 from bioimp.settings import ServiceSettings
 from schemas.messages import JointCommand, JointState
 
@@ -145,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         mode=args.mode,
         listen=["tcp/127.0.0.1:0"] if args.mode == "peer" else [],
     )
+    prioritise_io()  # as the services do: Zenoh's threads at SCHED_FIFO where permitted
     with open_session(settings, stop=stop, wait_s=20) as session:
         if args.role == "pong":
             pong(session, args.key, args.reply_bytes, stop)

@@ -11,10 +11,32 @@ import time
 from collections.abc import Callable
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+LOOP_PRIORITY = 80
+"""SCHED_FIFO priority of a 1 kHz loop thread (the sim's stepping, the controller's loop)."""
+IO_PRIORITY = 70
+"""SCHED_FIFO priority of everything on the loop's data path that is not the loop: the
+router and each realtime service's Zenoh threads, where every state and command is received,
+decoded (holding the GIL) and sent. Left at SCHED_OTHER they wait behind any busy process
+and the loop with them: on a loaded 2-core machine 76-91 % of the states were answered in
+time with them at SCHED_OTHER, 99.5 % at SCHED_FIFO 70 (docs/benchmarks.md). Below
+LOOP_PRIORITY so a burst of traffic never preempts a tick."""
+
+
+def prioritise_io(priority: int = IO_PRIORITY) -> str:
+    """SCHED_FIFO for the calling thread and every thread it starts from now on.
+
+    Call it before opening the Zenoh session: Zenoh's runtime threads are created then and
+    inherit the creating thread's policy. Falls back to SCHED_OTHER where not permitted.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"io SCHED_FIFO:{priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"io SCHED_OTHER (SCHED_FIFO refused: {type(exc).__name__})"
 
 
 def acquire_realtime(
-    priority: int = 80, *, lock_memory: bool = True, freeze_gc: bool = True
+    priority: int = LOOP_PRIORITY, *, lock_memory: bool = True, freeze_gc: bool = True
 ) -> str:
     """Try SCHED_FIFO, mlockall and a frozen GC; return what was obtained, e.g. for status.
 

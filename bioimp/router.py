@@ -15,6 +15,7 @@ from pydantic import Field
 from bioimp.bus import listen_endpoints, make_config, open_session
 from bioimp.cli_common import settings_from_args
 from bioimp.process import setup_logging, stop_on_signals
+from bioimp.realtime import prioritise_io
 from bioimp.settings import ServiceSettings
 
 log = logging.getLogger("bioimp.router")
@@ -23,6 +24,11 @@ log = logging.getLogger("bioimp.router")
 class RouterSettings(ServiceSettings):
     listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = Field(default_factory=list, description="Other routers to peer with.")
+    realtime: bool = Field(
+        default=True,
+        description="Run the router's threads at SCHED_FIFO (bioimp.realtime.IO_PRIORITY) "
+        "where permitted: every state and command of the loop passes through it.",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,10 +41,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="peer routers")
     parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 router config")
     parser.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    parser.add_argument(
+        "--no-realtime",
+        dest="realtime",
+        action="store_const",
+        const=False,
+        help="keep the router's threads at SCHED_OTHER (default: SCHED_FIFO where permitted)",
+    )
 
 
 def main(settings: RouterSettings, stop: threading.Event) -> int:
     endpoints = ", ".join(listen_endpoints(make_config(settings, mode="router"), "router"))
+    if settings.realtime:
+        log.info("scheduler: %s", prioritise_io())
     with open_session(settings, mode="router", wait_s=0.0) as session:
         log.info("zenoh router %s listening on %s", session.zid(), endpoints)
         print(f"router ready on {endpoints}", flush=True)

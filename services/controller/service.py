@@ -22,7 +22,7 @@ import zenoh
 
 from bioimp import bus
 from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCounter
-from bioimp.realtime import DeadlineTimer, acquire_realtime
+from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
 from schemas.codec import Rejected, decode
@@ -81,6 +81,8 @@ class ControlLoop:
         self.overruns = 0
         self.timer: DeadlineTimer | None = None
         self.scheduler = "starting"
+        self.io_scheduler = ""
+        """What the Zenoh threads got (set before the loop starts)."""
         self.started = threading.Event()
         """Set once the real-time setup is done (mlockall of a few hundred MB takes a while)."""
         self.thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
@@ -93,7 +95,7 @@ class ControlLoop:
     def _run(self) -> None:
         # Called on this thread: SCHED_FIFO applies to the calling thread only.
         if self._settings.realtime:
-            self.scheduler = acquire_realtime()
+            self.scheduler = f"{acquire_realtime()}; {self.io_scheduler}"
         else:
             self.scheduler = "SCHED_OTHER (realtime not requested)"
         log.info("control loop: %s clock, %s", self._settings.clock, self.scheduler)
@@ -257,6 +259,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         # towards the fault threshold, and only the loop changes the lifecycle.
         mailbox.put(decode(JointState, sample.payload.to_bytes(), str(sample.encoding)))
 
+    io_scheduler = prioritise_io() if settings.realtime else ""  # Zenoh's threads inherit it
     with bus.open_session(settings, stop=stop) as session:
         # QoS per key, on purpose:
         # - joint_command: CONTROL (real-time priority, express, drop). A command answers one
@@ -281,6 +284,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
                 log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)
 
         loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop)
+        loop.io_scheduler = io_scheduler
         loop.thread.start()
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)

@@ -18,7 +18,7 @@ import numpy as np
 import zenoh
 
 from bioimp import bus
-from bioimp.realtime import DeadlineTimer, acquire_realtime
+from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
 from schemas.codec import Rejected, decode
@@ -396,6 +396,8 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
     except RuntimeError as exc:
         log.error("cannot start the simulation: %s", exc)
         return 2
+    if settings.clock == "realtime":  # before the session: Zenoh's threads inherit it
+        log.info("scheduler: %s", prioritise_io())
     try:
         with bus.open_session(settings, stop=stop) as session:
             side = RobotSide(settings, session, sim, stop)

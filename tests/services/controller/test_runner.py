@@ -259,7 +259,10 @@ def test_a_far_posture_in_new_gains_is_walked_to_not_jumped_to() -> None:
         runner.update(state(n, T0 + n * MS), T0 + n * MS)
         assert runner.output is not None
         seen.append(runner.output.q_desired)
-    steps = [max(abs(b - a) for a, b in zip(p, q, strict=True)) for p, q in zip(seen, seen[1:])]
+    steps = [
+        max(abs(b - a) for a, b in zip(p, q, strict=True))
+        for p, q in zip(seen[:-1], seen[1:], strict=True)
+    ]
     assert max(steps) <= POSTURE_STEP + 1e-12, "q0 moves at most POSTURE_RATE per joint"
     assert seen[0] != sawing.q_desired and seen[-1] == sawing.q_desired
     first_at_goal = seen.index(sawing.q_desired)
