@@ -59,7 +59,6 @@ def run(args: argparse.Namespace) -> int:
     from bench import costs, law, lockstep, loop, transport
     from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
-    from bioimp.realtime import prioritise_io
 
     which = BENCHMARKS if args.which == "all" else (args.which,)
     results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
@@ -80,9 +79,6 @@ def run(args: argparse.Namespace) -> int:
         with children(log_dir) as group:
             try:
                 if over_zenoh:
-                    # The observer's Zenoh threads (created with this process's first session)
-                    # at the services' IO priority, or the observer, not the loop, is late.
-                    print(f"bench scheduler: {prioritise_io()}", flush=True)
                     endpoint, _router = start_router(group)
                     # loop and lockstep are divided by this: it is measured whenever they run.
                     paced_s, b2b_s = (2.0, 1.0) if args.quick else (15.0, 10.0)

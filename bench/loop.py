@@ -24,6 +24,7 @@ from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
 from bioimp.bus import open_session
 from bioimp.experiments.launcher import DIRECT_LINK
+from bioimp.realtime import prioritise_io
 from bioimp.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
 from schemas.status import Summary
@@ -91,6 +92,10 @@ def run(
     duration_s: float,
 ) -> dict[str, Any]:
     pause = threading.Event()
+    # The observer's Zenoh threads (created with this process's first session) at the
+    # services' IO priority, or the observer, not the loop, is late. After the transport's
+    # in-process floors: SCHED_FIFO makes this VM's cross-CPU wake-ups several times slower.
+    scheduler = prioritise_io()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
         observer = Observer(session, DEFAULT_ROBOT)
         started = time.monotonic()
@@ -156,6 +161,7 @@ def run(
     )
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
+        "observer_scheduler": scheduler,
         "startup_s": round(startup_s, 1),
         "seconds": round((end_ns - start_ns) / 1e9, 3),
         "states_observed": int(pairs["seq"].size),

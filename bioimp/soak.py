@@ -46,8 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rss-growth-mb",
         type=float,
-        default=20.0,
-        help="largest accepted RSS growth per service, MB (default 20)",
+        default=5.0,
+        help="largest accepted RSS growth per service from the second to the last fifth of "
+        "the run, MB (default 5: an idle 600 s run grew the controller by 2.2 MB)",
     )
     parser.add_argument("--log-dir", type=Path, help="service logs (default: a temporary dir)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
