@@ -75,6 +75,10 @@ services:
       <<: *needs-router
       controller:
         condition: service_healthy
+    # The stepping thread at SCHED_FIFO 80, its Zenoh threads at 70 (bioimp.realtime).
+    cap_add: [SYS_NICE]
+    ulimits:
+      rtprio: 99
     healthcheck:
       <<: *health
       test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
