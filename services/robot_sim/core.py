@@ -45,9 +45,14 @@ from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
 Mode = Literal["torque", "safe", "estop"]
 
-HOLD_STIFFNESS: Final = np.array([400.0, 400.0, 150.0, 150.0, 40.0, 40.0, 15.0])
-"""Nm/rad, safe-mode hold and joint-limit wall stiffness (a position hold that keeps the
-arm within ~0.1 rad of the posture under a person's push, inside the torque caps)."""
+HOLD_STIFFNESS: Final = np.array([1000.0, 1000.0, 800.0, 800.0, 250.0, 250.0, 15.0])
+"""Nm/rad, safe-mode hold and joint-limit wall stiffness: a position hold that keeps the arm
+within 0.05 rad of where it was when the controller went silent, against a sawing partner
+still pulling 85 N mid-stroke (E1 and W1 need ~10 Nm each to hold the saw) and while stopping
+a stroke's ~1 rad/s, inside the torque caps. With 150 / 40 Nm/rad on E1 / W1 the same kill
+let them drift 0.10 / 0.08 rad, with 400 / 150 up to 0.046 rad, with these 0.021-0.031 rad
+(the arm keeps moving at up to ~1 rad/s through the 20 ms timeout before the hold starts).
+Critically damped; at 1 kHz even the wrist's omega dt stays under 0.07."""
 HOLD_DAMPING_RATIO: Final = 1.0
 BRAKE_TIME_S: Final = 0.01
 """Overspeed brake: Kv = M_ii / BRAKE_TIME_S removes an overspeed in about 10 ms."""
