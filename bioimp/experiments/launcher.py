@@ -46,7 +46,7 @@ RECORDER_CLOSE_TIMEOUT_S = 120.0
 """The recorder drains its queue before closing: generous, a backlog is written, not lost."""
 PR_SET_PDEATHSIG = 1
 ROUTER_CONFIG = """{
-  // The experiment's private router. In lockstep one state is in flight at a time, so a
+  // The experiment's private router (and its peers' transport settings). In lockstep one state is in flight at a time, so a
   // router that waits for a starved subscriber (the recorder on a loaded machine) costs
   // nothing, while Zenoh's default (drop a DROP-congestion sample after 1 ms with 2 batches
   // queued) loses samples from the recording. Everything else is Zenoh's default.
@@ -63,11 +63,12 @@ In lockstep simulated time stands still while the controller thinks, so a state'
 age says nothing about the arm; on a loaded machine the 0.05 s default would make the
 controller skip states and the run depend on the machine's load instead of the seed."""
 DIRECT_LINK = ("--mode", "peer", "--listen", "tcp/127.0.0.1:0")
-"""The sim and the controller run as Zenoh peers: they still find each other through the
-router (gossip), but states and commands then take their own loopback link instead of two
-hops through the router; lockstep ran ~30 % faster this way on a 2-core machine
-(docs/experiments.md). The recorder stays the router's client: the router's queue settings
-above are what keeps the recording lossless."""
+"""Sim, controller and recorder run as Zenoh peers: they find each other through the router
+(gossip), then every state, command and adaptation message takes a direct loopback link
+instead of two hops through the router, which then carries nothing (its CPU time over a run
+fell from 5.4 s to 0.4 s). Lockstep ran ~30 % faster with sim and controller direct and
+another ~10 % with the recorder too (docs/experiments.md). Each of them also loads the
+router's config below, so a lagging recorder slows the run instead of losing samples."""
 LOCKSTEP_COMMAND_WAIT_S = 3.0
 """The sim's --lockstep-timeout (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
 same reason: a slow answer delays the run instead of becoming a missed command."""
@@ -216,6 +217,7 @@ def run_stack(
     try:
         router_config = config.log_dir / "router.json5"
         router_config.write_text(ROUTER_CONFIG)
+        direct = (*DIRECT_LINK, "--zenoh-config", str(router_config))
         router = start(
             "router", "router", "--listen", endpoint, "--zenoh-config", str(router_config)
         )
@@ -244,7 +246,14 @@ def run_stack(
             def token(service: keys.ServiceName) -> Callable[[], bool]:
                 return lambda: bool(alive(session, keys.health(config.robot, service), 0.5))
 
-            recorder = start("recorder", "record", "--out", str(config.mcap), *connect)
+            recorder = start(
+                "recorder",
+                "record",
+                "--out",
+                str(config.mcap),
+                *connect,
+                *direct,
+            )
             _wait("the recorder's subscription", token("recorder"), started, stop)
             controller = start(
                 "controller",
@@ -253,7 +262,7 @@ def run_stack(
                 config.preset,
                 "--no-realtime",
                 *connect,
-                *DIRECT_LINK,
+                *direct,
             )
             _wait("the controller", token("controller"), started, stop)
             limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
@@ -276,7 +285,7 @@ def run_stack(
                 "--lockstep-timeout",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,
-                *DIRECT_LINK,
+                *direct,
             )
             sim_start = time.monotonic()
             others = [p for p in started if p is not sim]
