@@ -22,17 +22,22 @@ time with them at SCHED_OTHER, 99.5 % at SCHED_FIFO 70 (docs/benchmarks.md). Bel
 LOOP_PRIORITY so a burst of traffic never preempts a tick."""
 
 
+def _sched_fifo(priority: int) -> str:
+    """SCHED_FIFO for the calling thread (and the threads it starts later), or why not."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO:{priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"SCHED_OTHER (SCHED_FIFO refused: {type(exc).__name__})"
+
+
 def prioritise_io(priority: int = IO_PRIORITY) -> str:
     """SCHED_FIFO for the calling thread and every thread it starts from now on.
 
     Call it before opening the Zenoh session: Zenoh's runtime threads are created then and
     inherit the creating thread's policy. Falls back to SCHED_OTHER where not permitted.
     """
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"io SCHED_FIFO:{priority}"
-    except (PermissionError, OSError, AttributeError) as exc:
-        return f"io SCHED_OTHER (SCHED_FIFO refused: {type(exc).__name__})"
+    return f"io {_sched_fifo(priority)}"
 
 
 def acquire_realtime(
@@ -43,12 +48,7 @@ def acquire_realtime(
     Each step falls back cleanly: in a container without CAP_SYS_NICE the scheduler stays
     SCHED_OTHER and the report says so.
     """
-    got = []
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        got.append(f"SCHED_FIFO:{priority}")
-    except (PermissionError, OSError, AttributeError) as exc:
-        got.append(f"SCHED_OTHER (SCHED_FIFO refused: {type(exc).__name__})")
+    got = [_sched_fifo(priority)]
     if lock_memory:
         try:
             libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)

@@ -21,17 +21,15 @@ import argparse
 import json
 import os
 import random
-import signal
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from bioimp.experiments.launcher import Process, free_port
 
 PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
 SERVICES = ("router", "sim", "controller", "supervisor")
@@ -52,12 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--log-dir", type=Path, help="service logs (default: a temporary dir)")
     parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def rss_mb(pid: int) -> float | None:
@@ -89,26 +81,18 @@ class Figures:
 class Stack:
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
-        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        self.http_port = _free_port()
-        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.http_port = free_port()
+        self.procs: dict[str, Process] = {}
         self.token = "soak-" + os.urandom(16).hex()
 
     def start(self, name: str, args: list[str], ready: str, timeout: float = 90.0) -> None:
-        log = self.log_dir / f"{name}.log"
-        with log.open("wb") as out:
-            self.procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "bioimp.cli", *args],
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                start_new_session=True,
-            )
+        proc = self.procs[name] = Process(name, args, self.log_dir)
         deadline = time.monotonic() + timeout
         stop = threading.Event()
-        while ready not in log.read_text(errors="replace"):
-            if self.procs[name].poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"{name} did not start; see {log}")
+        while ready not in proc.output():
+            if not proc.alive() or time.monotonic() > deadline:
+                raise RuntimeError(f"{name} did not start; see {proc.log_path}")
             stop.wait(0.05)
 
     def start_all(self) -> None:
@@ -126,18 +110,13 @@ class Stack:
         self.start("supervisor", args, "supervisor ready")
 
     def exited(self) -> dict[str, int]:
-        return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
+        return {n: int(p.popen.returncode) for n, p in self.procs.items() if not p.alive()}
 
     def stop(self) -> None:
         for name in reversed(SERVICES):
             proc = self.procs.get(name)
-            if proc is not None and proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait(5)
+            if proc is not None:
+                proc.stop(5.0)
 
 
 def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
@@ -230,7 +209,7 @@ def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
                 if now >= next_rss:
                     next_rss += 1.0
                     for name, proc in stack.procs.items():
-                        value = rss_mb(proc.pid)
+                        value = rss_mb(proc.popen.pid)
                         if value is not None:
                             samples[name].append(value)
                 ticker.wait(max(0.0, min(next_gain, next_perturb, next_rss) - time.monotonic()))

@@ -175,10 +175,8 @@ class Runner:
         self._held = item
         if self.lifecycle != "active":
             target = self._posture_goal or self._law.q_desired
-            if target is None:
-                self._law.latch(item.position)
-            else:
-                self._law.latch(item.position)
+            self._law.latch(item.position)
+            if target is not None:
                 self._walk_to(target)
             self._set_lifecycle("active", f"fresh state from seq {item.seq}")
         return "good"
@@ -276,14 +274,14 @@ class Runner:
             log.info("re-armed from K0 = 0, u0 = 0")
         for change in changes:
             if isinstance(change.value, Gains):
+                # Keep holding what the law holds; a new q_desired is walked to. (With no
+                # posture held yet, configure takes the gains' q_desired as it is.)
                 held = self._law.q_desired
                 self._law.configure(change.value, q_desired=held)
                 target = change.value.q_desired
                 if target is None:
                     self._posture_goal = None  # keep holding the posture as it is
-                elif held is None:
-                    self._law.latch(target)
-                else:
+                elif held is not None:
                     self._walk_to(target)
                 self.gains = change.value
             else:

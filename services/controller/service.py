@@ -62,6 +62,7 @@ class ControlLoop:
         commands: Publisher[JointCommand],
         adaptation: Publisher[AdaptationState],
         stop: threading.Event,
+        io_scheduler: str = "",
     ) -> None:
         self._settings = settings
         self._runner = runner
@@ -81,8 +82,8 @@ class ControlLoop:
         self.overruns = 0
         self.timer: DeadlineTimer | None = None
         self.scheduler = "starting"
-        self.io_scheduler = ""
-        """What the Zenoh threads got (set before the loop starts)."""
+        self.io_scheduler = io_scheduler
+        """What the Zenoh threads got (``prioritise_io``, before the session opened)."""
         self.started = threading.Event()
         """Set once the real-time setup is done (mlockall of a few hundred MB takes a while)."""
         self.thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
@@ -283,8 +284,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
                 )
                 log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)
 
-        loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop)
-        loop.io_scheduler = io_scheduler
+        loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop, io_scheduler)
         loop.thread.start()
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)
