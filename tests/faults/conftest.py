@@ -5,13 +5,12 @@ The kill and restart tests start their own."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.faults.stack import ModuleProcs, Observer, Stack, wait_loop_closed
+from tests.faults.stack import ModuleProcs, Observer, Stack
 
 
 @pytest.fixture(scope="module")
@@ -21,12 +20,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Stack, Obse
     observer: Observer | None = None
     try:
         stack = Stack(procs, log_dir)
-        stack.router()
-        observer = Observer(stack.endpoint)
-        stack.sim()
-        stack.controller()
-        stack.supervisor()
-        wait_loop_closed(observer, time.monotonic_ns(), "start")
+        observer = stack.start_all()
         yield stack, observer
     finally:
         if observer is not None:

@@ -288,6 +288,16 @@ class Stack:
         ]
         return self._start("supervisor", [*args, *extra], "supervisor ready")
 
+    def start_all(self) -> Observer:
+        """Router, observer, sim, controller, supervisor; returns once the loop closes."""
+        self.router()
+        observer = Observer(self.endpoint)
+        self.sim()
+        self.controller()
+        self.supervisor()
+        wait_loop_closed(observer, time.monotonic_ns(), "start")
+        return observer
+
     def kill(self, name: str) -> int:
         """kill -9 the service's process; returns the monotonic time of the kill, ns."""
         proc = self.procs.pop(name)

@@ -42,16 +42,6 @@ def gravity() -> Iterator[Gravity]:
     model.close()
 
 
-def start_all(stack: Stack) -> Observer:
-    stack.router()
-    observer = Observer(stack.endpoint)
-    stack.sim()
-    stack.controller()
-    stack.supervisor()
-    wait_loop_closed(observer, time.monotonic_ns(), "start")
-    return observer
-
-
 def safe_mode_entry(states: list[StateRecord], gravity: Gravity) -> tuple[int, int]:
     """(first tick of the last torque hold, first tick of safe mode after it).
 
@@ -79,7 +69,7 @@ def safe_mode_entry(states: list[StateRecord], gravity: Gravity) -> tuple[int, i
 def test_controller_killed_robot_holds_then_resumes_with_restored_gains(
     stack: Stack, gravity: Gravity
 ) -> None:
-    observer = start_all(stack)
+    observer = stack.start_all()
     try:
         tuned = preset("sawing").model_copy(update={"a": 0.5, "k_max": [90.0] * 7})
         with stack.http() as api:
@@ -164,7 +154,7 @@ def test_controller_killed_robot_holds_then_resumes_with_restored_gains(
 def test_estop_while_the_controller_is_unreachable_still_engages_the_robot_side(
     stack: Stack,
 ) -> None:
-    observer = start_all(stack)
+    observer = stack.start_all()
     try:
         stack.kill("controller")
         wall = time.time_ns()
@@ -217,7 +207,7 @@ def ticks_later(observer: Observer, ticks: int, what: str) -> StateRecord:
 
 
 def test_robot_side_killed_controller_stops_then_resumes_by_itself(stack: Stack) -> None:
-    observer = start_all(stack)
+    observer = stack.start_all()
     try:
         wait_until(observer.answering, 10, "the loop answering every state")
         killed_ns = stack.kill("sim")
@@ -279,7 +269,7 @@ def test_robot_side_killed_controller_stops_then_resumes_by_itself(stack: Stack)
 def test_supervisor_killed_and_restarted_loop_does_not_notice_config_and_audit_survive(
     stack: Stack,
 ) -> None:
-    observer = start_all(stack)
+    observer = stack.start_all()
     try:
         tuned = preset("sawing").model_copy(update={"a": 0.55})
         with stack.http() as api:
