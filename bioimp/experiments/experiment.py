@@ -120,6 +120,7 @@ def run_experiment(
             exit_codes=stack.exit_codes,
             cpu_s=stack.cpu_s,
             load_average=load_average,
+            cpus=stack.cpus,
         )
     say(f"{experiment}: analysing {', '.join(r.mcap.name for r in runs.values())}")
     config_out = {
@@ -150,6 +151,7 @@ def reanalyse(out_dir: Path) -> dict[str, Any]:
             exit_codes=run["exit_codes"],
             cpu_s=run.get("cpu_s", {}),
             load_average=run.get("load_average"),
+            cpus=run.get("cpus", {}),
         )
         for name, run in previous["runs"].items()
     }

@@ -84,22 +84,67 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-_prctl = ctypes.CDLL(None, use_errno=True).prctl
+_libc = ctypes.CDLL(None, use_errno=True)
+_prctl = _libc.prctl
+_sched_setaffinity = _libc.sched_setaffinity
 """Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
-threads) must do as little as possible, so it makes this one call and nothing else."""
+threads) must do as little as possible, so it makes these calls on ready-made arguments and
+nothing else."""
 
 
-def _die_with_parent() -> None:
-    """Children get SIGTERM if the experiment itself is killed, leaving no stack behind."""
-    _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
+    mask = (ctypes.c_uint64 * (max(cpus) // 64 + 1))()
+    for cpu in cpus:
+        mask[cpu // 64] |= 1 << (cpu % 64)
+    return mask
+
+
+class _ChildSetup:
+    """Runs in the child before exec: SIGTERM if the experiment itself is killed (leaving no
+    stack behind), and the CPUs it may use, which every thread it starts inherits."""
+
+    def __init__(self, cpus: frozenset[int] | None) -> None:
+        self._mask = None if cpus is None else _cpu_mask(cpus)
+
+    def __call__(self) -> None:
+        _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        if self._mask is not None:
+            _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
+
+
+def _cpu_list(cpus: frozenset[int] | None) -> str:
+    return "any CPU" if cpus is None else "CPU " + ",".join(map(str, sorted(cpus)))
+
+
+def lockstep_placement(
+    allowed: frozenset[int] | None = None,
+) -> tuple[frozenset[int] | None, frozenset[int] | None]:
+    """(CPUs of the lockstep chain, CPUs of everything else); (None, None) on one CPU.
+
+    Lockstep is serial: the sim waits for the controller's answer, the controller for the
+    sim's next state, so the two never need a CPU at the same time. On one CPU every hand-off
+    (Zenoh's receive thread, the loop thread, the answer) is a local wake-up; spread over
+    CPUs each one wakes another CPU, which on this 2-vCPU VM costs ~100 us (a raw Zenoh ping-pong
+    of two processes ran at 3 200 round trips/s free, 15 600/s on one CPU). The recorder and
+    the router, which only listen, take the other CPUs so they never delay the chain.
+    """
+    allowed = frozenset(os.sched_getaffinity(0)) if allowed is None else allowed
+    if len(allowed) < 2:
+        return None, None
+    chain = frozenset({max(allowed)})
+    return chain, allowed - chain
 
 
 class Process:
     """One ``bioimp`` subprocess in its own process group, output to ``log_dir/<name>.log``."""
 
-    def __init__(self, name: str, args: Sequence[str], log_dir: Path) -> None:
+    def __init__(
+        self, name: str, args: Sequence[str], log_dir: Path, cpus: frozenset[int] | None = None
+    ) -> None:
         self.name = name
         self.args = list(args)
+        self.cpus = cpus
+        """The CPUs it (every thread of it) runs on; None: wherever the OS puts it."""
         self.log_path = log_dir / f"{name}.log"
         self._log: IO[bytes] = self.log_path.open("wb")
         self.popen = subprocess.Popen(
@@ -109,7 +154,7 @@ class Process:
             stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,  # Ctrl-C reaches the experiment only; it stops us in order
-            preexec_fn=_die_with_parent,
+            preexec_fn=_ChildSetup(cpus),
         )
         self.started = time.monotonic()
         self.cpu_s: float | None = None
@@ -158,6 +203,8 @@ class StackRun:
     gains_ack: Ack | None = None
     cpu_s: dict[str, float] = field(default_factory=dict)
     """CPU seconds each process used over its whole life (start-up included)."""
+    cpus: dict[str, list[int]] = field(default_factory=dict)
+    """The CPUs each pinned process ran on (empty: none pinned, see lockstep_placement)."""
 
 
 @dataclass(frozen=True)
@@ -207,9 +254,16 @@ def run_stack(
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint, "--robot", config.robot]
     started: list[Process] = []
+    chain_cpus, other_cpus = lockstep_placement()
+    if chain_cpus is not None:
+        log.info(
+            "CPUs: sim and controller on %s, router and recorder on %s",
+            _cpu_list(chain_cpus),
+            _cpu_list(other_cpus),
+        )
 
-    def start(name: str, *args: str) -> Process:
-        proc = Process(name, args, config.log_dir)
+    def start(name: str, *args: str, cpus: frozenset[int] | None = other_cpus) -> Process:
+        proc = Process(name, args, config.log_dir, cpus)
         started.append(proc)
         return proc
 
@@ -263,6 +317,7 @@ def run_stack(
                 "--no-realtime",
                 *connect,
                 *direct,
+                cpus=chain_cpus,
             )
             _wait("the controller", token("controller"), started, stop)
             limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
@@ -286,6 +341,7 @@ def run_stack(
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,
                 *direct,
+                cpus=chain_cpus,
             )
             sim_start = time.monotonic()
             others = [p for p in started if p is not sim]
@@ -327,7 +383,8 @@ def run_stack(
                 f"the recorder exited with {exit_codes['recorder']}:\n{recorder.tail()}"
             )
         cpu = {p.name: round(p.cpu_s, 2) for p in started if p.cpu_s is not None}
-        return StackRun(config.mcap, wall, exit_codes, ack, cpu)
+        cpus = {p.name: sorted(p.cpus) for p in started if p.cpus is not None}
+        return StackRun(config.mcap, wall, exit_codes, ack, cpu, cpus)
     finally:
         for proc in reversed(started):  # robot side first: never a commanded arm without a sim
             if proc.alive():

@@ -43,6 +43,8 @@ class RunResult:
     """CPU seconds per process (router, recorder, controller, sim)."""
     load_average: float | None = None
     """The machine's 1-minute load average when the run started (the RTF depends on it)."""
+    cpus: dict[str, list[int]] = field(default_factory=dict)
+    """The CPUs each pinned process ran on (the RTF depends on it too)."""
 
 
 def evaluate(experiment: Experiment, rec: Recording, gains: Gains) -> list[Claim]:
@@ -146,6 +148,7 @@ def build(
                 "exit_codes": run.exit_codes,
                 "cpu_s": run.cpu_s,
                 "load_average": run.load_average,
+                "cpus": run.cpus,
                 "integrity": _integrity(recordings[name], run),
                 "gains": run.gains.model_dump(mode="json"),
                 "recorder": run.recorder,
@@ -173,6 +176,15 @@ def _load(path: Path) -> Recording:
     return load(path)
 
 
+def _placement(cpus: dict[str, list[int]]) -> str:
+    if not cpus:
+        return "no process pinned to a CPU"
+    by_cpus: dict[str, list[str]] = {}
+    for name, on in cpus.items():
+        by_cpus.setdefault(",".join(map(str, on)), []).append(name)
+    return "; ".join(f"{', '.join(names)} on CPU {on}" for on, names in by_cpus.items())
+
+
 def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
     experiment = summary["experiment"]
     config = summary["config"]
@@ -192,6 +204,8 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         f"{main['load_average'] if main['load_average'] is not None else '?'} at its start; "
         "CPU seconds: "
         + (", ".join(f"{k} {v:.1f}" for k, v in main["cpu_s"].items()) or "?")
+        + "; "
+        + _placement(main.get("cpus", {}))
         + ")",
         f"- gains: preset `{config.get('preset')}`"
         + (f", {config['label']}" if config.get("label") else "")

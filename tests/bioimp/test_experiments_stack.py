@@ -9,6 +9,7 @@ set through the controller's gains queryable) must fail D1 and S1: with it no jo
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Callable
@@ -66,6 +67,10 @@ def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path)
     run = summary["runs"]["adaptive"]
     assert run["integrity"]["lossless"], run["integrity"]
     assert run["exit_codes"] == {"sim": 0, "controller": 0, "recorder": 0, "router": 0}
+    if len(os.sched_getaffinity(0)) > 1:  # the serial chain on one CPU, the listeners apart
+        cpus = run["cpus"]
+        assert cpus["sim"] == cpus["controller"] and len(cpus["sim"]) == 1
+        assert not set(cpus["sim"]) & set(cpus["recorder"])
     # Lockstep: every state answered by exactly one command and one adaptation message.
     counts = info_counts(out / "run.mcap")
     assert counts["joint_state"] == counts["joint_command"] == counts["adaptation"] == 21_001

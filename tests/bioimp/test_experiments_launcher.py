@@ -1,0 +1,47 @@
+"""The experiments' process launcher: CPU placement of the lockstep chain."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from bioimp.experiments.launcher import Process, lockstep_placement
+from tests.support import free_port, wait_until
+
+
+def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -> None:
+    assert lockstep_placement(frozenset({0, 1})) == (frozenset({1}), frozenset({0}))
+    assert lockstep_placement(frozenset({0, 2, 5})) == (frozenset({5}), frozenset({0, 2}))
+    # One CPU: nothing to place, nothing pinned.
+    assert lockstep_placement(frozenset({3})) == (None, None)
+
+
+def thread_cpus(pid: int) -> dict[int, frozenset[int]]:
+    return {
+        int(tid): frozenset(os.sched_getaffinity(int(tid)))
+        for tid in os.listdir(f"/proc/{pid}/task")
+    }
+
+
+def test_a_pinned_process_runs_every_thread_on_its_cpus(tmp_path: Path) -> None:
+    cpu = frozenset({min(os.sched_getaffinity(0))})
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = Process("router", ["router", "--listen", endpoint, "--no-realtime"], tmp_path, cpu)
+    try:
+        wait_until(lambda: "router ready" in router.output(), 60, "the router")
+        threads = thread_cpus(router.popen.pid)
+        assert len(threads) > 1  # Zenoh's runtime threads, started after the exec
+        assert set(threads.values()) == {cpu}
+    finally:
+        assert router.stop() == 0
+
+
+def test_an_unpinned_process_runs_where_its_parent_may(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = Process("router", ["router", "--listen", endpoint, "--no-realtime"], tmp_path)
+    try:
+        wait_until(lambda: "router ready" in router.output(), 60, "the router")
+        allowed = frozenset(os.sched_getaffinity(0))
+        assert set(thread_cpus(router.popen.pid).values()) == {allowed}
+    finally:
+        assert router.stop() == 0
