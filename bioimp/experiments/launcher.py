@@ -87,6 +87,9 @@ def free_port() -> int:
 _libc = ctypes.CDLL(None, use_errno=True)
 _prctl = _libc.prctl
 _sched_setaffinity = _libc.sched_setaffinity
+_sched_setscheduler = _libc.sched_setscheduler
+_NO_PRIORITY = ctypes.c_int(0)
+"""struct sched_param for SCHED_BATCH, which takes priority 0."""
 """Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
 threads) must do as little as possible, so it makes these calls on ready-made arguments and
 nothing else."""
@@ -101,15 +104,19 @@ def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
 
 class _ChildSetup:
     """Runs in the child before exec: SIGTERM if the experiment itself is killed (leaving no
-    stack behind), and the CPUs it may use, which every thread it starts inherits."""
+    stack behind), the CPUs it may use and, if asked, SCHED_BATCH; every thread it starts
+    inherits both."""
 
-    def __init__(self, cpus: frozenset[int] | None) -> None:
+    def __init__(self, cpus: frozenset[int] | None, batch: bool) -> None:
         self._mask = None if cpus is None else _cpu_mask(cpus)
+        self._batch = batch
 
     def __call__(self) -> None:
         _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
         if self._mask is not None:
             _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
+        if self._batch:
+            _sched_setscheduler(0, os.SCHED_BATCH, ctypes.byref(_NO_PRIORITY))
 
 
 def _cpu_list(cpus: frozenset[int] | None) -> str:
@@ -127,6 +134,10 @@ def lockstep_placement(
     CPUs each one wakes another CPU, which on this 2-vCPU VM costs ~100 us (a raw Zenoh ping-pong
     of two processes ran at 3 200 round trips/s free, 15 600/s on one CPU). The recorder and
     the router, which only listen, take the other CPUs so they never delay the chain.
+    The chain also runs SCHED_BATCH (``Process(batch=True)``): a woken thread then waits for
+    the running one to block instead of preempting it, so a hand-off is one context switch,
+    not three (the woken thread would preempt the waker only to wait for the GIL it holds);
+    ~15 % more steps/s on this VM.
     """
     allowed = frozenset(os.sched_getaffinity(0)) if allowed is None else allowed
     if len(allowed) < 2:
@@ -139,12 +150,19 @@ class Process:
     """One ``bioimp`` subprocess in its own process group, output to ``log_dir/<name>.log``."""
 
     def __init__(
-        self, name: str, args: Sequence[str], log_dir: Path, cpus: frozenset[int] | None = None
+        self,
+        name: str,
+        args: Sequence[str],
+        log_dir: Path,
+        cpus: frozenset[int] | None = None,
+        batch: bool = False,
     ) -> None:
         self.name = name
         self.args = list(args)
         self.cpus = cpus
         """The CPUs it (every thread of it) runs on; None: wherever the OS puts it."""
+        self.batch = batch
+        """SCHED_BATCH: its threads never preempt one another on wake-up (lockstep chain)."""
         self.log_path = log_dir / f"{name}.log"
         self._log: IO[bytes] = self.log_path.open("wb")
         self.popen = subprocess.Popen(
@@ -154,7 +172,7 @@ class Process:
             stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,  # Ctrl-C reaches the experiment only; it stops us in order
-            preexec_fn=_ChildSetup(cpus),
+            preexec_fn=_ChildSetup(cpus, batch),
         )
         self.started = time.monotonic()
         self.cpu_s: float | None = None
@@ -257,13 +275,13 @@ def run_stack(
     chain_cpus, other_cpus = lockstep_placement()
     if chain_cpus is not None:
         log.info(
-            "CPUs: sim and controller on %s, router and recorder on %s",
+            "CPUs: sim and controller on %s (SCHED_BATCH), router and recorder on %s",
             _cpu_list(chain_cpus),
             _cpu_list(other_cpus),
         )
 
-    def start(name: str, *args: str, cpus: frozenset[int] | None = other_cpus) -> Process:
-        proc = Process(name, args, config.log_dir, cpus)
+    def start(name: str, *args: str, chain: bool = False) -> Process:
+        proc = Process(name, args, config.log_dir, chain_cpus if chain else other_cpus, chain)
         started.append(proc)
         return proc
 
@@ -317,7 +335,7 @@ def run_stack(
                 "--no-realtime",
                 *connect,
                 *direct,
-                cpus=chain_cpus,
+                chain=True,
             )
             _wait("the controller", token("controller"), started, stop)
             limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
@@ -341,7 +359,7 @@ def run_stack(
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,
                 *direct,
-                cpus=chain_cpus,
+                chain=True,
             )
             sim_start = time.monotonic()
             others = [p for p in started if p is not sim]

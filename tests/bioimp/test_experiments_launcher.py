@@ -23,15 +23,17 @@ def thread_cpus(pid: int) -> dict[int, frozenset[int]]:
     }
 
 
-def test_a_pinned_process_runs_every_thread_on_its_cpus(tmp_path: Path) -> None:
+def test_a_chain_process_runs_every_thread_on_its_cpus_and_sched_batch(tmp_path: Path) -> None:
     cpu = frozenset({min(os.sched_getaffinity(0))})
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Process("router", ["router", "--listen", endpoint, "--no-realtime"], tmp_path, cpu)
+    args = ["router", "--listen", endpoint, "--no-realtime"]
+    router = Process("router", args, tmp_path, cpu, batch=True)
     try:
         wait_until(lambda: "router ready" in router.output(), 60, "the router")
         threads = thread_cpus(router.popen.pid)
         assert len(threads) > 1  # Zenoh's runtime threads, started after the exec
         assert set(threads.values()) == {cpu}
+        assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_BATCH}
     finally:
         assert router.stop() == 0
 
@@ -42,6 +44,8 @@ def test_an_unpinned_process_runs_where_its_parent_may(tmp_path: Path) -> None:
     try:
         wait_until(lambda: "router ready" in router.output(), 60, "the router")
         allowed = frozenset(os.sched_getaffinity(0))
-        assert set(thread_cpus(router.popen.pid).values()) == {allowed}
+        threads = thread_cpus(router.popen.pid)
+        assert set(threads.values()) == {allowed}
+        assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_OTHER}
     finally:
         assert router.stop() == 0
