@@ -160,6 +160,10 @@ class Sawing(Scenario):
         self.direction = rotation[:, 0].copy()
         self.lateral = rotation[:, 1].copy()
         self.origin = position + rotation @ self.cut_point
+        self._across = np.eye(3) - np.outer(self.direction, self.direction)
+        """Projects a vector off the cut line (what the slot resists on the blade's line)."""
+        self._sideways = np.outer(self.lateral, self.lateral)
+        """Projects a vector on the lateral axis (what the slot resists on the blade's back)."""
         self._scene(arm.client)
 
     def _scene(self, client: int) -> None:
@@ -203,15 +207,20 @@ class Sawing(Scenario):
         return "relax", 0.0, cycle
 
     def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
+        # It runs every step, so a few whole-array operations, not one small one per point.
         position, rotation, v, omega = arm.link_state(self.link)
         arms = self.points @ rotation.T
         points = position + arms
-        velocities = v + cross_rows(omega, arms)
-        along = np.outer(velocities @ self.direction, self.direction)
-        offsets = points - self.origin
-        offsets -= np.outer(offsets @ self.direction, self.direction)
-        forces = -self.guide_stiffness * offsets - self.guide_damping * (velocities - along)
-        forces[2] = (forces[2] @ self.lateral) * self.lateral
+        wx, wy, wz = omega
+        # omega x arm for every arm: arms @ skew(omega).T
+        velocities = v + arms @ np.array(((0.0, wz, -wy), (-wz, 0.0, wx), (wy, -wx, 0.0)))
+        guided = (
+            -self.guide_stiffness * (points[:3] - self.origin)
+            - self.guide_damping * (velocities[:3])
+        )
+        forces = np.empty((5, 3))
+        forces[:2] = guided[:2] @ self._across
+        forces[2] = guided[2] @ self._sideways
         speed = float(velocities[3] @ self.direction)
         friction = self.cut_viscous * speed + self.cut_coulomb * math.tanh(
             speed / self.coulomb_speed
@@ -220,18 +229,13 @@ class Sawing(Scenario):
         phase, pull, cycle = self.partner_force(step)
         forces[4] = pull * self.direction
         # One net force at the frame origin plus its moment: the same wrench in two calls.
+        # sum(arm x force) from m = sum(force arm^T): its antisymmetric part.
+        m = forces.T @ arms
+        moment = (m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
         arm.apply_force(self.link, forces.sum(axis=0), position)
-        arm.apply_torque(self.link, cross_rows(arms, forces).sum(axis=0))
+        arm.apply_torque(self.link, moment)
         saw_position = float((points[3] - self.origin) @ self.direction)
         return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
-
-
-def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a x b for (3,) or (n, 3) operands: the same as np.cross, which spends
-    ~20-50 us per call on axis handling, where this spends a few (it runs every step)."""
-    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
-    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), axis=-1)
 
 
 def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5) -> Scenario:
