@@ -15,7 +15,7 @@ import threading
 import time
 from typing import Any
 
-from bench.loop import start_stack, window_summaries
+from bench.loop import Link, start_stack, window_summaries
 from bench.observer import Observer
 from bench.procs import Children, ensure_alive, wait_for
 from bench.report import ratio
@@ -29,14 +29,14 @@ SCENARIOS = ("sawing", "disturbance")
 
 
 def one_scenario(
-    group: Children, endpoint: str, scenario: str, duration_s: float, direct: bool = False
+    group: Children, endpoint: str, scenario: str, duration_s: float, link: Link = "router"
 ) -> dict[str, Any]:
     pause = threading.Event()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
         observer = Observer(session, DEFAULT_ROBOT, streams=False)
         preset = scenario if scenario in ("sawing", "disturbance") else "sawing"
         started = time.monotonic()
-        controller, sim = start_stack(group, endpoint, "lockstep", scenario, preset, direct)
+        controller, sim = start_stack(group, endpoint, "lockstep", scenario, preset, link)
         watch = (controller, sim)
 
         def stepping() -> list[RobotStatus]:
@@ -66,7 +66,7 @@ def one_scenario(
     )
     return {
         "scenario": scenario,
-        "link": "direct" if direct else "router",
+        "link": link,
         "load_average_1m": round(os.getloadavg()[0], 2),
         "startup_s": round(startup_s, 1),
         "seconds": round(wall_s, 3),
@@ -104,14 +104,15 @@ def run(
     predicted_period = (
         None if None in (raw_rate, work, hop) else round(1e6 / raw_rate + work + hop, 1)
     )
-    direct = transport.get("direct", {}).get("back_to_back", {})
-    raw_direct_rate = direct.get("round_trips_per_s")
+    raw_direct_rate = transport.get("direct", {}).get("back_to_back", {}).get("round_trips_per_s")
+    raw_chain_rate = transport.get("chain", {}).get("back_to_back", {}).get("round_trips_per_s")
     runs = []
     for scenario in scenarios:
-        # Through the router (the deployment) and direct (the experiments' configuration),
-        # each against the raw ping-pong over the same kind of link.
-        for on_direct, raw in ((False, raw_rate), (True, raw_direct_rate)):
-            result = one_scenario(group, endpoint, scenario, duration_s, on_direct)
+        # Through the router (the deployment) and as the experiments run it (direct link,
+        # sim and controller on one CPU), each against the raw ping-pong placed the same way.
+        links: tuple[tuple[Link, Any], ...] = (("router", raw_rate), ("chain", raw_chain_rate))
+        for link, raw in links:
+            result = one_scenario(group, endpoint, scenario, duration_s, link)
             result["ratio_to_raw"] = ratio(result["steps_per_s"], raw)
             if result["steps_per_s"]:
                 result["step_period_us"] = round(1e6 / result["steps_per_s"], 1)
@@ -119,6 +120,7 @@ def run(
     return {
         "raw_round_trips_per_s": raw_rate,
         "raw_direct_round_trips_per_s": raw_direct_rate,
+        "raw_chain_round_trips_per_s": raw_chain_rate,
         "raw_rtt_p50_us": raw_p50,
         "raw_period_us": None if not raw_rate else round(1e6 / raw_rate, 1),
         "predicted_step_period_us": predicted_period,
@@ -134,6 +136,7 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     out: list[tuple[str, Any, str]] = [
         ("raw round trips/s", result["raw_round_trips_per_s"], "back-to-back, same router"),
         ("raw direct round trips/s", result.get("raw_direct_round_trips_per_s"), "peers"),
+        ("raw chain round trips/s", result.get("raw_chain_round_trips_per_s"), "one CPU"),
         ("predicted ratio", result["predicted_ratio"], "raw period / (raw + work + 1 hop)"),
     ]
     for r in result["runs"]:

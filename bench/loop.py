@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -23,7 +23,7 @@ from bench.observer import Observer
 from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
 from bioimp.bus import open_session
-from bioimp.experiments.launcher import DIRECT_LINK
+from bioimp.experiments.launcher import DIRECT_LINK, ChildSetup, lockstep_placement
 from bioimp.realtime import prioritise_io
 from bioimp.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
@@ -34,6 +34,8 @@ TARGET_P99 = 1.5
 TARGET_ON_TIME = 99.9
 PERIOD_NS = 1_000_000
 
+Link = Literal["router", "direct", "chain"]
+
 
 def start_stack(
     group: Children,
@@ -41,17 +43,32 @@ def start_stack(
     clock: str,
     scenario: str,
     preset: str,
-    direct: bool = False,
+    link: Link = "router",
 ) -> tuple[Child, Child]:
-    """Controller and sim through the router, or (``direct``) as peers on their own link."""
+    """Controller and sim through the router, as peers on their own link (direct), or as
+    ``bioimp experiment`` runs them (chain: direct, both on one CPU at SCHED_BATCH, the
+    controller without SCHED_FIFO)."""
     common: tuple[str, ...] = ("--connect", endpoint, "--robot", DEFAULT_ROBOT)
-    common += ("--log-level", "warning", *(DIRECT_LINK if direct else ()))
-    link = "direct" if direct else "router"
+    common += ("--log-level", "warning", *(DIRECT_LINK if link != "router" else ()))
+    setup = ChildSetup(lockstep_placement()[0], batch=True) if link == "chain" else None
     controller = group.bioimp(
-        f"controller-{clock}-{scenario}-{link}", "controller", "--preset", preset, *common
+        f"controller-{clock}-{scenario}-{link}",
+        "controller",
+        "--preset",
+        preset,
+        *common,
+        *(("--no-realtime",) if link == "chain" else ()),
+        setup=setup,
     )
     sim = group.bioimp(
-        f"sim-{clock}-{scenario}-{link}", "sim", "--clock", clock, "--scenario", scenario, *common
+        f"sim-{clock}-{scenario}-{link}",
+        "sim",
+        "--clock",
+        clock,
+        "--scenario",
+        scenario,
+        *common,
+        setup=setup,
     )
     return controller, sim
 

@@ -19,7 +19,14 @@ class BenchProcessError(RuntimeError):
 
 
 class Child:
-    def __init__(self, name: str, argv: Sequence[str], log_dir: Path) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: Sequence[str],
+        log_dir: Path,
+        setup: Callable[[], None] | None = None,
+    ) -> None:
+        """``setup`` runs in the child before exec (e.g. ``ChildSetup``: CPUs, SCHED_BATCH)."""
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("wb")
@@ -29,6 +36,7 @@ class Child:
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,
+            preexec_fn=setup,
         )
 
     @property
@@ -84,11 +92,11 @@ class Children:
         self.log_dir = log_dir
         self._started: list[Child] = []
 
-    def bioimp(self, name: str, *args: str) -> Child:
-        return self.python(name, "-m", "bioimp.cli", *args)
+    def bioimp(self, name: str, *args: str, setup: Callable[[], None] | None = None) -> Child:
+        return self.python(name, "-m", "bioimp.cli", *args, setup=setup)
 
-    def python(self, name: str, *args: str) -> Child:
-        child = Child(name, [sys.executable, *args], self.log_dir)
+    def python(self, name: str, *args: str, setup: Callable[[], None] | None = None) -> Child:
+        child = Child(name, [sys.executable, *args], self.log_dir, setup)
         self._started.append(child)
         return child
 

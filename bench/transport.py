@@ -25,6 +25,7 @@ from typing import Any
 from bench.procs import Children, start_router
 from bench.report import tails_us
 from bioimp.bus import Latest
+from bioimp.experiments.launcher import ChildSetup, lockstep_placement
 from bioimp.realtime import DeadlineTimer
 from schemas.codec import encode
 from schemas.messages import JointCommand, JointState
@@ -123,15 +124,25 @@ def thread_hop(seconds: float) -> dict[str, Any]:
 
 
 def measure(
-    group: Children, endpoint: str, paced_s: float, b2b_s: float, mode: str = "client"
+    group: Children,
+    endpoint: str,
+    paced_s: float,
+    b2b_s: float,
+    mode: str = "client",
+    chain: bool = False,
 ) -> dict[str, Any]:
     """Ping-pong through the router at ``endpoint`` (mode client), or over a direct link
-    between two peers that found each other through it (mode peer, as the experiments' sim
-    and controller run); the peers are stopped afterwards."""
+    between two peers that found each other through it (mode peer); with ``chain`` the two
+    peers are placed as the experiments' lockstep sim and controller (one CPU, SCHED_BATCH,
+    no SCHED_FIFO). The peers are stopped afterwards."""
     sizes = wire_sizes()
     key = f"bench/transport/{uuid.uuid4().hex[:8]}"
     out = group.log_dir / f"ping-{key.rsplit('/', 1)[1]}.json"
-    common = ("--connect", endpoint, "--key", key, "--mode", mode)
+    common: tuple[str, ...] = ("--connect", endpoint, "--key", key, "--mode", mode)
+    setup = None
+    if chain:
+        common += ("--no-realtime",)
+        setup = ChildSetup(lockstep_placement()[0], batch=True)
     pong = group.python(
         "pong",
         "-m",
@@ -140,6 +151,7 @@ def measure(
         *common,
         "--reply-bytes",
         str(sizes["command_bytes"]),
+        setup=setup,
     )
     pong.wait_output("pong ready")
     ping = group.python(
@@ -156,6 +168,7 @@ def measure(
         str(b2b_s),
         "--out",
         str(out),
+        setup=setup,
     )
     ping.wait_exit(timeout=paced_s + b2b_s + 60)
     pong.stop()
@@ -165,6 +178,7 @@ def measure(
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
         "mode": mode,
+        "placement": "chain" if chain else "free",
         **sizes,
         "qos": "CONTROL (REAL_TIME, DROP, express)",
         "paced_1khz": {
@@ -188,12 +202,14 @@ def run(group: Children, quick: bool) -> dict[str, Any]:
 
 
 def measure_all(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
-    """Through the router, the OS and thread-hop floors, then the direct link."""
+    """Through the router, the OS and thread-hop floors, the direct link, and the direct
+    link placed as the experiments' lockstep chain."""
     result = measure(group, endpoint, paced_s, b2b_s)
     floor_s = min(paced_s / 3, 5.0)
     result["os_pipe_rtt_1khz"] = os_floor(floor_s)
     result["thread_hop_1khz"] = thread_hop(floor_s)
     result["direct"] = measure(group, endpoint, paced_s, b2b_s, mode="peer")
+    result["chain"] = measure(group, endpoint, paced_s, b2b_s, mode="peer", chain=True)
     return result
 
 
@@ -220,4 +236,10 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
         out.append(("direct 1 kHz RTT p99 us", d_paced.get("p99_us"), ""))
         out.append(("direct b2b RTT p50 us", d_b2b["rtt"].get("p50_us"), ""))
         out.append(("direct b2b round trips/s", d_b2b["round_trips_per_s"], ""))
+    chain = result.get("chain")
+    if chain:
+        c_b2b = chain["back_to_back"]
+        note = "direct, one CPU, SCHED_BATCH"
+        out.append(("chain b2b RTT p50 us", c_b2b["rtt"].get("p50_us"), note))
+        out.append(("chain b2b round trips/s", c_b2b["round_trips_per_s"], ""))
     return out

@@ -136,6 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--paced-s", type=float, default=5.0, help="seconds of 1 kHz pings")
     parser.add_argument("--b2b-s", type=float, default=5.0, help="seconds of back-to-back pings")
     parser.add_argument("--out", type=Path, help="ping: write the raw samples here as JSON")
+    parser.add_argument(
+        "--no-realtime",
+        dest="realtime",
+        action="store_false",
+        help="leave Zenoh's threads at the scheduler they were started with (the experiments' "
+        "lockstep chain: SCHED_BATCH) instead of SCHED_FIFO",
+    )
     args = parser.parse_args(argv)
 
     stop = threading.Event()
@@ -145,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         mode=args.mode,
         listen=["tcp/127.0.0.1:0"] if args.mode == "peer" else [],
     )
-    prioritise_io()  # as the services do: Zenoh's threads at SCHED_FIFO where permitted
+    if args.realtime:
+        prioritise_io()  # as the services do: Zenoh's threads at SCHED_FIFO where permitted
     with open_session(settings, stop=stop, wait_s=20) as session:
         if args.role == "pong":
             pong(session, args.key, args.reply_bytes, stop)

@@ -102,7 +102,7 @@ def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
     return mask
 
 
-class _ChildSetup:
+class ChildSetup:
     """Runs in the child before exec: SIGTERM if the experiment itself is killed (leaving no
     stack behind), the CPUs it may use and, if asked, SCHED_BATCH; every thread it starts
     inherits both."""
@@ -172,7 +172,7 @@ class Process:
             stdin=subprocess.DEVNULL,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,  # Ctrl-C reaches the experiment only; it stops us in order
-            preexec_fn=_ChildSetup(cpus, batch),
+            preexec_fn=ChildSetup(cpus, batch),
         )
         self.started = time.monotonic()
         self.cpu_s: float | None = None

@@ -49,12 +49,13 @@ def test_bench_all_quick_writes_every_benchmark(tmp_path: Path) -> None:
     assert all(kib["start"] and kib["end"] for kib in loop["rss_kib"].values())
     assert set(loop["exit_codes"].values()) == {0}
 
-    assert transport["direct"]["mode"] == "peer"
-    assert transport["direct"]["back_to_back"]["round_trips_per_s"] > 0
+    for link, placement in (("direct", "free"), ("chain", "chain")):
+        assert transport[link]["mode"] == "peer" and transport[link]["placement"] == placement
+        assert transport[link]["back_to_back"]["round_trips_per_s"] > 0
     runs = data["lockstep"]["runs"]
     assert [(r["scenario"], r["link"]) for r in runs] == [
         ("sawing", "router"),
-        ("sawing", "direct"),
+        ("sawing", "chain"),
     ]
     for run in runs:
         assert run["steps"] > 0 and run["steps_per_s"] > 0 and run["ratio_to_raw"] > 0
