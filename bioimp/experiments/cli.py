@@ -5,7 +5,9 @@
 
 Launches the real distributed stack as separate processes on a private Zenoh router: the
 recorder, the controller (the experiment's preset), and the sim in lockstep with the
-scenario's simulated partner. When the sim's duration is over everything is stopped, the
+scenario's simulated partner; with two or more CPUs the sim and the controller share one
+(faster than real time: ~1.4x sawing, ~1.7x disturbance on 2 cores), the router and the
+recorder take the others. When the sim's duration is over everything is stopped, the
 MCAP is analysed and DIR (default runs/<experiment>-<timestamp>/) receives run.mcap, the
 figures (PNG), summary.json and report.md with every claim, its measured value and verdict.
 Exit code 0 when every claim holds, 1 when one fails, 3 when the stack itself failed.
