@@ -23,7 +23,7 @@ from bench.observer import Observer
 from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
 from bioimp.bus import open_session
-from bioimp.experiments.launcher import DIRECT_LINK, ChildSetup, lockstep_placement
+from bioimp.experiments.launcher import DIRECT_LINK, chain_setup
 from bioimp.realtime import prioritise_io
 from bioimp.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
@@ -50,7 +50,7 @@ def start_stack(
     controller without SCHED_FIFO)."""
     common: tuple[str, ...] = ("--connect", endpoint, "--robot", DEFAULT_ROBOT)
     common += ("--log-level", "warning", *(DIRECT_LINK if link != "router" else ()))
-    setup = ChildSetup(lockstep_placement()[0], batch=True) if link == "chain" else None
+    setup = chain_setup() if link == "chain" else None
     controller = group.bioimp(
         f"controller-{clock}-{scenario}-{link}",
         "controller",

@@ -25,7 +25,7 @@ from typing import Any
 from bench.procs import Children, start_router
 from bench.report import tails_us
 from bioimp.bus import Latest
-from bioimp.experiments.launcher import ChildSetup, lockstep_placement
+from bioimp.experiments.launcher import chain_setup
 from bioimp.realtime import DeadlineTimer
 from schemas.codec import encode
 from schemas.messages import JointCommand, JointState
@@ -142,7 +142,7 @@ def measure(
     setup = None
     if chain:
         common += ("--no-realtime",)
-        setup = ChildSetup(lockstep_placement()[0], batch=True)
+        setup = chain_setup()
     pong = group.python(
         "pong",
         "-m",

@@ -88,11 +88,11 @@ _libc = ctypes.CDLL(None, use_errno=True)
 _prctl = _libc.prctl
 _sched_setaffinity = _libc.sched_setaffinity
 _sched_setscheduler = _libc.sched_setscheduler
-_NO_PRIORITY = ctypes.c_int(0)
-"""struct sched_param for SCHED_BATCH, which takes priority 0."""
 """Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
 threads) must do as little as possible, so it makes these calls on ready-made arguments and
 nothing else."""
+_NO_PRIORITY = ctypes.c_int(0)
+"""struct sched_param for SCHED_BATCH, which takes priority 0."""
 
 
 def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
@@ -146,6 +146,12 @@ def lockstep_placement(
     return chain, allowed - chain
 
 
+def chain_setup() -> ChildSetup:
+    """The pre-exec setup of a lockstep-chain process, placed as ``run_stack`` places it
+    (for processes started by other launchers, e.g. the benchmarks')."""
+    return ChildSetup(lockstep_placement()[0], batch=True)
+
+
 class Process:
     """One ``bioimp`` subprocess in its own process group, output to ``log_dir/<name>.log``."""
 
@@ -161,8 +167,6 @@ class Process:
         self.args = list(args)
         self.cpus = cpus
         """The CPUs it (every thread of it) runs on; None: wherever the OS puts it."""
-        self.batch = batch
-        """SCHED_BATCH: its threads never preempt one another on wake-up (lockstep chain)."""
         self.log_path = log_dir / f"{name}.log"
         self._log: IO[bytes] = self.log_path.open("wb")
         self.popen = subprocess.Popen(

@@ -215,8 +215,7 @@ class Sawing(Scenario):
         # omega x arm for every arm: arms @ skew(omega).T
         velocities = v + arms @ np.array(((0.0, wz, -wy), (-wz, 0.0, wx), (wy, -wx, 0.0)))
         guided = (
-            -self.guide_stiffness * (points[:3] - self.origin)
-            - self.guide_damping * (velocities[:3])
+            -self.guide_stiffness * (points[:3] - self.origin) - self.guide_damping * velocities[:3]
         )
         forces = np.empty((5, 3))
         forces[:2] = guided[:2] @ self._across
