@@ -161,9 +161,22 @@ class RejectCounter:
 
 
 class Publisher(Generic[S]):
-    """A typed publisher declared once; ``next_seq()`` numbers its messages."""
+    """A typed publisher declared once; ``next_seq()`` numbers its messages.
 
-    def __init__(self, session: zenoh.Session, key: str, model: type[S], qos: QoS) -> None:
+    ``matched`` (with ``track_matching``) says whether any subscriber matches the key now,
+    kept by Zenoh's matching listener, so a 1 kHz publisher can skip building messages that
+    nobody receives at the cost of reading a bool (asking Zenoh each time costs ~3 us).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        model: type[S],
+        qos: QoS,
+        *,
+        track_matching: bool = False,
+    ) -> None:
         self.key = key
         self.model = model
         self._seq = -1
@@ -174,6 +187,15 @@ class Publisher(Generic[S]):
             congestion_control=qos.congestion,
             express=qos.express,
         )
+        self.matched = True
+        self._matching: zenoh.MatchingListener[None] | None = None
+        if track_matching:
+            self._matching = self._pub.declare_matching_listener(self._on_matching)
+            status: object = self._pub.matching_status  # a MatchingStatus (the stub says bool)
+            self.matched = bool(getattr(status, "matching", status))
+
+    def _on_matching(self, status: zenoh.MatchingStatus) -> None:
+        self.matched = status.matching
 
     def next_seq(self) -> int:
         self._seq += 1
@@ -190,6 +212,8 @@ class Publisher(Generic[S]):
         self._pub.put(payload)
 
     def undeclare(self) -> None:
+        if self._matching is not None:
+            self._matching.undeclare()
         self._pub.undeclare()
 
 

@@ -10,6 +10,10 @@ from typing import Final, Literal
 
 PREFIX: Final = "bioimp"
 DEFAULT_ROBOT: Final = "baxter-left"
+TELEMETRY_HZ: Final = 50
+"""Rate of the telemetry keys: a view of the 1 kHz streams for consumers that are not real
+time (supervisor, dashboard), published by the streams' own sources."""
+TelemetryStream = Literal["joint_state", "adaptation"]
 ServiceName = Literal["controller", "robot", "supervisor", "recorder"]
 SERVICES: Final = ("controller", "robot", "supervisor", "recorder")
 
@@ -39,6 +43,16 @@ def joint_command(robot: str) -> str:
 
 def adaptation(robot: str) -> str:
     return _key(robot, "adaptation")
+
+
+def telemetry(robot: str, stream: TelemetryStream) -> str:
+    """``bioimp/{robot}/telemetry/{stream}``: every n-th sample of the stream, <= TELEMETRY_HZ."""
+    return _key(robot, "telemetry", stream)
+
+
+def telemetry_every(rate_hz: float) -> int:
+    """Publish one sample in this many for a stream at ``rate_hz`` to stay <= TELEMETRY_HZ."""
+    return max(1, int(-(-rate_hz // TELEMETRY_HZ)))
 
 
 def gains(robot: str) -> str:

@@ -8,6 +8,13 @@ from pydantic import Field
 
 from schemas.messages import Message, Model, NonNegative
 
+LATE_TICK_US = 100
+"""Internal clock: a tick that starts later than this after its deadline counts as late."""
+LATENCY_BUCKET_US = 25
+"""Width of a bucket of RobotStatus.command_latency_histogram."""
+LATENCY_BUCKETS = 200
+"""Buckets of 25 us up to 5 ms, then one for everything slower."""
+
 
 class Summary(Model):
     """Distribution of a timing figure over the last status period, microseconds."""
@@ -34,6 +41,12 @@ class ControllerStatus(Message):
     jitter: Summary = Field(description="Internal clock: |actual - planned| tick start.")
     deadline_misses: int = Field(
         ge=0, description="Internal clock: deadlines skipped; state clock: ticks over one period."
+    )
+    late_ticks: int = Field(
+        default=0,
+        ge=0,
+        description="Internal clock: ticks started more than LATE_TICK_US (100 us) after "
+        "their deadline, since start.",
     )
     states_skipped: int = Field(
         default=0, ge=0, description="States replaced in the hand-off before the loop took them."
@@ -63,6 +76,23 @@ class RobotStatus(Message):
         ge=0, description="Steps taken without a fresh command (lockstep: waits that timed out)."
     )
     watchdog_trips: int = Field(ge=0, description="Entries into safe mode by the watchdog.")
+    answered_pct: float | None = Field(
+        default=None,
+        ge=0,
+        le=100,
+        description="Steps of the last period that applied a fresh command, % (None: no step).",
+    )
+    command_latency: Summary = Field(
+        default_factory=Summary,
+        description="State published -> the command answering it received, on this side's "
+        "clock, over the last period (both transport legs and the controller).",
+    )
+    command_latency_histogram: list[int] = Field(
+        default_factory=list,
+        max_length=LATENCY_BUCKETS + 1,
+        description="command_latency since start, counted in 25 us buckets (the last: >= 5 "
+        "ms), so a benchmark gets whole-run percentiles from two statuses.",
+    )
     limit_ticks: dict[str, int] = Field(
         default_factory=dict,
         description="Steps on which joint-limit handling acted, by kind (position, velocity).",

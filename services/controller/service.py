@@ -25,7 +25,7 @@ from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCoun
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
-from schemas.codec import Rejected, decode
+from schemas.codec import Rejected, decode, encode
 from schemas.messages import (
     Ack,
     AdaptationState,
@@ -39,7 +39,7 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.presets import preset
-from schemas.status import ControllerStatus
+from schemas.status import LATE_TICK_US, ControllerStatus
 
 from .runner import Change, Runner
 from .settings import ControllerSettings
@@ -61,6 +61,7 @@ class ControlLoop:
         mailbox: Latest[JointState | Rejected],
         commands: Publisher[JointCommand],
         adaptation: Publisher[AdaptationState],
+        telemetry: Publisher[AdaptationState],
         stop: threading.Event,
         io_scheduler: str = "",
     ) -> None:
@@ -69,6 +70,8 @@ class ControlLoop:
         self._mailbox = mailbox
         self._commands = commands
         self._adaptation = adaptation
+        self._telemetry = telemetry
+        self._telemetry_every = keys.telemetry_every(settings.rate)
         self._stop = stop
         self.period_ns = int(1e9 / settings.rate)
         self.compute = Window()
@@ -80,6 +83,7 @@ class ControlLoop:
         self.ticks = 0
         self.commands_sent = 0
         self.overruns = 0
+        self.late_ticks = 0
         self.timer: DeadlineTimer | None = None
         self.scheduler = "starting"
         self.io_scheduler = io_scheduler
@@ -131,8 +135,12 @@ class ControlLoop:
         take, update, stop = self._mailbox.take, self._runner.update, self._stop
         perf, now = time.perf_counter_ns, time.time_ns
         timer = self.timer = DeadlineTimer(self.period_ns / 1e9)
+        late_ns = LATE_TICK_US * 1000
         while not stop.is_set():
-            self.jitter.add(timer.wait())
+            lateness = timer.wait()
+            self.jitter.add(lateness)
+            if lateness > late_ns:
+                self.late_ticks += 1
             started = perf()
             torque = update(take(0.0), now())
             self.ticks += 1
@@ -155,8 +163,13 @@ class ControlLoop:
         self.latency.add(time.time_ns() - runner.state_stamp_ns)
         self.commands_sent += 1
         out = runner.output
-        if runner.stepped and out is not None:
-            self._adaptation.put(
+        if not runner.stepped or out is None:
+            return
+        # Full rate only while someone (the recorder) listens; every n-th on the telemetry key.
+        full = self._adaptation.matched
+        view = self.commands_sent % self._telemetry_every == 0
+        if full or view:
+            payload = encode(
                 out.message(
                     seq=self._adaptation.next_seq(),
                     stamp_ns=time.time_ns(),
@@ -164,6 +177,10 @@ class ControlLoop:
                     torque=torque,
                 )
             )
+            if full:
+                self._adaptation.put_raw(payload)
+            if view:
+                self._telemetry.put_raw(payload)
 
 
 class Queries:
@@ -267,10 +284,17 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         #   state; once late, the next one supersedes it, so queueing would only deliver stale
         #   torque. Express skips batching, which would add latency to every tick.
         # - adaptation: TELEMETRY (data priority, drop, batching allowed): for plots and
-        #   records, must never delay a command.
+        #   records, must never delay a command. Built at full rate only while it has a
+        #   subscriber; every n-th also goes to telemetry/adaptation (<= 50 Hz) for the
+        #   supervisor, so a dashboard never puts the full stream on the loop's path.
         # - status: STATUS (lowest priority, drop): 1 Hz, the next one is a second away.
         commands = Publisher(session, keys.joint_command(robot), JointCommand, CONTROL)
-        adaptation = Publisher(session, keys.adaptation(robot), AdaptationState, TELEMETRY)
+        adaptation = Publisher(
+            session, keys.adaptation(robot), AdaptationState, TELEMETRY, track_matching=True
+        )
+        telemetry = Publisher(
+            session, keys.telemetry(robot, "adaptation"), AdaptationState, TELEMETRY
+        )
         status_pub = Publisher(session, keys.status(robot, "controller"), ControllerStatus, STATUS)
 
         # A restarted controller must not command while an operator e-stop is latched.
@@ -284,7 +308,9 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
                 )
                 log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)
 
-        loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop, io_scheduler)
+        loop = ControlLoop(
+            settings, runner, mailbox, commands, adaptation, telemetry, stop, io_scheduler
+        )
         loop.thread.start()
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)
@@ -388,6 +414,7 @@ class StatusReporter:
                 latency=loop.latency.summary(),
                 jitter=loop.jitter.summary(),
                 deadline_misses=loop.deadline_misses,
+                late_ticks=loop.late_ticks,
                 states_skipped=self._mailbox.overwritten,
                 rejected=self._rejects.snapshot(),
                 gains_revision=runner.gains.revision,

@@ -41,6 +41,10 @@ WRITER_PERIOD_S = 0.01
 two thirds of the recorder's CPU. 10 ms of samples is ~30 records, far below a chunk."""
 
 
+TELEMETRY_VIEW = "/telemetry/"
+"""Keys of the <= 50 Hz views of the 1 kHz streams (schemas.keys.telemetry): not recorded."""
+
+
 @dataclass(slots=True)
 class _Channel:
     id: int
@@ -132,8 +136,11 @@ class McapSink:
     # --- Zenoh side: as little as possible -------------------------------------------------
 
     def on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if TELEMETRY_VIEW in key:  # every n-th of a stream recorded in full anyway
+            return
         item = (
-            str(sample.key_expr),
+            key,
             sample.payload.to_bytes(),
             str(sample.encoding),
             time.time_ns(),

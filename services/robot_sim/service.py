@@ -19,9 +19,9 @@ import zenoh
 
 from bioimp import bus
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
-from bioimp.timing import Window
+from bioimp.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
-from schemas.codec import Rejected, decode
+from schemas.codec import Rejected, decode, encode
 from schemas.messages import (
     Ack,
     EStop,
@@ -84,7 +84,8 @@ class CommandInbox:
             if self._command is not None and self._lockstep and self._command.state_seq != seq:
                 self._command = None
 
-    def put(self, command: JointCommand) -> None:
+    def put(self, command: JointCommand) -> bool:
+        """True if accepted (it answers one of the states the loop may still apply)."""
         with self._cond:
             seq = command.state_seq
             if seq > self.published:
@@ -99,8 +100,9 @@ class CommandInbox:
                 if self._command is None or seq >= self._command.state_seq:
                     self._command = command
                 self._cond.notify_all()
-                return
+                return True
         self._rejects.reject(reason, f"command for state {seq}, latest state {self.published}")
+        return False
 
     def take(self, timeout: float) -> JointCommand | None:
         """The accepted command, waiting up to ``timeout`` s; None on timeout or ``wake``."""
@@ -131,10 +133,16 @@ class RobotSide:
         self.rejects = bus.RejectCounter("sim")
         self.inbox = CommandInbox(self.rejects, settings.clock == "lockstep", sim.timeout_ticks)
         self.lateness = Window()
+        self.answers = AnswerLatency()
+        self.answered = AnsweredShare()
         self.deadline_misses = 0
         self.limits_revision = sim.limits.revision
         robot = settings.robot
         self.state_pub = bus.Publisher(session, keys.joint_state(robot), JointState, bus.CONTROL)
+        self.telemetry_pub = bus.Publisher(
+            session, keys.telemetry(robot, "joint_state"), JointState, bus.TELEMETRY
+        )
+        self.telemetry_every = keys.telemetry_every(1000.0)
         self.scenario_pub = bus.Publisher(
             session, keys.scenario(robot), ScenarioState, bus.TELEMETRY
         )
@@ -177,11 +185,13 @@ class RobotSide:
     # --- inputs (Zenoh threads) ---------------------------------------------------------
 
     def _on_command(self, sample: zenoh.Sample) -> None:
+        arrived_ns = time.time_ns()
         result = decode(JointCommand, sample.payload.to_bytes(), str(sample.encoding))
         if isinstance(result, Rejected):
             self.rejects.reject(classify(result), f"{sample.key_expr}: {result.detail}")
             return
-        self.inbox.put(result)
+        if self.inbox.put(result):
+            self.answers.answered(result.state_seq, arrived_ns)
 
     def _on_estop(self, message: EStop) -> None:
         self._estop(message)
@@ -241,10 +251,12 @@ class RobotSide:
             raise FloatingPointError(f"the simulation diverged at step {sim.steps}")
         # Announce the seq before publishing: the answer may arrive before put() returns.
         self.inbox.set_published(sim.steps)
-        self.state_pub.put(
+        stamp_ns = time.time_ns()
+        self.answers.published(sim.steps, stamp_ns)
+        payload = encode(
             JointState.model_construct(
                 seq=sim.steps,
-                stamp_ns=time.time_ns(),
+                stamp_ns=stamp_ns,
                 name=JOINT_NAMES,
                 position=q.tolist(),
                 velocity=qd.tolist(),
@@ -252,6 +264,9 @@ class RobotSide:
                 sim_time=sim.sim_time,
             )
         )
+        self.state_pub.put_raw(payload)
+        if sim.steps % self.telemetry_every == 0:  # the same bytes: no second encoding
+            self.telemetry_pub.put_raw(payload)
         if sim.steps % SCENARIO_EVERY == 0:
             self._publish_scenario()
 
@@ -290,6 +305,9 @@ class RobotSide:
             deadline_misses=self.deadline_misses,
             missed_commands=sim.missed_commands,
             watchdog_trips=sim.watchdog_trips,
+            answered_pct=self.answered.update(sim.steps, sim.missed_commands),
+            command_latency=self.answers.window.summary(),
+            command_latency_histogram=self.answers.histogram.tolist(),
             limit_ticks=dict(sim.limit_ticks),
             rejected=self.rejects.snapshot(),
             limits_revision=self.limits_revision,
@@ -380,7 +398,7 @@ class RobotSide:
             except Exception:
                 log.debug("undeclare failed", exc_info=True)
         self.token.undeclare()
-        for pub in (self.state_pub, self.scenario_pub, self.status_pub):
+        for pub in (self.state_pub, self.telemetry_pub, self.scenario_pub, self.status_pub):
             pub.undeclare()
 
 

@@ -9,7 +9,6 @@ import logging
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -181,25 +180,13 @@ async def _status_loop(supervisor: Supervisor) -> None:
             log.exception("status tick failed")
 
 
-def telemetry_downsampling(hz: float) -> dict[str, str]:
-    """Zenoh drops joint_state and adaptation samples above the stream rate before they reach
-    Python: the supervisor never shows more, and 2 kHz of callbacks would compete with the
-    event loop for the GIL on a busy machine."""
-    rules = [{"key_expr": f"bioimp/*/{name}", "freq": hz} for name in ("joint_state", "adaptation")]
-    return {
-        "downsampling": json.dumps([{"flows": ["ingress"], "messages": ["put"], "rules": rules}])
-    }
-
-
 def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
     metrics_holder = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store(settings.state_dir)
-        session = await asyncio.to_thread(
-            partial(open_session, settings, extra=telemetry_downsampling(settings.stream_max_hz))
-        )
+        session = await asyncio.to_thread(open_session, settings)
         supervisor = Supervisor(settings, session, store, asyncio.get_running_loop())
         supervisor.metrics = metrics_holder
         app.state.supervisor = supervisor

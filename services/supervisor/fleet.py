@@ -1,8 +1,9 @@
 """The supervisor's view of the bus: robots seen, their services alive, latest telemetry.
 
 Zenoh callbacks here only store what arrived (the newest payload wins, nothing queues), so a
-slow HTTP or WebSocket client can never hold up a Zenoh thread, let alone the control loop:
-the loop's publishers use CongestionControl.DROP towards us.
+slow HTTP or WebSocket client can never hold up a Zenoh thread, let alone the control loop.
+Telemetry comes from the ``telemetry/*`` keys, which the sim and the controller publish at
+<= 50 Hz beside their 1 kHz streams: the router never forwards the 1 kHz streams to us.
 """
 
 from __future__ import annotations
@@ -90,8 +91,9 @@ class RobotLink:
         def raw(key: str, sink: Callable[[zenoh.Sample], None]) -> None:
             self._undeclare.append(session.declare_subscriber(key, sink).undeclare)
 
-        raw(keys.joint_state(robot), self.joint_state.on_sample)
-        raw(keys.adaptation(robot), self.adaptation.on_sample)
+        # The sources' <= 50 Hz views: the 1 kHz streams never leave the loop's path for us.
+        raw(keys.telemetry(robot, "joint_state"), self.joint_state.on_sample)
+        raw(keys.telemetry(robot, "adaptation"), self.adaptation.on_sample)
         for sub in (
             bus.subscribe(
                 session,

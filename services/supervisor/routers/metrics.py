@@ -69,7 +69,7 @@ def render(sup: Supervisor) -> str:
     out.family(
         "bioimp_supervisor_samples_received_total",
         "counter",
-        "Telemetry samples that reached the supervisor (after downsampling to the stream rate).",
+        "Telemetry samples that reached the supervisor (the <= 50 Hz telemetry/* keys).",
         (
             (dict(robot=r, stream=name), raw.received)
             for r, link in links
