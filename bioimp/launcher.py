@@ -57,6 +57,8 @@ class Service:
     restart: bool = True
     fatal_exit_codes: frozenset[int] = frozenset({USAGE_ERROR})
     """Exit codes that restarting cannot fix (a bad command line, a missing dependency)."""
+    cpus: frozenset[int] | None = None
+    """The CPUs it may run on (None: any); see ``pair_placement``."""
     restart_argv: Callable[[int], list[str]] | None = None
     """The command line of start number n >= 2, when a restart must differ (a new file)."""
     popen: subprocess.Popen[bytes] | None = field(default=None, repr=False)
@@ -101,15 +103,70 @@ def describe_exit(code: int) -> str:
     return f"exit code {code}"
 
 
-def _die_with_parent(parent_pid: int) -> Callable[[], None]:
-    libc = ctypes.CDLL(None, use_errno=True)
+_libc = ctypes.CDLL(None, use_errno=True)
+_prctl = _libc.prctl
+_sched_setaffinity = _libc.sched_setaffinity
+_sched_setscheduler = _libc.sched_setscheduler
+"""Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
+threads) must do as little as possible, so it makes these calls on ready-made arguments and
+nothing else."""
+_NO_PRIORITY = ctypes.c_int(0)
+"""struct sched_param for SCHED_BATCH, which takes priority 0."""
 
-    def preexec() -> None:
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-        if os.getppid() != parent_pid:  # the launcher died before prctl took effect
+
+def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
+    mask = (ctypes.c_uint64 * (max(cpus) // 64 + 1))()
+    for cpu in cpus:
+        mask[cpu // 64] |= 1 << (cpu % 64)
+    return mask
+
+
+class ChildSetup:
+    """Runs in the child before exec: SIGTERM when the parent dies (leaving no stack behind;
+    exits at once if the parent died before prctl took effect), the CPUs it may use and, if
+    asked, SCHED_BATCH; every thread it starts inherits both."""
+
+    def __init__(self, cpus: frozenset[int] | None = None, batch: bool = False) -> None:
+        self._mask = None if cpus is None else _cpu_mask(cpus)
+        self._batch = batch
+        self._parent_pid = os.getpid()
+
+    def __call__(self) -> None:
+        _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        if os.getppid() != self._parent_pid:
             os._exit(1)
+        if self._mask is not None:
+            _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
+        if self._batch:
+            _sched_setscheduler(0, os.SCHED_BATCH, ctypes.byref(_NO_PRIORITY))
 
-    return preexec
+
+DIRECT_LINK = ("--mode", "peer", "--listen", "tcp/127.0.0.1:0")
+"""The real-time pair (and the experiments' recorder) run as Zenoh peers: they find each
+other through the router (gossip), then every state, command and adaptation message takes a
+direct loopback link instead of two hops through the router, which then carries nothing of
+the loop (its CPU time over an experiment fell from 5.4 s to 0.4 s; lockstep ran ~30 % faster,
+the realtime loop's answered share rose from 92 % to 99.5 %: docs/benchmarks.md)."""
+
+
+def pair_placement(
+    allowed: frozenset[int] | None = None,
+) -> tuple[frozenset[int] | None, frozenset[int] | None]:
+    """(CPUs of the real-time pair, CPUs of everything else); (None, None) on one CPU.
+
+    The pair is the robot side and the controller. They hand each state and command to each
+    other and are never busy at the same time, so one CPU serves both; on one CPU every
+    hand-off (Zenoh's receive thread, the loop thread, the answer) is a local wake-up, while
+    across CPUs each one wakes another CPU, which on this 2-vCPU VM costs ~100 us (a raw Zenoh
+    ping-pong of two processes: 3 200 round trips/s free, 15 600/s on one CPU). The router,
+    supervisor and recorder take the other CPUs, so they never delay the pair. Used for the
+    lockstep experiments and for the realtime stack of ``bioimp up`` (docs/benchmarks.md).
+    """
+    allowed = frozenset(os.sched_getaffinity(0)) if allowed is None else allowed
+    if len(allowed) < 2:
+        return None, None
+    pair = frozenset({max(allowed)})
+    return pair, allowed - pair
 
 
 class Launcher:
@@ -186,7 +243,7 @@ class Launcher:
                     stderr=subprocess.STDOUT,
                     env={**os.environ, "PYTHONUNBUFFERED": "1", **(service.env or {})},
                     start_new_session=True,
-                    preexec_fn=_die_with_parent(os.getpid()),
+                    preexec_fn=ChildSetup(service.cpus),
                 )
             except OSError as exc:  # no such program, not executable: no retry helps
                 self.say(f"{service.name}: cannot start {argv[0]}: {exc}")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -58,6 +57,7 @@ def acquire_realtime(
                 got.append(f"no mlockall (errno {ctypes.get_errno()})")
         except OSError:
             got.append("no mlockall")
+    got.append(hold_wakeup_latency())
     if freeze_gc:
         gc.collect()
         gc.freeze()
@@ -66,18 +66,43 @@ def acquire_realtime(
     return ", ".join(got)
 
 
-def release_realtime() -> None:
-    """Back to normal scheduling (for tests that run in-process)."""
-    gc.enable()
-    gc.unfreeze()
-    with contextlib.suppress(PermissionError, OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+_wakeup_latency_fd: int | None = None
+"""Held open for the process's life: the kernel keeps the PM QoS request while it is open."""
+
+
+def hold_wakeup_latency() -> str:
+    """Ask the kernel to keep idle CPUs out of sleep states slower to leave than 0 us, for as
+    long as this process runs (PM QoS through /dev/cpu_dma_latency, as cyclictest does).
+
+    An idle CPU in a halt state needs an interrupt (in a VM: an exit to the host) to wake,
+    which is most of a cross-CPU hand-off's ~100 us here; a polling idle CPU sees the
+    wake-up at once. Costs an idle CPU its power saving. Needs root or CAP_SYS_ADMIN-like
+    access to the device; refused quietly elsewhere (containers without the device).
+    """
+    global _wakeup_latency_fd
+    if _wakeup_latency_fd is not None:
+        return "cpu wake-up latency 0 us"
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+    except OSError as exc:
+        return f"no cpu wake-up latency request ({type(exc).__name__})"
+    os.write(fd, (0).to_bytes(4, "little", signed=True))
+    _wakeup_latency_fd = fd
+    return "cpu wake-up latency 0 us"
+
+
+def spin_default() -> float:
+    """The DeadlineTimer's spin before a deadline: 200 us, or none for a process pinned to
+    one CPU, which shares that CPU with its partner (``pair_placement``): a spin there would
+    take the CPU from the partner, whose answer the deadline is waiting for."""
+    return 0.0 if len(os.sched_getaffinity(0)) == 1 else 0.0002
 
 
 class DeadlineTimer:
     """Ticks on absolute deadlines t0 + n*period, so it never drifts.
 
-    It sleeps until ``spin_s`` before each deadline and spins the rest; a tick that starts
+    It sleeps until ``spin_s`` (default ``spin_default()``) before each deadline and spins
+    the rest; a tick that starts
     late does not shift the later deadlines. If it falls more than one period behind it skips
     the missed deadlines and counts them.
     """
@@ -85,11 +110,11 @@ class DeadlineTimer:
     def __init__(
         self,
         period_s: float,
-        spin_s: float = 0.0002,
+        spin_s: float | None = None,
         clock: Callable[[], int] = time.perf_counter_ns,
     ) -> None:
         self.period_ns = int(round(period_s * 1e9))
-        self.spin_ns = int(spin_s * 1e9)
+        self.spin_ns = int((spin_default() if spin_s is None else spin_s) * 1e9)
         self._clock = clock
         self._next = clock() + self.period_ns
         self.missed = 0

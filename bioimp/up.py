@@ -28,12 +28,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bioimp.launcher import USAGE_ERROR, Backoff, Launcher, Service
+from bioimp.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
 from bioimp.settings import DEFAULT_ROUTER
 from schemas.keys import DEFAULT_ROBOT, check_robot_id
 
 PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
 """The controller's preset per scenario; without a partner it runs the default task's gains."""
+PLACEMENTS = ("pair", "free")
+"""pair: robot side and controller share one CPU over a direct link, everything else on the
+other CPUs (the default, docs/deploy.md); free: all through the router, where the OS puts them."""
 SHUTDOWN_STAGES = {"robot": 0, "controller": 1, "supervisor": 2, "recorder": 3, "router": 4}
 SHUTDOWN_BUDGET_S = 2.3
 """SIGTERM to SIGKILL for the whole stack: with reaping and exit, `up` is gone within 3 s."""
@@ -90,6 +93,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"(default {DEFAULT_ROUTER})",
     )
     parser.add_argument(
+        "--placement",
+        choices=PLACEMENTS,
+        default="pair",
+        help="pair (default): the robot side and the controller share one CPU and talk over "
+        "a direct Zenoh link, the router, supervisor and recorder take the other CPUs (on a "
+        "one-CPU machine nothing is pinned); free: every service through the router, on any "
+        "CPU. docs/deploy.md says why",
+    )
+    parser.add_argument(
         "--log-level",
         choices=["debug", "info", "warning", "error"],
         default="info",
@@ -143,19 +155,26 @@ def plan(args: argparse.Namespace) -> Plan:
     state_dir: Path = (args.state_dir or default_state_dir()).expanduser().resolve()
     supervisor_dir = state_dir / "supervisor"
     common = ["--robot", robot, "--connect", args.router, "--log-level", args.log_level]
+    pair_cpus, other_cpus = pair_placement() if args.placement == "pair" else (None, None)
+    # The pair's own link: states and commands never cross the router (DIRECT_LINK).
+    link = list(DIRECT_LINK) if args.placement == "pair" else []
     if args.backend == "sim":
         robot_side = Service(
             "robot",
-            bioimp_command("sim", "--clock", "realtime", "--scenario", args.scenario, *common),
+            bioimp_command(
+                "sim", "--clock", "realtime", "--scenario", args.scenario, *common, *link
+            ),
+            cpus=pair_cpus,
         )
     else:
         robot_side = Service(
             "robot",
-            bioimp_command("gateway", *common, python=args.ros_python or sys.executable),
+            bioimp_command("gateway", *common, *link, python=args.ros_python or sys.executable),
             fatal_exit_codes=frozenset({USAGE_ERROR, EXIT_NO_ROS}),
+            cpus=pair_cpus,
         )
     services = [
-        Service("router", bioimp_command("router", "--listen", args.router)),
+        Service("router", bioimp_command("router", "--listen", args.router), cpus=other_cpus),
         robot_side,
         Service(
             "controller",
@@ -166,7 +185,9 @@ def plan(args: argparse.Namespace) -> Plan:
                 # so with hardware the controller ticks on its own 1 kHz deadline timer.
                 *(("--clock", "internal") if args.backend == "gateway" else ()),
                 *common,
+                *link,
             ),
+            cpus=pair_cpus,
         ),
         Service(
             "supervisor",
@@ -176,6 +197,7 @@ def plan(args: argparse.Namespace) -> Plan:
                 *("--state-dir", str(supervisor_dir)),
                 *common,
             ),
+            cpus=other_cpus,
         ),
     ]
     if args.record:
@@ -189,6 +211,7 @@ def plan(args: argparse.Namespace) -> Plan:
                 "recorder",
                 recorder(out),
                 restart_argv=lambda n: recorder(numbered(out, n)),
+                cpus=other_cpus,
             )
         )
     for service in services:

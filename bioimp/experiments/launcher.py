@@ -11,7 +11,6 @@ still holds and closes the file, and the router goes last.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import logging
 import os
 import resource
@@ -30,6 +29,7 @@ import zenoh
 from pydantic import BaseModel
 
 from bioimp.bus import RejectCounter, alive, open_session, query, subscribe
+from bioimp.launcher import DIRECT_LINK, ChildSetup, pair_placement
 from bioimp.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Ack, Gains, SafetyLimits
@@ -44,7 +44,6 @@ STOP_TIMEOUT_S = 10.0
 """SIGTERM, then SIGKILL after this; services stop within 1 s by contract."""
 RECORDER_CLOSE_TIMEOUT_S = 120.0
 """The recorder drains its queue before closing: generous, a backlog is written, not lost."""
-PR_SET_PDEATHSIG = 1
 ROUTER_CONFIG = """{
   // The experiment's private router (and its peers' transport settings). In lockstep one state is in flight at a time, so a
   // router that waits for a starved subscriber (the recorder on a loaded machine) costs
@@ -62,13 +61,6 @@ LOCKSTEP_STATE_TIMEOUT_S = 1.0
 In lockstep simulated time stands still while the controller thinks, so a state's wall-clock
 age says nothing about the arm; on a loaded machine the 0.05 s default would make the
 controller skip states and the run depend on the machine's load instead of the seed."""
-DIRECT_LINK = ("--mode", "peer", "--listen", "tcp/127.0.0.1:0")
-"""Sim, controller and recorder run as Zenoh peers: they find each other through the router
-(gossip), then every state, command and adaptation message takes a direct loopback link
-instead of two hops through the router, which then carries nothing (its CPU time over a run
-fell from 5.4 s to 0.4 s). Lockstep ran ~30 % faster with sim and controller direct and
-another ~10 % with the recorder too (docs/experiments.md). Each of them also loads the
-router's config below, so a lagging recorder slows the run instead of losing samples."""
 LOCKSTEP_COMMAND_WAIT_S = 3.0
 """The sim's --lockstep-timeout (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
 same reason: a slow answer delays the run instead of becoming a missed command."""
@@ -84,72 +76,19 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-_libc = ctypes.CDLL(None, use_errno=True)
-_prctl = _libc.prctl
-_sched_setaffinity = _libc.sched_setaffinity
-_sched_setscheduler = _libc.sched_setscheduler
-"""Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
-threads) must do as little as possible, so it makes these calls on ready-made arguments and
-nothing else."""
-_NO_PRIORITY = ctypes.c_int(0)
-"""struct sched_param for SCHED_BATCH, which takes priority 0."""
-
-
-def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
-    mask = (ctypes.c_uint64 * (max(cpus) // 64 + 1))()
-    for cpu in cpus:
-        mask[cpu // 64] |= 1 << (cpu % 64)
-    return mask
-
-
-class ChildSetup:
-    """Runs in the child before exec: SIGTERM if the experiment itself is killed (leaving no
-    stack behind), the CPUs it may use and, if asked, SCHED_BATCH; every thread it starts
-    inherits both."""
-
-    def __init__(self, cpus: frozenset[int] | None, batch: bool) -> None:
-        self._mask = None if cpus is None else _cpu_mask(cpus)
-        self._batch = batch
-
-    def __call__(self) -> None:
-        _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
-        if self._mask is not None:
-            _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
-        if self._batch:
-            _sched_setscheduler(0, os.SCHED_BATCH, ctypes.byref(_NO_PRIORITY))
-
-
 def _cpu_list(cpus: frozenset[int] | None) -> str:
     return "any CPU" if cpus is None else "CPU " + ",".join(map(str, sorted(cpus)))
 
 
-def lockstep_placement(
-    allowed: frozenset[int] | None = None,
-) -> tuple[frozenset[int] | None, frozenset[int] | None]:
-    """(CPUs of the lockstep chain, CPUs of everything else); (None, None) on one CPU.
-
-    Lockstep is serial: the sim waits for the controller's answer, the controller for the
-    sim's next state, so the two never need a CPU at the same time. On one CPU every hand-off
-    (Zenoh's receive thread, the loop thread, the answer) is a local wake-up; spread over
-    CPUs each one wakes another CPU, which on this 2-vCPU VM costs ~100 us (a raw Zenoh ping-pong
-    of two processes ran at 3 200 round trips/s free, 15 600/s on one CPU). The recorder and
-    the router, which only listen, take the other CPUs so they never delay the chain.
-    The chain also runs SCHED_BATCH (``Process(batch=True)``): a woken thread then waits for
-    the running one to block instead of preempting it, so a hand-off is one context switch,
-    not three (the woken thread would preempt the waker only to wait for the GIL it holds);
-    ~15 % more steps/s on this VM.
-    """
-    allowed = frozenset(os.sched_getaffinity(0)) if allowed is None else allowed
-    if len(allowed) < 2:
-        return None, None
-    chain = frozenset({max(allowed)})
-    return chain, allowed - chain
-
-
 def chain_setup() -> ChildSetup:
     """The pre-exec setup of a lockstep-chain process, placed as ``run_stack`` places it
-    (for processes started by other launchers, e.g. the benchmarks')."""
-    return ChildSetup(lockstep_placement()[0], batch=True)
+    (for processes started by other launchers, e.g. the benchmarks').
+
+    The chain also runs SCHED_BATCH: a woken thread then waits for the running one to block
+    instead of preempting it, so a hand-off is one context switch, not three (the woken
+    thread would preempt the waker only to wait for the GIL it holds); ~15 % more steps/s on
+    this VM."""
+    return ChildSetup(pair_placement()[0], batch=True)
 
 
 class Process:
@@ -226,7 +165,7 @@ class StackRun:
     cpu_s: dict[str, float] = field(default_factory=dict)
     """CPU seconds each process used over its whole life (start-up included)."""
     cpus: dict[str, list[int]] = field(default_factory=dict)
-    """The CPUs each pinned process ran on (empty: none pinned, see lockstep_placement)."""
+    """The CPUs each pinned process ran on (empty: none pinned, see bioimp.launcher.pair_placement)."""
 
 
 @dataclass(frozen=True)
@@ -276,7 +215,7 @@ def run_stack(
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     connect = ["--connect", endpoint, "--robot", config.robot]
     started: list[Process] = []
-    chain_cpus, other_cpus = lockstep_placement()
+    chain_cpus, other_cpus = pair_placement()
     if chain_cpus is not None:
         log.info(
             "CPUs: sim and controller on %s (SCHED_BATCH), router and recorder on %s",

@@ -5,15 +5,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from bioimp.experiments.launcher import Process, lockstep_placement
+from bioimp.experiments.launcher import Process
+from bioimp.launcher import pair_placement
 from tests.support import free_port, wait_until
 
 
 def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -> None:
-    assert lockstep_placement(frozenset({0, 1})) == (frozenset({1}), frozenset({0}))
-    assert lockstep_placement(frozenset({0, 2, 5})) == (frozenset({5}), frozenset({0, 2}))
+    assert pair_placement(frozenset({0, 1})) == (frozenset({1}), frozenset({0}))
+    assert pair_placement(frozenset({0, 2, 5})) == (frozenset({5}), frozenset({0, 2}))
     # One CPU: nothing to place, nothing pinned.
-    assert lockstep_placement(frozenset({3})) == (None, None)
+    assert pair_placement(frozenset({3})) == (None, None)
 
 
 def thread_cpus(pid: int) -> dict[int, frozenset[int]]:
