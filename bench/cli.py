@@ -17,7 +17,23 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
+
+from bioimp.cli_common import keep_env_to_self, settings_from_args
+from bioimp.settings import CommandSettings
+
 BENCHMARKS = ("law", "transport", "loop", "lockstep")
+
+
+class BenchSettings(CommandSettings):
+    duration: float | None = Field(
+        default=None, gt=0.0, description="Seconds of loop's and lockstep's measured phase."
+    )
+    quick: bool = Field(default=False, description="A few seconds per benchmark (CI).")
+    out: Path = Field(
+        default=Path("runs/bench-results.json"), description="Where to write the JSON results."
+    )
+    keep_logs: Path | None = Field(default=None, description="Keep the children's logs here.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,13 +54,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
+        default=None,
         help="a few seconds per benchmark: proves they run (CI), figures are rough",
     )
     parser.add_argument(
         "--out",
         type=Path,
         metavar="FILE.json",
-        default=Path("runs/bench-results.json"),
         help="where to write the JSON results (default runs/bench-results.json, git-ignored)",
     )
     parser.add_argument(
@@ -55,51 +71,53 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
+def run(parsed: argparse.Namespace) -> int:
     from bench import costs, law, lockstep, loop, transport
     from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
 
-    which = BENCHMARKS if args.which == "all" else (args.which,)
-    results: dict[str, Any] = {"machine": machine(), "quick": args.quick}
+    settings = settings_from_args(BenchSettings, parsed)
+    keep_env_to_self(BenchSettings)
+    which = BENCHMARKS if parsed.which == "all" else (parsed.which,)
+    results: dict[str, Any] = {"machine": machine(), "quick": settings.quick}
     facts = results["machine"]
     print(
-        f"bioimp bench {args.which}{' --quick' if args.quick else ''} on {facts['cpu']} "
+        f"bioimp bench {parsed.which}{' --quick' if settings.quick else ''} on {facts['cpu']} "
         f"x{facts['cores']} (load {facts['load_average_1m']}), python {facts['python']}, "
         f"zenoh {facts['zenoh']}"
     )
     failed = False
     if "law" in which:
-        results["law"] = law.measure(50_000 if args.quick else 300_000)
+        results["law"] = law.measure(50_000 if settings.quick else 300_000)
         print_table("law: us per tick, 7 joints", law.rows(results["law"]))
     over_zenoh = [name for name in which if name != "law"]
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
-        log_dir = args.keep_logs or Path(tmp)
+        log_dir = settings.keep_logs or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
         with children(log_dir) as group:
             try:
                 if over_zenoh:
                     endpoint, _router = start_router(group)
                     # loop and lockstep are divided by this: it is measured whenever they run.
-                    paced_s, b2b_s = (2.0, 1.0) if args.quick else (15.0, 10.0)
+                    paced_s, b2b_s = (2.0, 1.0) if settings.quick else (15.0, 10.0)
                     results["transport"] = transport.measure_all(group, endpoint, paced_s, b2b_s)
                     print_table(
                         "transport: raw zenoh ping-pong", transport.rows(results["transport"])
                     )
                 if "loop" in which or "lockstep" in which:
-                    results["costs"] = costs.measure(300 if args.quick else 5000)
+                    results["costs"] = costs.measure(300 if settings.quick else 5000)
                     print_table(
                         "costs: the stack's own work per tick", costs.rows(results["costs"])
                     )
                 if "loop" in which:
-                    seconds = args.duration or (3.0 if args.quick else 60.0)
+                    seconds = settings.duration or (3.0 if settings.quick else 60.0)
                     results["loop"] = loop.run(
                         group, endpoint, results["transport"], results["costs"], seconds
                     )
                     print_table("loop: realtime sim + controller", loop.rows(results["loop"]))
                 if "lockstep" in which:
-                    seconds = args.duration or (3.0 if args.quick else 20.0)
-                    scenarios = ("sawing",) if args.quick else lockstep.SCENARIOS
+                    seconds = settings.duration or (3.0 if settings.quick else 20.0)
+                    scenarios = ("sawing",) if settings.quick else lockstep.SCENARIOS
                     results["lockstep"] = lockstep.run(
                         group, endpoint, results["transport"], results["costs"], seconds, scenarios
                     )
@@ -108,6 +126,6 @@ def run(args: argparse.Namespace) -> int:
                 print(f"bioimp bench: {exc}", file=sys.stderr)
                 results["error"] = str(exc)[:4000]
                 failed = True
-    write_json(args.out, results)
-    print(f"\nwrote {args.out}")
+    write_json(settings.out, results)
+    print(f"\nwrote {settings.out}")
     return 1 if failed else 0

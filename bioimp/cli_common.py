@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import TypeVar
 
@@ -39,7 +40,10 @@ def not_implemented(args: argparse.Namespace) -> int:
 
 
 def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:
-    """CLI values (those given) override BIOIMP_* env; exit 2 with a readable error if invalid."""
+    """CLI values (those given) override BIOIMP_* env; exit 2 with a readable error if invalid.
+
+    Options must default to None (booleans too: ``store_true`` with ``default=None``), so
+    that an option not given leaves the environment's value, then the field's default."""
     given = {
         name: value
         for name, value in vars(args).items()
@@ -50,8 +54,18 @@ def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: obje
         return cls(**given)
     except ValidationError as exc:
         lines = [
-            f"  --{'-'.join(str(p) for p in e['loc']).replace('_', '-')}: {e['msg']}"
+            f"  --{'-'.join(str(p) for p in e['loc']).replace('_', '-')} "
+            f"(BIOIMP_{str(e['loc'][0]).upper()}): {e['msg']}"
             for e in exc.errors()
         ]
         print(f"bioimp {args.command}: invalid settings:\n" + "\n".join(lines), file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def keep_env_to_self(cls: type[BaseSettings]) -> None:
+    """Unset the BIOIMP_* variables of a launching command's own options: the services it
+    starts get what they need as flags and must not read, e.g., `soak`'s BIOIMP_DURATION as
+    their own --duration."""
+    own = {f"bioimp_{name}" for name in cls.model_fields}  # pydantic-settings ignores case
+    for key in [key for key in os.environ if key.lower() in own]:
+        del os.environ[key]

@@ -3,8 +3,9 @@
     bioimp health controller robot --connect tcp/router:7447
 
 Exits 0 when every named service of the robot holds its token ``bioimp/{robot}/health/{name}``
-(and, with --http, when the URL answers 2xx), else 1, printing what is missing. Container
-healthchecks (compose.yaml) and operators use it; without names it lists who is alive.
+(and, with --http, when the URL answers 2xx), else 1, printing what is missing; 2 for a
+service name it does not know. Container healthchecks (compose.yaml) and operators use it;
+without names it lists who is alive.
 """
 
 from __future__ import annotations
@@ -14,9 +15,16 @@ import sys
 import urllib.error
 import urllib.request
 
+from pydantic import Field
+
 from bioimp.cli_common import add_service_arguments, settings_from_args
 from bioimp.settings import ServiceSettings
 from schemas.keys import SERVICES
+
+
+class HealthSettings(ServiceSettings):
+    http: str | None = Field(default=None, description="Also require this URL to answer 2xx.")
+    timeout: float = Field(default=2.0, gt=0.0, description="Seconds to wait for answers.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,9 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--http", metavar="URL", help="also require this URL to answer 2xx (e.g. /api/v1/healthz)"
     )
-    parser.add_argument(
-        "--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)"
-    )
+    parser.add_argument("--timeout", type=float, help="seconds to wait for answers (default 2)")
     add_service_arguments(parser)
 
 
@@ -51,10 +57,10 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         print(f"bioimp health: unknown service(s) {unknown}; known: {SERVICES}", file=sys.stderr)
         return 2
-    settings = settings_from_args(ServiceSettings, args)
+    settings = settings_from_args(HealthSettings, args)
     try:
-        with open_session(settings, wait_s=args.timeout) as session:
-            keys = alive(session, f"{PREFIX}/{settings.robot}/health/*", timeout=args.timeout)
+        with open_session(settings, wait_s=settings.timeout) as session:
+            keys = alive(session, f"{PREFIX}/{settings.robot}/health/*", timeout=settings.timeout)
     except ConnectionError as exc:
         print(f"unhealthy: {exc}", file=sys.stderr)
         return 1
@@ -64,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         print(f"unhealthy: not alive: {', '.join(missing)}", file=sys.stderr)
         return 1
-    if args.http and not http_ok(args.http, args.timeout):
-        print(f"unhealthy: {args.http} does not answer 2xx", file=sys.stderr)
+    if settings.http and not http_ok(settings.http, settings.timeout):
+        print(f"unhealthy: {settings.http} does not answer 2xx", file=sys.stderr)
         return 1
     return 0

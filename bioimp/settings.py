@@ -1,24 +1,31 @@
-"""Settings shared by every service: robot id and Zenoh connectivity (env prefix BIOIMP_)."""
+"""Settings of every command (env prefix BIOIMP_), and those every service shares: robot id
+and Zenoh connectivity."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import AfterValidator, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from schemas.keys import DEFAULT_ROBOT, check_robot_id
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+RobotId = Annotated[str, AfterValidator(check_robot_id)]
 
 
-class ServiceSettings(BaseSettings):
-    """Base of every service's settings. CLI flags override BIOIMP_* environment variables."""
+class CommandSettings(BaseSettings):
+    """Base of every command's settings: option ``--foo-bar`` is field ``foo_bar`` and reads
+    ``BIOIMP_FOO_BAR``; flags given override the environment (cli_common.settings_from_args)."""
 
     model_config = SettingsConfigDict(env_prefix="BIOIMP_", extra="forbid", validate_default=True)
 
-    robot: str = Field(default=DEFAULT_ROBOT, description="Robot id: one key chunk.")
+
+class ServiceSettings(CommandSettings):
+    """Base of every service's settings."""
+
+    robot: RobotId = Field(default=DEFAULT_ROBOT, description="Robot id: one key chunk.")
     connect: list[str] = Field(
         default_factory=lambda: [DEFAULT_ROUTER],
         description="Zenoh endpoints to connect to (a router), e.g. tcp/10.0.0.5:7447.",
@@ -31,11 +38,6 @@ class ServiceSettings(BaseSettings):
         default="client", description="Zenoh session mode; services talk through a router."
     )
     log_level: Literal["debug", "info", "warning", "error"] = "info"
-
-    @field_validator("robot")
-    @classmethod
-    def _robot_is_a_chunk(cls, value: str) -> str:
-        return check_robot_id(value)
 
     @field_validator("zenoh_config")
     @classmethod

@@ -7,8 +7,9 @@ Starts its own Zenoh router on a free loopback port, the realtime sawing simulat
 controller and the supervisor (each its own process, logs in --log-dir), then for --duration
 seconds: every --gain-period s it PUTs alternating gains through the supervisor's REST API
 (each must be acknowledged with the next revision: an error, a timeout or a skipped revision
-is a lost ack); every 0.5-2 s it publishes a random perturbation (10-60 N on a forearm or
-upper-arm link, 0.1-0.5 s); every second it samples each service's resident memory.
+is a lost ack); every 0.5-2 s it publishes a random perturbation (10-60 N along +x, +y, +z or -z
+on left_lower_forearm, left_upper_forearm or left_lower_elbow, for 0.1-0.5 s); every second
+it samples each service's resident memory.
 
 Passes (exit 0) when no service exited, no ack was lost, and each service's RSS over the last
 fifth of the run is within --rss-growth-mb of the second fifth (the first is warm-up). Prints
@@ -29,27 +30,48 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
+
+from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.experiments.launcher import Process, free_port
+from bioimp.settings import CommandSettings
 
 PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
 SERVICES = ("router", "sim", "controller", "supervisor")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=600.0, help="seconds (default 600)")
-    parser.add_argument(
-        "--gain-period", type=float, default=1.0, help="seconds between gain changes (default 1)"
+class SoakSettings(CommandSettings):
+    duration: float = Field(default=600.0, gt=0.0, description="Seconds of realtime sawing.")
+    gain_period: float = Field(default=1.0, gt=0.0, description="Seconds between gain changes.")
+    seed: int = Field(default=0, description="Seed of the perturbations.")
+    rss_growth_mb: float = Field(
+        default=5.0, ge=0.0, description="Largest accepted RSS growth per service, MB."
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the perturbations")
+    log_dir: Path | None = Field(default=None, description="Service logs (default: a temp dir).")
+    json_file: Path | None = Field(default=None, description="Also write the figures here.")
+    # (not `json`: that would shadow pydantic's BaseModel.json)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--duration", type=float, help="seconds (default 600)")
+    parser.add_argument(
+        "--gain-period", type=float, help="seconds between gain changes (default 1)"
+    )
+    parser.add_argument("--seed", type=int, help="seed of the perturbations (default 0)")
     parser.add_argument(
         "--rss-growth-mb",
         type=float,
-        default=5.0,
         help="largest accepted RSS growth per service from the second to the last fifth of "
         "the run, MB (default 5: an idle 600 s run grew the controller by 2.2 MB)",
     )
     parser.add_argument("--log-dir", type=Path, help="service logs (default: a temporary dir)")
-    parser.add_argument("--json", type=Path, metavar="FILE", help="also write the figures here")
+    parser.add_argument(
+        "--json",
+        dest="json_file",
+        type=Path,
+        metavar="FILE",
+        help="also write the figures here (env BIOIMP_JSON_FILE)",
+    )
 
 
 def rss_mb(pid: int) -> float | None:
@@ -119,7 +141,7 @@ class Stack:
                 proc.stop(5.0)
 
 
-def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
+def soak(settings: SoakSettings, log_dir: Path) -> Figures:
     import httpx
 
     from bioimp import bus
@@ -131,13 +153,12 @@ def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
 
     figures = Figures()
     stack = Stack(log_dir)
-    rng = random.Random(args.seed)
+    rng = random.Random(settings.seed)
     robot = "baxter-left"
     latest: dict[str, Any] = {}
     try:
         stack.start_all()
-        settings = ServiceSettings(connect=[stack.endpoint])
-        with bus.open_session(settings, wait_s=10) as session:
+        with bus.open_session(ServiceSettings(connect=[stack.endpoint]), wait_s=10) as session:
             rejects = bus.RejectCounter("soak")
             subs = [
                 bus.subscribe(
@@ -169,9 +190,9 @@ def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
             started = time.monotonic()
             next_gain = next_rss = started
             next_perturb = started + rng.uniform(0.5, 2.0)
-            while (now := time.monotonic()) - started < args.duration and not stack.exited():
+            while (now := time.monotonic()) - started < settings.duration and not stack.exited():
                 if now >= next_gain:
-                    next_gain += args.gain_period
+                    next_gain += settings.gain_period
                     body = gains[figures.gain_writes % 2].model_dump(mode="json")
                     figures.gain_writes += 1
                     sent = time.perf_counter()
@@ -260,11 +281,11 @@ def soak(args: argparse.Namespace, log_dir: Path) -> Figures:
             "watchdog_trips": r.watchdog_trips,
             "rejected": r.rejected,
         }
-    judge(figures, args)
+    judge(figures, settings)
     return figures
 
 
-def judge(figures: Figures, args: argparse.Namespace) -> None:
+def judge(figures: Figures, settings: SoakSettings) -> None:
     if figures.exited:
         figures.verdict.append(f"services exited: {figures.exited}")
     if figures.lost_acks:
@@ -272,17 +293,19 @@ def judge(figures: Figures, args: argparse.Namespace) -> None:
     if figures.gain_writes == 0:
         figures.verdict.append("no gain change was made")
     for name, growth in figures.rss_growth_mb.items():
-        if growth > args.rss_growth_mb:
-            figures.verdict.append(f"{name} RSS grew {growth} MB > {args.rss_growth_mb} MB")
+        if growth > settings.rss_growth_mb:
+            figures.verdict.append(f"{name} RSS grew {growth} MB > {settings.rss_growth_mb} MB")
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.log_dir is not None:
-        args.log_dir.mkdir(parents=True, exist_ok=True)
-        figures = soak(args, args.log_dir)
+def run(parsed: argparse.Namespace) -> int:
+    settings = settings_from_args(SoakSettings, parsed)
+    keep_env_to_self(SoakSettings)
+    if settings.log_dir is not None:
+        settings.log_dir.mkdir(parents=True, exist_ok=True)
+        figures = soak(settings, settings.log_dir)
     else:
         with tempfile.TemporaryDirectory(prefix="bioimp-soak-") as tmp:
-            figures = soak(args, Path(tmp))
+            figures = soak(settings, Path(tmp))
     print(f"soak: {figures.duration_s:.1f} s of realtime sawing")
     print(
         f"  gain changes over HTTP: {figures.gain_writes} sent, {figures.gain_acks} acked, "
@@ -293,8 +316,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  robot side: {figures.robot}")
     for name, rss in figures.rss_mb.items():
         print(f"  RSS {name}: {rss} MB, growth {figures.rss_growth_mb[name]} MB")
-    if args.json is not None:
-        args.json.write_text(json.dumps(asdict(figures), indent=2))
+    if settings.json_file is not None:
+        settings.json_file.write_text(json.dumps(asdict(figures), indent=2))
     if figures.verdict:
         print("soak FAILED: " + "; ".join(figures.verdict))
         return 1

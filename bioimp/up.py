@@ -26,11 +26,14 @@ import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+from pydantic import Field
+
+from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.launcher import USAGE_ERROR, Backoff, Launcher, Service
-from bioimp.settings import DEFAULT_ROUTER
-from schemas.keys import DEFAULT_ROBOT, check_robot_id
+from bioimp.settings import DEFAULT_ROUTER, CommandSettings, RobotId
+from schemas.keys import DEFAULT_ROBOT
 
 PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
 """The controller's preset per scenario; without a partner it runs the default task's gains."""
@@ -46,45 +49,58 @@ def default_state_dir() -> Path:
     return Path(base) / "bioimp"
 
 
+class UpSettings(CommandSettings):
+    scenario: Literal["disturbance", "none", "sawing"] = Field(
+        default="sawing", description="The simulated partner; the controller's preset follows."
+    )
+    backend: Literal["sim", "gateway"] = Field(
+        default="sim", description="Robot side: the realtime simulator or the Baxter gateway."
+    )
+    ros_python: str | None = Field(
+        default=None, description="With the gateway: a Python that can import rospy."
+    )
+    record: Path | None = Field(default=None, description="Also record bioimp/** into this MCAP.")
+    port: int = Field(default=8000, ge=1, le=65535, description="Dashboard/API port.")
+    host: str = Field(default="127.0.0.1", description="Dashboard/API bind address.")
+    state_dir: Path | None = Field(
+        default=None, description="Supervisor state and logs (default $XDG_STATE_HOME/bioimp)."
+    )
+    robot: RobotId = Field(default=DEFAULT_ROBOT, description="Robot id: one key chunk.")
+    router: str = Field(default=DEFAULT_ROUTER, description="Where the local Zenoh router listens.")
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenario",
         choices=sorted(PRESET_OF_SCENARIO),
-        default="sawing",
         help="the simulated partner (default sawing); the controller's preset follows it "
         "(sawing->sawing, disturbance->disturbance, none->sawing)",
     )
     parser.add_argument(
         "--backend",
         choices=["sim", "gateway"],
-        default="sim",
         help="robot side: sim (pybullet, realtime) or gateway (a real Baxter over ROS 1; "
         "set ROS_MASTER_URI); nothing else changes (default sim)",
     )
     parser.add_argument(
         "--ros-python",
         metavar="PYTHON",
-        help="with --backend gateway: a Python that can import rospy (default: "
-        "$BIOIMP_ROS_PYTHON, else this one if it can, else the project's .venv-ros/bin/python "
-        "made by ./dev)",
+        help="with --backend gateway: a Python that can import rospy (default: this one if "
+        "it can, else the project's .venv-ros/bin/python made by ./dev)",
     )
     parser.add_argument("--record", metavar="FILE", help="also record bioimp/** into this MCAP")
-    parser.add_argument("--port", type=int, default=8000, help="dashboard/API port (default 8000)")
-    parser.add_argument(
-        "--host", default="127.0.0.1", help="dashboard/API bind address (default 127.0.0.1)"
-    )
+    parser.add_argument("--port", type=int, help="dashboard/API port (default 8000)")
+    parser.add_argument("--host", help="dashboard/API bind address (default 127.0.0.1)")
     parser.add_argument(
         "--state-dir",
         type=Path,
         help="supervisor state (SQLite, generated API token) and logs "
-        "(default $XDG_STATE_HOME/bioimp or ~/.local/state/bioimp)",
+        "(default $XDG_STATE_HOME/bioimp, else ~/.local/state/bioimp)",
     )
-    parser.add_argument(
-        "--robot", default=DEFAULT_ROBOT, help=f"robot id, one key chunk (default {DEFAULT_ROBOT})"
-    )
+    parser.add_argument("--robot", help=f"robot id, one key chunk (default {DEFAULT_ROBOT})")
     parser.add_argument(
         "--router",
-        default=DEFAULT_ROUTER,
         metavar="ENDPOINT",
         help=f"where the local Zenoh router listens; every service connects to it "
         f"(default {DEFAULT_ROUTER})",
@@ -92,7 +108,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--log-level",
         choices=["debug", "info", "warning", "error"],
-        default="info",
         help="log level of every service (default info)",
     )
 
@@ -130,41 +145,40 @@ def has_rospy(python: str) -> bool:
         return False
 
 
-def ros_python(explicit: str | None) -> str | None:
+def ros_python(given: str | None) -> str | None:
     """The interpreter for the gateway: one that imports rospy (Debian's, via .venv-ros)."""
-    given = explicit or os.environ.get("BIOIMP_ROS_PYTHON")
     candidates = [given] if given else [sys.executable, str(PROJECT / ".venv-ros/bin/python")]
     return next((c for c in candidates if Path(c).exists() and has_rospy(c)), None)
 
 
-def plan(args: argparse.Namespace) -> Plan:
+def plan(settings: UpSettings) -> Plan:
     """The command line of every service; the same flags an operator would type by hand."""
-    robot = check_robot_id(args.robot)
-    state_dir: Path = (args.state_dir or default_state_dir()).expanduser().resolve()
+    robot = settings.robot
+    state_dir: Path = (settings.state_dir or default_state_dir()).expanduser().resolve()
     supervisor_dir = state_dir / "supervisor"
-    common = ["--robot", robot, "--connect", args.router, "--log-level", args.log_level]
-    if args.backend == "sim":
+    common = ["--robot", robot, "--connect", settings.router, "--log-level", settings.log_level]
+    if settings.backend == "sim":
         robot_side = Service(
             "robot",
-            bioimp_command("sim", "--clock", "realtime", "--scenario", args.scenario, *common),
+            bioimp_command("sim", "--clock", "realtime", "--scenario", settings.scenario, *common),
         )
     else:
         robot_side = Service(
             "robot",
-            bioimp_command("gateway", *common, python=args.ros_python or sys.executable),
+            bioimp_command("gateway", *common, python=settings.ros_python or sys.executable),
             fatal_exit_codes=frozenset({USAGE_ERROR, EXIT_NO_ROS}),
         )
     services = [
-        Service("router", bioimp_command("router", "--listen", args.router)),
+        Service("router", bioimp_command("router", "--listen", settings.router)),
         robot_side,
         Service(
             "controller",
             bioimp_command(
                 "controller",
-                *("--preset", PRESET_OF_SCENARIO[args.scenario]),
+                *("--preset", PRESET_OF_SCENARIO[settings.scenario]),
                 # The law's increments are per 1 ms tick: Baxter publishes state at ~100 Hz,
                 # so with hardware the controller ticks on its own 1 kHz deadline timer.
-                *(("--clock", "internal") if args.backend == "gateway" else ()),
+                *(("--clock", "internal") if settings.backend == "gateway" else ()),
                 *common,
             ),
         ),
@@ -172,14 +186,14 @@ def plan(args: argparse.Namespace) -> Plan:
             "supervisor",
             bioimp_command(
                 "supervisor",
-                *("--host", args.host, "--port", str(args.port)),
+                *("--host", settings.host, "--port", str(settings.port)),
                 *("--state-dir", str(supervisor_dir)),
                 *common,
             ),
         ),
     ]
-    if args.record:
-        out = Path(args.record).expanduser().resolve()
+    if settings.record:
+        out = Path(settings.record).expanduser().resolve()
 
         def recorder(path: Path) -> list[str]:
             return bioimp_command("record", "--out", str(path), *common)
@@ -193,11 +207,11 @@ def plan(args: argparse.Namespace) -> Plan:
         )
     for service in services:
         service.stage = SHUTDOWN_STAGES[service.name]
-    host = "127.0.0.1" if args.host in ("0.0.0.0", "::", "") else args.host
+    host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     return Plan(
         services=services,
         state_dir=state_dir,
-        dashboard_url=f"http://{host}:{args.port}/",
+        dashboard_url=f"http://{host}:{settings.port}/",
         token_path=supervisor_dir / TOKEN_FILE,
         expected_health=tuple(s.name for s in services if s.name != "router"),
     )
@@ -305,20 +319,18 @@ class HealthWatch:
             )
 
 
-def run(args: argparse.Namespace) -> int:
+def run(parsed: argparse.Namespace) -> int:
+    settings = settings_from_args(UpSettings, parsed)
+    keep_env_to_self(UpSettings)
     # The health watch reports the router itself; the session's retry warnings are noise here.
     logging.getLogger("bioimp.bus").setLevel(logging.ERROR)
     console = Console()
-    try:
-        the_plan = plan(args)
-    except ValueError as exc:
-        print(f"bioimp up: {exc}", file=sys.stderr)
-        return 2
+    the_plan = plan(settings)
     busy = [
         f"{what} port {host}:{port} is in use"
         for what, address in (
-            ("router", endpoint_address(args.router)),
-            ("dashboard", (args.host, args.port)),
+            ("router", endpoint_address(settings.router)),
+            ("dashboard", (settings.host, settings.port)),
         )
         if address is not None
         for host, port in [address]
@@ -332,28 +344,28 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
 
-    if args.backend == "gateway":
-        python = ros_python(args.ros_python)
+    if settings.backend == "gateway":
+        python = ros_python(settings.ros_python)
         if python is None:
             print(
                 "bioimp up: --backend gateway needs a Python with ROS 1 (rospy); none found "
-                f"(tried {args.ros_python or sys.executable} and {PROJECT / '.venv-ros'}). "
+                f"(tried {settings.ros_python or sys.executable} and {PROJECT / '.venv-ros'}). "
                 "Run `./dev up --backend gateway` (it makes .venv-ros where Debian's "
                 "python3-rospy is installed) or pass --ros-python; see docs/gateway.md.",
                 file=sys.stderr,
             )
             return EXIT_NO_ROS
-        args.ros_python = python
-        the_plan = plan(args)
+        settings.ros_python = python
+        the_plan = plan(settings)
 
     log_dir = the_plan.state_dir / "logs"
-    preset = PRESET_OF_SCENARIO[args.scenario]
+    preset = PRESET_OF_SCENARIO[settings.scenario]
     console.say(
-        f"bioimp up: robot {args.robot}, backend {args.backend}, scenario {args.scenario}, "
-        f"preset {preset}"
+        f"bioimp up: robot {settings.robot}, backend {settings.backend}, "
+        f"scenario {settings.scenario}, preset {preset}"
     )
-    if args.record:
-        out = Path(args.record)
+    if settings.record:
+        out = Path(settings.record)
         console.say(f"  recording: {out} (after a recorder restart: {numbered(out, 2).name}, ...)")
     console.say(f"  dashboard: {the_plan.dashboard_url}")
     console.say(
@@ -379,7 +391,7 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, on_signal)
 
-    watch = HealthWatch(the_plan, args.router, args.robot, console, stop)
+    watch = HealthWatch(the_plan, settings.router, settings.robot, console, stop)
     watch.start()
     try:
         code = launcher.run(stop)

@@ -20,16 +20,33 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import Field
+
+from bioimp.cli_common import keep_env_to_self, settings_from_args
+from bioimp.settings import CommandSettings
 
 EXPERIMENTS = ("disturbance", "sawing")
 
 
+class ExperimentSettings(CommandSettings):
+    seed: int = Field(default=1, ge=0, le=2**32 - 1, description="Seed of the partner.")
+    duration: float | None = Field(
+        default=None, gt=0.0, description="Simulated seconds (default: the experiment's)."
+    )
+    out: Path | None = Field(default=None, description="Output directory.")
+    preset: Literal["disturbance", "sawing"] | None = Field(
+        default=None, description="Gain preset to start with (default: the experiment's)."
+    )
+    gains: Path | None = Field(default=None, description="A Gains JSON file to set first.")
+    analyse: Path | None = Field(default=None, description="Re-analyse this earlier run.")
+    ablation: bool = Field(default=False, description="Also run fixed K_min and fixed K_max.")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("experiment", choices=EXPERIMENTS, help="which of the paper's tasks")
-    parser.add_argument(
-        "--seed", type=int, default=1, help="seed of the simulated partner (default 1)"
-    )
+    parser.add_argument("--seed", type=int, help="seed of the simulated partner (default 1)")
     parser.add_argument(
         "--duration",
         type=float,
@@ -65,12 +82,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ablation",
         action="store_true",
+        default=None,
         help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
         "compare posture error, stiffness and torque",
     )
 
 
-def run(args: argparse.Namespace) -> int:
+def run(parsed: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse, run_experiment
@@ -78,39 +96,41 @@ def run(args: argparse.Namespace) -> int:
     from bioimp.process import setup_logging, stop_on_signals
     from schemas.messages import Gains
 
+    settings = settings_from_args(ExperimentSettings, parsed)
+    keep_env_to_self(ExperimentSettings)
+    experiment = parsed.experiment
     setup_logging("info", "experiment")
     gains = None
-    if args.gains is not None:
+    if settings.gains is not None:
         try:
-            gains = Gains.model_validate_json(args.gains.read_bytes())
+            gains = Gains.model_validate_json(settings.gains.read_bytes())
         except (OSError, ValidationError) as exc:
-            print(f"bioimp experiment: cannot use --gains {args.gains}: {exc}", file=sys.stderr)
+            print(f"bioimp experiment: cannot use --gains {settings.gains}: {exc}", file=sys.stderr)
             return 2
-    duration = args.duration if args.duration is not None else DEFAULT_DURATION_S[args.experiment]
-    if duration <= 0:
-        print("bioimp experiment: --duration must be > 0", file=sys.stderr)
-        return 2
-    if args.analyse is not None:
-        if not (args.analyse / "summary.json").is_file():
-            print(f"bioimp experiment: no summary.json in {args.analyse}", file=sys.stderr)
+    duration = (
+        settings.duration if settings.duration is not None else DEFAULT_DURATION_S[experiment]
+    )
+    if settings.analyse is not None:
+        if not (settings.analyse / "summary.json").is_file():
+            print(f"bioimp experiment: no summary.json in {settings.analyse}", file=sys.stderr)
             return 2
         started = time.monotonic()
-        return _conclude(args.experiment, args.analyse, reanalyse(args.analyse), started)
-    out = args.out or Path("runs") / f"{args.experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
+        return _conclude(experiment, settings.analyse, reanalyse(settings.analyse), started)
+    out = settings.out or Path("runs") / f"{experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     stop = threading.Event()
     stop_on_signals(stop)
     started = time.monotonic()
     try:
         summary = run_experiment(
-            args.experiment,
-            seed=args.seed,
+            experiment,
+            seed=settings.seed,
             duration=duration,
             out_dir=out,
-            preset_name=args.preset or args.experiment,
+            preset_name=settings.preset or experiment,
             gains=gains,
-            ablation=args.ablation,
+            ablation=settings.ablation,
             stop=stop,
-            label=None if args.gains is None else f"gains from {args.gains.name}",
+            label=None if settings.gains is None else f"gains from {settings.gains.name}",
         )
     except KeyboardInterrupt:
         print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)
@@ -118,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     except StackError as exc:
         print(f"bioimp experiment: the stack failed: {exc}", file=sys.stderr)
         return 3
-    return _conclude(args.experiment, out, summary, started)
+    return _conclude(experiment, out, summary, started)
 
 
 def _conclude(experiment: str, out: Path, summary: dict[str, Any], started: float) -> int:

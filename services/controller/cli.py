@@ -62,7 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         dest="status_period_s",
         type=float,
         metavar="S",
-        help="seconds between two status messages (default 1: the contract's 1 Hz)",
+        help="seconds between two status messages (default 1: the contract's 1 Hz; env "
+        "BIOIMP_STATUS_PERIOD_S)",
     )
     add_service_arguments(parser)
 

@@ -21,10 +21,14 @@ from bioimp.cli_common import add_service_arguments, settings_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    what = parser.add_mutually_exclusive_group(required=True)
+    # Not required by argparse: --out may come from BIOIMP_OUT (the settings then insist).
+    what = parser.add_mutually_exclusive_group()
     what.add_argument("--out", type=Path, metavar="FILE.mcap", help="record into this file")
     what.add_argument(
-        "--info", type=Path, metavar="FILE", help="print channels, counts, duration of a recording"
+        "--info",
+        type=Path,
+        metavar="FILE",
+        help="print channels, counts, duration of a recording instead (a mode: no env variable)",
     )
     parser.add_argument(
         "--keys", help="Zenoh key expression to record (default 'bioimp/**': every robot)"

@@ -16,7 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--state-dir",
         metavar="DIR",
-        help="SQLite database and generated token (default ~/.local/state/bioimp/supervisor)",
+        help="SQLite database and generated token (default $XDG_STATE_HOME/bioimp/supervisor, "
+        "else ~/.local/state/bioimp/supervisor)",
     )
     group.add_argument(
         "--token-file",

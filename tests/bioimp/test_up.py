@@ -15,8 +15,9 @@ import httpx
 import zenoh
 
 from bioimp.bus import RejectCounter, open_session, query, subscribe
+from bioimp.cli_common import settings_from_args
 from bioimp.settings import ServiceSettings
-from bioimp.up import add_arguments, plan
+from bioimp.up import UpSettings, add_arguments, plan
 from schemas import keys
 from schemas.messages import Gains
 from schemas.presets import preset
@@ -26,10 +27,10 @@ from tests.support import Proc, free_port, wait_until
 ROBOT = "baxter-left"
 
 
-def parse_up(*argv: str) -> argparse.Namespace:
+def parse_up(*argv: str) -> UpSettings:
     parser = argparse.ArgumentParser()
     add_arguments(parser)
-    return parser.parse_args(list(argv))
+    return settings_from_args(UpSettings, parser.parse_args(list(argv)))
 
 
 def started_pids(output: str) -> dict[str, int]:
