@@ -13,8 +13,8 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
+from fastapi import FastAPI, Request, WebSocket
+from fastapi.exceptions import RequestValidationError, WebSocketRequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -239,6 +239,11 @@ def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
         fields = field_errors(exc.errors())
         body = ApiError(error="validation", detail=f"{len(fields)} invalid field(s)", fields=fields)
         return _error(422, body)
+
+    @app.exception_handler(WebSocketRequestValidationError)
+    async def on_invalid_stream(websocket: WebSocket, exc: WebSocketRequestValidationError) -> None:
+        problems = "; ".join(f"{f.field}: {f.message}" for f in field_errors(exc.errors()))
+        await telemetry.refuse(websocket, "validation", problems)
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(_request: Request, exc: StarletteHTTPException) -> JSONResponse:

@@ -15,11 +15,25 @@ from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from services.supervisor.core import Supervisor
 from services.supervisor.deps import READ, READ_ERRORS, Link, RobotId, errors
 from services.supervisor.fleet import RobotLink
-from services.supervisor.models import Telemetry
+from services.supervisor.models import ApiError, ErrorCode, Telemetry
 from services.supervisor.security import TokenSet, is_loopback
 
 router = APIRouter(tags=["telemetry"])
 POLICY_VIOLATION = 1008
+MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
+
+
+async def refuse(websocket: WebSocket, error: ErrorCode, detail: str) -> None:
+    """Accept, then close with 1008 and ``{"error", "detail"}`` (ApiError's codes) as the
+    reason: refused before the handshake, a client would only see a bare HTTP 403."""
+    reason = ApiError(error=error, detail=detail).model_dump_json(include={"error", "detail"})
+    while len(reason.encode()) > MAX_CLOSE_REASON_BYTES:
+        detail = detail[:-8]
+        reason = ApiError(error=error, detail=detail + "...").model_dump_json(
+            include={"error", "detail"}
+        )
+    await websocket.accept()
+    await websocket.close(code=POLICY_VIOLATION, reason=reason)
 
 
 def latest(link: RobotLink) -> Telemetry:
@@ -54,9 +68,15 @@ async def stream_telemetry(
     tokens: TokenSet = websocket.app.state.tokens
     client = websocket.client.host if websocket.client else None
     needs_token = supervisor.settings.require_read_token or not is_loopback(client)
+    if needs_token and not token:
+        await refuse(websocket, "unauthorized", "this needs ?token=<token>")
+        return
+    if needs_token and tokens.identify(token or "") is None:
+        await refuse(websocket, "forbidden", "the token is not valid for this supervisor")
+        return
     link = supervisor.link(robot)
-    if link is None or (needs_token and (token is None or tokens.identify(token) is None)):
-        await websocket.close(code=POLICY_VIOLATION)
+    if link is None:
+        await refuse(websocket, "not_found", f"no service of robot {robot!r} has been seen")
         return
     await websocket.accept()
     period = 1.0 / min(max_hz, supervisor.settings.stream_max_hz)
