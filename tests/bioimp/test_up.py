@@ -16,6 +16,7 @@ import zenoh
 
 from bioimp.bus import RejectCounter, open_session, query, subscribe
 from bioimp.cli_common import settings_from_args
+from bioimp.launcher import pair_placement
 from bioimp.settings import ServiceSettings
 from bioimp.up import UpSettings, add_arguments, plan
 from schemas import keys
@@ -47,6 +48,22 @@ def gone(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] == "Z"
     except FileNotFoundError:
         return True
+
+
+def thread_cpus(pid: int) -> set[frozenset[int]]:
+    """The CPU sets of every thread of a process (one set if they all agree)."""
+    return {frozenset(os.sched_getaffinity(int(tid))) for tid in os.listdir(f"/proc/{pid}/task")}
+
+
+def samples_received(port: int) -> dict[str, int]:
+    """The supervisor's count of telemetry samples received per stream (its /metrics)."""
+    text = httpx.get(f"http://127.0.0.1:{port}/api/v1/metrics", timeout=30).text
+    found = re.findall(
+        rf'^bioimp_supervisor_samples_received_total\{{robot="{ROBOT}",stream="(\w+)"\}} (\d+)',
+        text,
+        re.M,
+    )
+    return {stream: int(count) for stream, count in found}
 
 
 def controller_gains(session: zenoh.Session) -> Gains | None:
@@ -126,6 +143,29 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
             "controller commanding and the sim in torque mode",
         )
 
+        # The placement: the real-time pair's every thread on the pair's CPU, the rest apart.
+        pair_cpus, other_cpus = pair_placement()
+        if pair_cpus is not None:
+            pids = started_pids(up.output)
+            for name in ("robot", "controller"):
+                assert thread_cpus(pids[name]) == {pair_cpus}, name
+            for name in ("router", "supervisor", "recorder"):
+                assert thread_cpus(pids[name]) == {other_cpus}, name
+
+        # The supervisor takes the <= 50 Hz telemetry keys, never the 1 kHz streams: at most
+        # one sample in 20 of the sim's steps reaches it (plus one in flight at each end).
+        def steps() -> int:
+            status = statuses["robot"]
+            assert isinstance(status, RobotStatus)
+            return status.steps
+
+        before, steps_before = samples_received(port), steps()
+        wait_until(lambda: steps() > steps_before + 2000, 60, "2000 more steps")
+        after, steps_after = samples_received(port), steps()
+        for stream in ("joint_state", "adaptation"):
+            received = after[stream] - before[stream]
+            assert 0 < received <= (steps_after - steps_before) / 20 + 2, (stream, received)
+
         # A preset applied over HTTP takes effect on the controller (asked over Zenoh).
         assert same_gains(controller_gains(session), preset("sawing"))
         token = (state / "supervisor" / "tokens").read_text().split()[-1].split(":", 1)[1]
@@ -174,3 +214,33 @@ def test_the_gateway_backend_without_ros_stops_before_starting_anything(tmp_path
     assert result.returncode == 3, result.stdout + result.stderr
     assert "needs a Python with ROS 1" in result.stderr
     assert "started" not in result.stdout
+
+
+def test_bioimp_up_on_one_cpu_pins_nothing_and_closes_the_loop(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    router = f"tcp/127.0.0.1:{free_port()}"
+    up = procs(
+        "up", "--router", router, "--port", str(free_port()),
+        "--state-dir", str(tmp_path / "state"), name="up", prefix=["taskset", "-c", "0"],
+    )  # fmt: skip
+    up.wait_output("All services healthy", timeout=180)
+    pids = started_pids(up.output)
+    assert set(pids) == {"router", "robot", "controller", "supervisor"}
+    for name, pid in pids.items():
+        assert thread_cpus(pid) == {frozenset({0})}, name
+    with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
+        robot: list[RobotStatus] = []
+        subscriber = subscribe(
+            session, keys.status(ROBOT, "robot"), RobotStatus,
+            lambda m, _s: robot.append(m), RejectCounter("test"),
+        )  # fmt: skip
+        wait_until(
+            lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
+            90,
+            "the sim applying the controller's commands",
+        )
+        subscriber.undeclare()
+    up.signal(signal.SIGINT)
+    up.popen.wait(timeout=15)
+    assert up.popen.returncode == 0, up.output[-3000:]
