@@ -1,10 +1,12 @@
 """Benchmarks: how close the system gets to the limits of its law and its transport.
 
-    bioimp bench law|transport|loop|lockstep|all [--duration S] [--quick] [--out FILE.json]
+    bioimp bench law|transport|loop|lockstep|up|all [--duration S] [--quick] [--out FILE.json]
+    bioimp bench up [--duration S] [--record] [--baseline-duration S]
 
 Every figure that matters is a ratio of two things measured side by side in the same run,
 so a busy or slow machine moves both: law against a literal Algorithm 1 in the same process;
-loop latency and lockstep rate against raw zenoh ping-pong through the same router. Prints a
+loop latency and lockstep rate against raw zenoh ping-pong through the same router; the
+deployed stack (`up`) against the same loop alone and the raw round trip of its placement. Prints a
 table and writes JSON with the machine's facts. Never a pass/fail test: see
 docs/benchmarks.md for the latest figures and what bounds them.
 """
@@ -22,7 +24,7 @@ from pydantic import Field
 from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.settings import CommandSettings
 
-BENCHMARKS = ("law", "transport", "loop", "lockstep")
+BENCHMARKS = ("law", "transport", "loop", "lockstep", "up")
 
 
 class BenchSettings(CommandSettings):
@@ -34,6 +36,10 @@ class BenchSettings(CommandSettings):
         default=Path("runs/bench-results.json"), description="Where to write the JSON results."
     )
     keep_logs: Path | None = Field(default=None, description="Keep the children's logs here.")
+    record: bool = Field(default=False, description="up: bioimp up --record as well.")
+    baseline_duration: float | None = Field(
+        default=None, gt=0.0, description="up: seconds of the loop-alone phase."
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,14 +48,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=[*BENCHMARKS, "all"],
         help="law: tick cost vs a literal Algorithm 1; transport: raw zenoh RTT; "
         "loop: realtime sim+controller latency vs that RTT; lockstep: steps/s vs the raw "
-        "back-to-back rate; all: the four in turn, sharing one transport measurement",
+        "back-to-back rate; up: exactly what `bioimp up` runs plus a dashboard client, "
+        "against the same loop alone and the raw RTT of its placement; all: the five in turn "
+        "(up last), sharing one transport measurement",
     )
     parser.add_argument(
         "--duration",
         type=float,
         metavar="S",
-        help="seconds of the measured phase of loop and lockstep (default: loop 60, "
-        "lockstep 20; with --quick 3)",
+        help="seconds of the measured phase of loop, lockstep and up (default: loop and up "
+        "60, lockstep 20; with --quick 3); --duration 600 is the 10-minute run",
     )
     parser.add_argument(
         "--quick",
@@ -64,6 +72,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="where to write the JSON results (default runs/bench-results.json, git-ignored)",
     )
     parser.add_argument(
+        "--record",
+        action="store_true",
+        default=None,
+        help="up: run `bioimp up --record FILE` (a temporary MCAP) as a user recording would",
+    )
+    parser.add_argument(
+        "--baseline-duration",
+        type=float,
+        metavar="S",
+        help="up: seconds of the loop-alone phase it is compared with (default: --duration, "
+        "at most 120; with --quick 3)",
+    )
+    parser.add_argument(
         "--keep-logs",
         type=Path,
         metavar="DIR",
@@ -72,7 +93,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(parsed: argparse.Namespace) -> int:
-    from bench import costs, law, lockstep, loop, transport
+    from bench import costs, law, lockstep, loop, transport, up
     from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
 
@@ -90,7 +111,7 @@ def run(parsed: argparse.Namespace) -> int:
     if "law" in which:
         results["law"] = law.measure(50_000 if settings.quick else 300_000)
         print_table("law: us per tick, 7 joints", law.rows(results["law"]))
-    over_zenoh = [name for name in which if name != "law"]
+    over_zenoh = [name for name in which if name not in ("law", "up")]
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
         log_dir = settings.keep_logs or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -122,6 +143,13 @@ def run(parsed: argparse.Namespace) -> int:
                         group, endpoint, results["transport"], results["costs"], seconds, scenarios
                     )
                     print_table("lockstep: full stack vs raw", lockstep.rows(results["lockstep"]))
+                if "up" in which:  # last: it keeps this process off the pair's CPU from then on
+                    seconds = settings.duration or (3.0 if settings.quick else 60.0)
+                    baseline = settings.baseline_duration or min(seconds, 120.0)
+                    results["up"] = up.run(
+                        group, seconds, baseline, settings.record, 2.0 if settings.quick else 15.0
+                    )
+                    print_table("up: the deployed stack + dashboard", up.rows(results["up"]))
             except BenchProcessError as exc:
                 print(f"bioimp bench: {exc}", file=sys.stderr)
                 results["error"] = str(exc)[:4000]

@@ -26,6 +26,7 @@ from bench.procs import Children, start_router
 from bench.report import tails_us
 from bioimp.bus import Latest
 from bioimp.experiments.launcher import chain_setup
+from bioimp.launcher import ChildSetup
 from bioimp.realtime import DeadlineTimer
 from schemas.codec import encode
 from schemas.messages import JointCommand, JointState
@@ -130,16 +131,17 @@ def measure(
     b2b_s: float,
     mode: str = "client",
     chain: bool = False,
+    setup: ChildSetup | None = None,
 ) -> dict[str, Any]:
     """Ping-pong through the router at ``endpoint`` (mode client), or over a direct link
     between two peers that found each other through it (mode peer); with ``chain`` the two
     peers are placed as the experiments' lockstep sim and controller (one CPU, SCHED_BATCH,
-    no SCHED_FIFO). The peers are stopped afterwards."""
+    no SCHED_FIFO); ``setup`` places them otherwise (e.g. as ``bioimp up`` places its pair).
+    The peers are stopped afterwards."""
     sizes = wire_sizes()
     key = f"bench/transport/{uuid.uuid4().hex[:8]}"
     out = group.log_dir / f"ping-{key.rsplit('/', 1)[1]}.json"
     common: tuple[str, ...] = ("--connect", endpoint, "--key", key, "--mode", mode)
-    setup = None
     if chain:
         common += ("--no-realtime",)
         setup = chain_setup()
@@ -178,7 +180,7 @@ def measure(
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
         "mode": mode,
-        "placement": "chain" if chain else "free",
+        "placement": "chain" if chain else ("pinned" if setup is not None else "free"),
         **sizes,
         "qos": "CONTROL (REAL_TIME, DROP, express)",
         "paced_1khz": {
