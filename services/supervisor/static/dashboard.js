@@ -351,6 +351,12 @@ function renderFigures(status) {
   if (r) {
     let rt = `robot ${r.backend} ${r.mode}`;
     if (r.real_time_factor !== null && r.real_time_factor !== undefined) rt += ` · RTF ${r.real_time_factor.toFixed(2)}`;
+    // The loop as the robot side sees it over the last second: fresh commands, and state
+    // published -> its command received on the robot side's own clock.
+    if (r.answered_pct !== null && r.answered_pct !== undefined) rt += ` · ${r.answered_pct.toFixed(1)} % answered`;
+    if (r.command_latency && r.command_latency.count) {
+      rt += ` · state→command p50 ${Math.round(r.command_latency.p50_us)} / p99 ${Math.round(r.command_latency.p99_us)} µs`;
+    }
     parts.push(rt);
   }
   $("figures").textContent = parts.join("  |  ") || "no status yet";

@@ -86,6 +86,15 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
         "controller shown alive",
     )
     assert page.locator("#estop-state").inner_text() == "running"  # type: ignore[attr-defined]
+    # The loop's health as the robot side counts it: answered share and state->command latency.
+    wait_until(
+        lambda: (
+            "% answered" in page.locator("#figures").inner_text()  # type: ignore[attr-defined]
+            and "state→command p50" in page.locator("#figures").inner_text()
+        ),  # type: ignore[attr-defined]
+        30,
+        "the robot side's loop figures on the page",
+    )
     page.screenshot(path=str(tmp_path / "dashboard.png"))  # type: ignore[attr-defined]
 
 
