@@ -31,6 +31,7 @@ import zenoh
 
 from bioimp import bus
 from bioimp.bus import CONTROL, SAFETY, STATUS, Publisher, RejectCounter
+from bioimp.estop import latched_at_startup
 from bioimp.timing import Window
 from schemas import keys
 from schemas.messages import (
@@ -447,6 +448,9 @@ def main(settings: GatewaySettings, stop: threading.Event) -> int:
     with bus.open_session(settings, stop=stop) as session:
         gateway = Gateway(settings, session, stop)
         robot = settings.robot
+        # Started under an engaged e-stop: latched, and Baxter is stopped once ROS is up.
+        if (latched := latched_at_startup(session, robot)) is not None:
+            gateway.engage(latched.reason, latched.source)
         stop_serving = [
             bus.serve(session, keys.limits(robot), SafetyLimits, gateway.get_limits,
                       gateway.set_limits, gateway.rejects, side="robot"),
@@ -515,7 +519,8 @@ def _run(gateway: Gateway, session: zenoh.Session, link: Any, stop: threading.Ev
         if not enable_checked and gateway.robot is not None:
             enable_checked = True
             state = gateway.robot  # a stopped robot was latched by on_ros_robot_state
-            if not state.stopped and not state.enabled:
+            # Latched at start: enabling would supersede the stop RobotActions is sending.
+            if not state.stopped and not state.enabled and gateway.mode != "estop":
                 log.info("Baxter is disabled: enabling it")
                 gateway.actions.request("enable")
     if token is not None:

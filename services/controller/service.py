@@ -22,6 +22,7 @@ import zenoh
 
 from bioimp import bus
 from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCounter
+from bioimp.estop import latched_at_startup
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
@@ -48,7 +49,6 @@ log = logging.getLogger("bioimp.controller")
 
 IDLE_WAKE_S = 0.01
 """State clock: how often the loop wakes without a state (to apply changes and age out)."""
-STARTUP_ESTOP_QUERY_S = 0.5
 
 
 class ControlLoop:
@@ -207,7 +207,8 @@ class Queries:
 
         If the loop did not even apply it in time, take it back and refuse, so a client is
         never told 'refused' about a change that later lands. Applied but no state handled yet
-        (no robot publishing): ack without applied_at_state_seq.
+        (no robot publishing, or the e-stop latched: in force from the re-arm at the reset):
+        ack without applied_at_state_seq.
         """
         handled = change.handled.wait(self._timeout_s)
         if not handled and self._runner.withdraw(change):
@@ -274,15 +275,8 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         status_pub = Publisher(session, keys.status(robot, "controller"), ControllerStatus, STATUS)
 
         # A restarted controller must not command while an operator e-stop is latched.
-        for reply in bus.query(
-            session, keys.estop(robot), EStopReport, timeout=STARTUP_ESTOP_QUERY_S
-        ):
-            if reply.value is not None and reply.value.engaged:
-                runner.engage(
-                    f"latched at startup ({reply.value.side}): {reply.value.reason}"[:200],
-                    reply.value.source,
-                )
-                log.warning("e-stop is latched on the %s side: starting stopped", reply.value.side)
+        if (latched := latched_at_startup(session, robot)) is not None:
+            runner.engage(latched.reason, latched.source)
 
         loop = ControlLoop(settings, runner, mailbox, commands, adaptation, stop, io_scheduler)
         loop.thread.start()

@@ -18,6 +18,7 @@ import numpy as np
 import zenoh
 
 from bioimp import bus
+from bioimp.estop import latched_at_startup
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
@@ -141,6 +142,10 @@ class RobotSide:
         self.status_pub = bus.Publisher(
             session, keys.status(robot, "robot"), RobotStatus, bus.STATUS
         )
+        # Started under an engaged e-stop (a restart, or engaged before this id ever ran):
+        # hold from the first step; asked before subscribing, as the controller does.
+        if (latched := latched_at_startup(session, robot)) is not None:
+            sim.engage_estop(latched.reason, latched.source)
         self._undeclare = [
             session.declare_subscriber(keys.joint_command(robot), self._on_command).undeclare,
             bus.subscribe(

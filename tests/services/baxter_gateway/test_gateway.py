@@ -2,7 +2,7 @@
 
 One stack for the module (starting it is the slow part); the tests run in file order and
 each leaves the robot enabled and idle, until the shutdown test stops the gateway and the
-last one starts a second gateway of its own.
+last two start gateways of their own.
 """
 
 from __future__ import annotations
@@ -17,7 +17,17 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.bus import CONTROL, SAFETY, Publisher, QueryReply, alive, query
+from bioimp.bus import (
+    CONTROL,
+    SAFETY,
+    Publisher,
+    QueryReply,
+    RejectCounter,
+    alive,
+    query,
+    serve,
+    subscribe,
+)
 from schemas import keys
 from schemas.messages import (
     Ack,
@@ -28,6 +38,7 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.robot import joint_names
+from schemas.status import RobotStatus
 from tests.services.baxter_gateway.ros_stack import (
     STARTUP_S,
     RosMaster,
@@ -339,4 +350,53 @@ def test_gateway_asked_to_suppresses_gravity_compensation_only_while_commanding(
         # No more commands: the gateway stops suppressing and Baxter's compensation returns.
         stack.events.wait("gravity_compensation", after=mark, on=True)
     finally:
+        gateway.stop()
+
+
+def test_a_gateway_started_under_an_engaged_estop_starts_latched_and_stops_baxter(
+    stack: Stack, ros_python: str, tmp_path: Path
+) -> None:
+    """A third gateway, started while an operator's e-stop is latched (served here as the
+    supervisor serves its latch) next to an enabled Baxter."""
+    stop_operator = serve(
+        stack.session,
+        keys.estop(ROBOT),
+        EStop,
+        lambda: EStopReport(side="supervisor", engaged=True, reason="maintenance"),
+        lambda _estop: Ack(side="supervisor"),
+        RejectCounter("operator"),
+        "supervisor",
+    )
+    statuses: list[RobotStatus] = []
+    watch = subscribe(
+        stack.session,
+        keys.status(ROBOT, "robot"),
+        RobotStatus,
+        lambda status, _s: statuses.append(status),
+        RejectCounter("test"),
+    )
+    mark = stack.events.count()
+    gateway = Proc(
+        ["gateway", "--connect", stack.router], tmp_path, "gateway-latched", stack.master.env,
+        ros_python,
+    )  # fmt: skip
+    try:
+        first = wait_until(lambda: statuses and statuses[0], STARTUP_S, "a first gateway status")
+        assert first.estop_engaged and first.mode == "estop", first
+        stack.events.wait("super_stop", after=mark, timeout=STARTUP_S)
+        replies = query(stack.session, keys.estop(ROBOT), EStopReport, timeout=5)
+        (report,) = [r.value for r in replies if r.value is not None and r.value.side == "robot"]
+        assert report.engaged and report.reason == "latched at startup (supervisor): maintenance"
+        wait_until(lambda: stack.watch.next_status().robot_enabled is False, 10, "Baxter stopped")
+        assert stack.events.matching("enabled", mark) == []
+        # Released like any e-stop: Baxter is reset, then enabled.
+        assert {r.value.side for r in reset(stack) if r.value is not None} == {
+            "robot",
+            "supervisor",
+        }
+        stack.events.wait("super_reset", after=mark)
+        stack.events.wait("enabled", after=mark)
+    finally:
+        watch.undeclare()
+        stop_operator()
         gateway.stop()

@@ -281,6 +281,58 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     assert proc.stop() == 0, "SIGTERM stops the sim cleanly"
 
 
+def test_a_sim_started_under_an_engaged_estop_holds_and_applies_no_command(
+    procs: Callable[..., Proc],
+    router: str,
+    session: zenoh.Session,
+    controller_factory: Callable[..., ScriptedController],
+    watch: StatusWatch,
+) -> None:
+    """An operator's e-stop is latched before the sim starts (served here as the supervisor
+    serves its latch): the sim starts latched, and a controller pushing hard moves nothing."""
+    operator = {"engaged": True}
+
+    def operator_set(estop: EStop) -> Ack:
+        operator["engaged"] = estop.engaged
+        return Ack(side="supervisor")
+
+    stop_operator = bus.serve(
+        session,
+        keys.estop(ROBOT),
+        EStop,
+        lambda: EStopReport(side="supervisor", engaged=operator["engaged"], reason="maintenance"),
+        operator_set,
+        bus.RejectCounter("operator"),
+        "supervisor",
+    )
+    push = [10.0] * 4 + [5.0] * 3
+    controller = controller_factory(lambda _state: push)
+    try:
+        proc = sim(procs, router, "--clock", "realtime")
+        first = wait_until(lambda: watch.statuses and watch.statuses[0], 90, "a first status")
+        assert first.estop_engaged and first.mode == "estop", first
+        replies = bus.query(session, keys.estop(ROBOT), EStopReport, timeout=QUERY_S)
+        (report,) = [r.value for r in replies if r.value is not None and r.value.side == "robot"]
+        assert report.engaged and report.reason == "latched at startup (supervisor): maintenance"
+        wait_until(lambda: len(controller.states) > 1000, 60, "1 s of states answered")
+        assert all(s.mode == "estop" and s.estop_engaged for s in watch.statuses)
+        held = np.array([s.position for s in controller.states])
+        assert np.abs(held - Q0).max() < 0.01, "the commands moved the arm through the e-stop"
+
+        # Released, the same commands move the arm at once: they would have while latched.
+        reset = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, source="pytest")
+        acks = bus.query(session, keys.estop(ROBOT), Ack, reset, timeout=QUERY_S)
+        assert {a.value.side for a in acks if a.value} == {"robot", "supervisor"}
+        wait_until(
+            lambda: np.abs(np.array(controller.states[-1].position) - Q0).max() > 0.05,
+            30,
+            "the released arm to move under the commands",
+        )
+        assert proc.alive()
+    finally:
+        stop_operator()
+
+
 def test_cli_help_explains_every_option(procs: Callable[..., Proc]) -> None:
     proc = procs("sim", "--help", name="help")
     wait_until(lambda: not proc.alive(), 60, "sim --help")
