@@ -273,9 +273,7 @@ class EStopReport(Model):
     source: str = Field(default="", max_length=64)
 
 
-ErrorCode = Literal[
-    "malformed", "validation", "revision_conflict", "estop_latched", "refused", "internal"
-]
+ErrorCode = Literal["malformed", "validation", "revision_conflict", "refused", "internal"]
 
 
 class ErrorReply(Model):

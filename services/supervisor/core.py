@@ -162,23 +162,17 @@ class Supervisor:
         self.rejects = bus.RejectCounter("supervisor")
         self.started_ns = time.time_ns()
         self.url = f"http://{settings.host}:{settings.port}"
+        self._loop = loop
         self._dirty: dict[str, asyncio.Event] = {}
         self._workers: list[asyncio.Task[None]] = []
-        self.fleet = Fleet(session, loop, self.rejects, self._on_service_change)
+        self.fleet = Fleet(session, loop, self.rejects, self._on_service_change, self._on_new_link)
         self.link(settings.robot, create=True)
 
     # --- links and reconciliation scheduling ------------------------------------------
 
     def link(self, robot: str, *, create: bool = False) -> RobotLink | None:
-        found = self.fleet.link(robot, create=create)
-        if found is not None and robot not in self._dirty:
-            dirty = self._dirty[robot] = asyncio.Event()
-            self._workers.append(
-                asyncio.get_running_loop().create_task(
-                    self._reconcile_worker(found, dirty), name=f"reconcile:{robot}"
-                )
-            )
-        return found
+        """The robot's link; ``create`` only on the event loop (routes that create are async)."""
+        return self.fleet.link(robot, create=create)
 
     def require_link(self, robot: str, *, create: bool = False) -> RobotLink:
         found = self.link(robot, create=create)
@@ -186,9 +180,21 @@ class Supervisor:
             raise Problem(404, "not_found", f"robot {robot!r} has not been seen on the bus")
         return found
 
+    def _on_new_link(self, link: RobotLink) -> None:
+        dirty = self._dirty[link.robot] = asyncio.Event()
+        self._workers.append(
+            self._loop.create_task(
+                self._reconcile_worker(link, dirty), name=f"reconcile:{link.robot}"
+            )
+        )
+
     def _on_service_change(self, robot: str, service: str, alive: bool) -> None:
-        if alive and service in ENFORCING_SIDES and self.link(robot) is not None:
-            self._dirty[robot].set()
+        link = self.fleet.links.get(robot)
+        if not alive or service not in ENFORCING_SIDES or link is None:
+            return
+        self._dirty[robot].set()
+        if link.latch().engaged:
+            self._reassert_estop(link, service)
 
     def check_revisions(self) -> None:
         """Called each second: a status newer than our last write that disagrees with the
@@ -365,8 +371,6 @@ class Supervisor:
             return Problem(
                 409, "revision_conflict", error.detail, sides=sides, current_revision=revision
             )
-        if error.error == "estop_latched":
-            return Problem(409, "estop_latched", error.detail, sides=sides)
         if error.error == "validation":
             fields = [
                 FieldError(field=f, message=error.detail, type="controller")
@@ -421,12 +425,9 @@ class Supervisor:
                 return LimitsApplied(
                     revision=proposal.revision, acks=acks, limits=proposal, audit_id=audit_id
                 )
-            problem = await self._limits_partial(link, before, acks, refusals)
+            problem, result = await self._limits_partial(link, before, acks, refusals)
             self.store.audit(
-                **audit,
-                after=dump(proposal),
-                result="rolled_back" if acks else problem.body.error,
-                detail=problem.body.detail,
+                **audit, after=dump(proposal), result=result, detail=problem.body.detail
             )
             raise problem
 
@@ -436,13 +437,16 @@ class Supervisor:
         before: dict[str, SafetyLimits],
         acks: dict[str, Ack],
         refusals: dict[str, ErrorReply],
-    ) -> Problem:
+    ) -> tuple[Problem, str]:
+        """The answer to a limits write some side did not apply, after rolling back the sides
+        that did; and the audit result (``rolled_back``, ``rollback_failed`` or the error)."""
         sides: dict[str, str] = {}
         for side in ENFORCING_SIDES:
             if side in refusals:
                 sides[side] = f"refused: {refusals[side].error}: {refusals[side].detail}"
             elif side not in acks:
                 sides[side] = "no reply"
+        stuck: list[str] = []
         for side in acks:
             # Both sides serve one key, so the old limits reach both: the failed side had
             # the same ones (it never applied the new), so re-applying them is harmless.
@@ -450,35 +454,41 @@ class Supervisor:
                 "limits_rollback", await self._query(keys.limits(link.robot), Ack, before[side])
             )
             sides[side] = "acked, rolled back" if side in rollback else "acked, ROLLBACK FAILED"
+            if side not in rollback:
+                stuck.append(side)
         failed = [s for s in ENFORCING_SIDES if s not in acks]
         detail = f"{' and '.join(failed)} did not apply the limits"
-        if acks:
-            detail += f"; {' and '.join(acks)} rolled back to its previous limits"
-        if any(sides[s] == "no reply" for s in failed):
-            return Problem(503, "partial_ack" if acks else "unavailable", detail, sides=sides)
-        if all(refusals[s].error == "validation" for s in failed):
-            fields = [
-                FieldError(field=f, message=refusals[s].detail, type=s)
-                for s in failed
-                for f in _fields_named(refusals[s].detail)
-            ]
-            return Problem(422, "validation", detail, sides=sides, fields=fields)
-        return Problem(409, "refused", detail, sides=sides)
+        if rolled := [s for s in acks if s not in stuck]:
+            detail += f"; {' and '.join(rolled)} rolled back to its previous limits"
+        if stuck:
+            # The sides now disagree: reconcile as soon as this write lets go of the lock.
+            detail += f"; {' and '.join(stuck)} did not acknowledge the rollback and may run "
+            detail += "the new limits until reconciliation restores the accepted ones"
+            self._dirty[link.robot].set()
+        problem = _limits_problem(failed, sides, refusals, detail, partial=bool(acks))
+        if not acks:
+            return problem, problem.body.error
+        return problem, "rollback_failed" if stuck else "rolled_back"
 
     # --- e-stop -----------------------------------------------------------------------
 
-    def engage_estop(self, link: RobotLink, *, who: str, reason: str) -> EStopEngaged:
-        before = latch_view(link.latch()).model_dump(mode="json")
-        reason = reason or "e-stop from the supervisor"
+    def _publish_estop(self, link: RobotLink, reason: str, source: str) -> EStop:
         msg = EStop(
             seq=link.estop_publisher.next_seq(),
             stamp_ns=time.time_ns(),
             engaged=True,
             reason=reason,
-            source=f"supervisor:{who}"[:64],
+            source=source,
         )
         link.estop_publisher.put(msg)
         link.set_latch(True, msg.reason, msg.source)
+        return msg
+
+    def engage_estop(self, link: RobotLink, *, who: str, reason: str) -> EStopEngaged:
+        """On the event loop: serialises the publisher's seq and the latch's transitions."""
+        before = latch_view(link.latch()).model_dump(mode="json")
+        reason = reason or "e-stop from the supervisor"
+        msg = self._publish_estop(link, reason, f"supervisor:{who}"[:64])
         audit_id = self.store.audit(
             who=who,
             robot=link.robot,
@@ -489,8 +499,25 @@ class Supervisor:
         )
         return EStopEngaged(seq=msg.seq, stamp_ns=msg.stamp_ns, audit_id=audit_id)
 
+    def _reassert_estop(self, link: RobotLink, service: str) -> None:
+        """A controller or robot side appeared while latched: bind it even if its own startup
+        query went unanswered (the latch's reason and source, so it reports the operator's)."""
+        latch = link.latch()
+        self._publish_estop(link, latch.reason, latch.source)
+        log.warning("%s of %s appeared under an engaged e-stop: sent again", service, link.robot)
+        self.store.audit(
+            who=SELF,
+            robot=link.robot,
+            action="estop.reassert",
+            before=latch_view(latch).model_dump(mode="json"),
+            after={"engaged": True, "reason": latch.reason},
+            result="engaged",
+            detail=f"{service} appeared while the e-stop was engaged",
+        )
+
     async def reset_estop(self, link: RobotLink, *, who: str, reason: str) -> EStopReset:
         before = latch_view(link.latch()).model_dump(mode="json")
+        engagements = link.engagements
         msg = EStop(
             seq=link.estop_publisher.next_seq(),
             stamp_ns=time.time_ns(),
@@ -508,6 +535,14 @@ class Supervisor:
             "before": before,
         }
         failed = [s for s in ENFORCING_SIDES if s not in acks]
+        if link.engagements != engagements:
+            # Someone engaged while the reset was on its way: that engage must win, wherever
+            # it arrived first.
+            sides = {s: "acked" for s in acks}
+            detail = "the e-stop was engaged during the reset; e-stop engaged again"
+            self._publish_estop(link, detail, SELF)
+            self.store.audit(**audit, after={"engaged": True}, result="refused", detail=detail)
+            raise Problem(409, "refused", detail, sides=sides)
         if not failed:
             link.set_latch(False, msg.reason, msg.source)
             audit_id = self.store.audit(**audit, after={"engaged": False}, result="reset")
@@ -668,6 +703,26 @@ class Supervisor:
     ) -> list[AuditEntry]:
         rows = self.store.audit_rows(limit=limit, robot=robot, before_id=before_id)
         return [audit_entry(r) for r in rows]
+
+
+def _limits_problem(
+    failed: list[str],
+    sides: dict[str, str],
+    refusals: dict[str, ErrorReply],
+    detail: str,
+    *,
+    partial: bool,
+) -> Problem:
+    if any(sides[s] == "no reply" for s in failed):
+        return Problem(503, "partial_ack" if partial else "unavailable", detail, sides=sides)
+    if all(refusals[s].error == "validation" for s in failed):
+        fields = [
+            FieldError(field=f, message=refusals[s].detail, type=s)
+            for s in failed
+            for f in _fields_named(refusals[s].detail)
+        ]
+        return Problem(422, "validation", detail, sides=sides, fields=fields)
+    return Problem(409, "refused", detail, sides=sides)
 
 
 def _fields_named(detail: str) -> list[str]:

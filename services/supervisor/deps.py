@@ -69,7 +69,7 @@ RobotId = Annotated[
 ]
 
 
-def robot_link(robot: RobotId, supervisor: SupervisorDep) -> RobotLink:
+async def robot_link(robot: RobotId, supervisor: SupervisorDep) -> RobotLink:
     return supervisor.require_link(robot)
 
 
@@ -105,7 +105,7 @@ DESCRIPTIONS = {
     401: "No `Authorization: Bearer` token.",
     403: "The token is not valid.",
     404: "Unknown robot or preset.",
-    409: "Revision conflict (If-Match), or the e-stop is latched at the controller.",
+    409: "Revision conflict (If-Match), or a side refused.",
     413: "The request body is larger than the supervisor accepts.",
     422: "Invalid request: `fields` lists each invalid field.",
     503: "The controller or robot side is absent or did not answer in time; nothing changed.",

@@ -83,6 +83,9 @@ class RobotLink:
         """Serialises this robot's gains/limits writes and reconciliations."""
         self.last_write_ns = 0
         self.estops = 0
+        """Times the latch went from released to engaged."""
+        self.engagements = 0
+        """Engaged messages seen (REST, samples, sets): a reset checks none came meanwhile."""
         self._latch = Latch()
         self._latch_lock = threading.Lock()
         self._undeclare: list[Callable[[], None]] = []
@@ -139,10 +142,14 @@ class RobotLink:
 
     def set_latch(self, engaged: bool, reason: str, source: str) -> None:
         with self._latch_lock:
-            if engaged and not self._latch.engaged:
+            was = self._latch
+            if engaged and not was.engaged:
                 self.estops += 1
-            if engaged != self._latch.engaged or engaged:
-                self._latch = Latch(engaged, reason, source, time.time_ns())
+            if engaged:
+                self.engagements += 1
+            if engaged != was.engaged or engaged:
+                since = was.since_ns if engaged and was.engaged else time.time_ns()
+                self._latch = Latch(engaged, reason, source, since)
 
     def _on_estop_sample(self, msg: EStop, _sample: zenoh.Sample) -> None:
         self.set_latch(msg.engaged, msg.reason, msg.source)
@@ -168,10 +175,16 @@ class RobotLink:
 
 ServiceChange = Callable[[str, str, bool], None]
 """(robot, service, alive), called on the event loop."""
+NewLink = Callable[[RobotLink], None]
+"""Called on the event loop for each link as it is created."""
 
 
 class Fleet:
-    """Robots seen on the bus (from liveliness) and the links the supervisor keeps for them."""
+    """Robots seen on the bus (from liveliness) and the links the supervisor keeps for them.
+
+    Links are created on the event loop only (liveliness is handed over to it, routes run on
+    it), so two creations never race and each link's reconciliation task starts on the loop.
+    """
 
     def __init__(
         self,
@@ -179,6 +192,7 @@ class Fleet:
         loop: asyncio.AbstractEventLoop,
         rejects: bus.RejectCounter,
         on_service_change: ServiceChange,
+        on_new_link: NewLink,
     ) -> None:
         self.session = session
         self.rejects = rejects
@@ -186,6 +200,7 @@ class Fleet:
         self.alive: dict[str, set[str]] = {}
         self._loop = loop
         self._on_service_change = on_service_change
+        self._on_new_link = on_new_link
         self._watch = bus.watch_liveliness(session, keys.all_health(), self._on_liveliness)
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
@@ -206,8 +221,17 @@ class Fleet:
     def link(self, robot: str, *, create: bool = False) -> RobotLink | None:
         found = self.links.get(robot)
         if found is None and create and len(self.links) < MAX_ROBOTS:
+            if not self._on_loop():
+                raise RuntimeError(f"link {robot!r} must be created on the supervisor's loop")
             found = self.links[robot] = RobotLink(self.session, robot, self.rejects)
+            self._on_new_link(found)
         return found
+
+    def _on_loop(self) -> bool:
+        try:
+            return asyncio.get_running_loop() is self._loop
+        except RuntimeError:  # no loop running in this thread
+            return False
 
     def services(self, robot: str) -> dict[str, bool]:
         alive = self.alive.get(robot, set())

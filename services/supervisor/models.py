@@ -28,7 +28,6 @@ ErrorCode = Literal[
     "forbidden",
     "not_found",
     "revision_conflict",
-    "estop_latched",
     "refused",
     "unavailable",
     "partial_ack",

@@ -35,14 +35,16 @@ async def get_estop(link: Link, supervisor: SupervisorDep) -> EStopView:
     response_model=EStopEngaged,
     responses={**WRITE_ERRORS, **errors(404)},
 )
-def engage_estop(
+async def engage_estop(
     robot: RobotId,
     supervisor: SupervisorDep,
     who: Writer,
     body: EStopRequest | None = None,
 ) -> EStopEngaged:
     """Engage: publishes `EStop(engaged=true)` at once (Zenoh SAFETY QoS: never dropped) and
-    latches it here. Allowed whatever the state of the robot; answers without waiting."""
+    latches it here. Allowed whatever the state of the robot, also for an id never seen (the
+    latch then binds what starts under it later); answers without waiting."""
+    # On the event loop, where links are created: a robot id never seen gets its link here.
     link = supervisor.require_link(robot, create=True)
     return supervisor.engage_estop(link, who=who, reason=body.reason if body else "")
 

@@ -208,7 +208,9 @@ def test_limits_above_the_hard_caps_are_422(api: httpx.Client, bus: Bus) -> None
     assert bus.limits() == before
 
 
-def test_estop_engages_everywhere_and_reset_needs_both_acks(api: httpx.Client, bus: Bus) -> None:
+def test_estop_engages_everywhere_and_reset_needs_both_acks(
+    stack: Stack, api: httpx.Client, bus: Bus
+) -> None:
     res = api.post(f"{R}/estop", json={"reason": "test engage"})
 
     assert res.status_code == 200, res.text
@@ -226,6 +228,43 @@ def test_estop_engages_everywhere_and_reset_needs_both_acks(api: httpx.Client, b
     assert not any(r.engaged for r in bus.estops().values())
     entries = api.get("/audit", params={"limit": 2}).json()
     assert [e["action"] for e in entries] == ["estop.reset", "estop.engage"]
+
+    # Without the robot side's ack the reset fails and the controller is engaged again.
+    assert api.post(f"{R}/estop", json={"reason": "before the sim stops"}).status_code == 200
+    wait_until(lambda: (r := bus.estops().get("robot")) and r.engaged, 60, "the sim latched")
+    stack.stop("sim")
+    try:
+        wait_until(lambda: "robot" not in bus.estops(), 60, "the sim gone")
+
+        refused = api.post(f"{R}/estop/reset")
+
+        assert refused.status_code == 503, refused.text
+        assert refused.json()["error"] == "unavailable"
+        assert refused.json()["sides"] == {
+            "controller": "acked",
+            "robot": "no reply",
+            "supervisor": "acked",
+        }
+        controller = wait_until(
+            lambda: (r := bus.estops().get("controller")) and r.engaged and r,
+            10,
+            "controller engaged",
+        )
+        assert controller.reason.startswith("reset incomplete: robot did not acknowledge")
+        assert api.get(f"{R}/status").json()["estop"]["engaged"] is True
+        entries = api.get("/audit", params={"limit": 2}).json()
+        assert [(e["action"], e["result"]) for e in entries] == [
+            ("estop.reset", "refused"),
+            ("estop.engage", "engaged"),
+        ]
+    finally:
+        stack.start_sim()
+    # The sim started again under the engaged e-stop comes up latched; then both ack.
+    again = wait_until(lambda: bus.estops().get("robot"), 10, "the restarted sim's report")
+    assert again.engaged
+    reset = api.post(f"{R}/estop/reset")
+    assert reset.status_code == 200, reset.text
+    assert not any(r.engaged for r in bus.estops().values())
 
 
 def test_estop_without_a_body_is_allowed_too(api: httpx.Client, bus: Bus) -> None:

@@ -178,3 +178,43 @@ def test_limits_change_nowhere_without_the_robot_side(stack: Stack, bus: Bus) ->
             lambda: bus.limits().get("robot") == accepted, 60, "accepted limits at the robot side"
         )
         assert bus.limits()["controller"] == accepted
+
+
+def test_limits_diverged_while_the_supervisor_was_down_get_the_accepted_ones_on_both_sides(
+    stack: Stack, bus: Bus
+) -> None:
+    with client(stack, stack.token) as api:
+        ok = api.put(f"{R}/limits", json={"effort_max": [41] * 4 + [12] * 3})
+        assert ok.status_code == 200, ok.text
+        accepted = SafetyLimits.model_validate(ok.json()["limits"])
+    stack.stop("supervisor")
+    # While it is down: someone sets other limits on both sides directly (the controller is
+    # then ahead of the record), and the robot side restarts with its defaults (behind).
+    other = accepted.model_copy(
+        update={"effort_max": [35.0] * 4 + [10.0] * 3, "revision": accepted.revision + 1}
+    )
+    acks = zbus.query(bus.session, keys.limits(ROBOT), Ack, other, timeout=3.0)
+    assert {a.value.side for a in acks if a.value} == {"controller", "robot"}, acks
+    stack.stop("sim")
+    stack.start_sim()
+    wait_until(
+        lambda: bus.limits() == {"controller": other, "robot": SafetyLimits()},
+        60,
+        "the two sides diverged",
+    )
+
+    stack.start_supervisor()
+
+    wait_until(
+        lambda: bus.limits() == {"controller": accepted, "robot": accepted},
+        60,
+        "the accepted limits on both sides",
+    )
+    with client(stack, stack.token) as api:
+        restores = [e for e in audit(api, limit=10) if e["action"] == "limits.restore"]
+        assert {e["detail"].split()[0]: e["result"] for e in restores[:2]} == {
+            "controller": "restored",
+            "robot": "restored",
+        }
+        view = api.get(f"{R}/limits").json()
+        assert view["consistent"] and view["accepted"] == accepted.model_dump(mode="json")
