@@ -132,6 +132,8 @@ class Runner:
         if engaged or self.estop_engaged:
             if self.lifecycle != "inactive" or self._held is not None:
                 self._stand_down("inactive", f"e-stop engaged: {self.estop_reason}")
+            if self._awaiting:  # no state is handled until the reset: in force from the re-arm
+                self._release_awaiting(None)
             return None
 
         if item is not None:
@@ -200,11 +202,14 @@ class Runner:
         self.state_stamp_ns = state.stamp_ns
         self.stepped = True
         if self._awaiting:
-            for change in self._awaiting:
-                change.state_seq = state.seq
-                change.handled.set()
-            self._awaiting.clear()
+            self._release_awaiting(state.seq)
         return torque
+
+    def _release_awaiting(self, state_seq: int | None) -> None:
+        for change in self._awaiting:
+            change.state_seq = state_seq
+            change.handled.set()
+        self._awaiting.clear()
 
     def _walk_to(self, target: Sequence[float]) -> None:
         """Hold q0 as it is now and walk it to ``target``, or take ``target`` at once if near."""

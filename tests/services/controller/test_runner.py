@@ -287,3 +287,58 @@ def test_a_near_posture_is_taken_at_once_and_activation_far_away_walks_from_the_
     assert max(abs(a - b) for a, b in zip(runner.output.q_desired, standing, strict=True)) <= (
         POSTURE_STEP + 1e-12
     )
+
+
+def test_gains_set_while_latched_are_acked_at_once_and_in_force_from_the_rearm() -> None:
+    runner = make()
+    for n in range(20):
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    runner.engage("test", "pytest")
+    runner.update(state(20, T0 + 20 * MS), T0 + 20 * MS)
+    new = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE), "a": 0.01})
+    change = runner.submit_gains(new)
+    assert isinstance(change, Change)
+
+    assert runner.update(state(21, T0 + 21 * MS), T0 + 21 * MS) is None  # still latched
+    assert change.handled.is_set() and change.state_seq is None  # acked: no state handled
+    assert runner.gains.revision == 1
+
+    runner.reset_estop("done", "pytest")
+    s = state(22, T0 + 22 * MS)
+    # The new gains from K0 = 0, u0 = 0, exactly as a law started with them.
+    assert runner.update(s, s.stamp_ns) == law_torques(new, [s], list(SafetyLimits().effort_max))[0]
+
+
+def test_estop_during_a_posture_walk_rearms_like_a_fresh_start_not_from_the_stale_walk() -> None:
+    """Engaged half way along a walk to the sawing posture, reset with the arm elsewhere: the
+    runner re-arms from K0, u0 and walks from where the arm stands to the gains' posture,
+    tick for tick what a runner started afresh with those gains would do (docs/controller.md,
+    "Posture moves"); nothing of the interrupted walk (its q0, K, u) carries over."""
+    runner = make()
+    for n in range(5):
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert isinstance(runner.submit_gains(preset("sawing")), Change)
+    for n in range(5, 2005):  # 2 s: a good part of the ~5 s walk
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert runner.output is not None
+    stale_q0 = runner.output.q_desired
+    assert stale_q0 not in (preset("sawing").q_desired, list(NEUTRAL_POSE)), "mid-walk"
+
+    runner.engage("mid-walk", "pytest")
+    for n in range(2005, 2055):
+        assert runner.update(state(n, T0 + n * MS), T0 + n * MS) is None
+    assert runner.reset_estop("done", "pytest")
+
+    # The arm stands somewhere else after the stop (it was pushed, or sagged).
+    elsewhere = [q - 0.3 for q in NEUTRAL_POSE]
+    after = [state(n, T0 + n * MS, elsewhere) for n in range(2055, 2355)]
+    fresh = make(gains=runner.gains)
+    for s in after:
+        assert runner.update(s, s.stamp_ns) == fresh.update(s, s.stamp_ns), f"state {s.seq}"
+        assert runner.output is not None and fresh.output is not None
+        assert runner.output.q_desired == fresh.output.q_desired
+        assert runner.output.stiffness == fresh.output.stiffness
+    q0 = runner.output.q_desired
+    assert max(abs(a - b) for a, b in zip(q0, stale_q0, strict=True)) > 0.2, "not the stale q0"
+    walked = max(abs(a - b) for a, b in zip(q0, elsewhere, strict=True))
+    assert walked == pytest.approx(300 * POSTURE_STEP, abs=2 * POSTURE_STEP), "walks from the arm"
