@@ -32,7 +32,7 @@ import zenoh
 from bioimp import bus
 from bioimp.bus import CONTROL, SAFETY, STATUS, Publisher, RejectCounter
 from bioimp.estop import latched_at_startup
-from bioimp.timing import Window
+from bioimp.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
 from schemas.messages import (
     Ack,
@@ -180,6 +180,8 @@ class Gateway:
         self.watchdog_trips = 0
         self.limit_ticks: dict[str, int] = {}
         self.state_delay = Window()
+        self.answers = AnswerLatency()
+        self.answered = AnsweredShare()
         self.link: Any = None
         self.actions = RobotActions(stop)
         self.actions.robot = lambda: self.robot
@@ -214,6 +216,7 @@ class Gateway:
                 self._enter_safe(f"{self.names[fast]} over velocity_max: holding position")
                 self.link.hold(self.names, sample.position)
         stamp_ns = time.time_ns()
+        self.answers.published(seq, stamp_ns)
         header_ns = msg.header.stamp.secs * 1_000_000_000 + msg.header.stamp.nsecs
         if header_ns > 0:
             self.state_delay.add(max(stamp_ns - header_ns, 0))
@@ -254,6 +257,7 @@ class Gateway:
     # --- Zenoh side ----------------------------------------------------------------------
 
     def on_command(self, command: JointCommand, _sample: object = None) -> None:
+        arrived_ns = time.time_ns()
         now = time.monotonic_ns()
         with self.lock:
             reason = self._refusal(command, now)
@@ -270,6 +274,7 @@ class Gateway:
             self.last_command_ns = now
             self.forwarded += 1
             self.forwarded_since_state = True
+            self.answers.answered(command.state_seq, arrived_ns)
             self.link.torques(self.names, efforts)
 
     def _refusal(self, command: JointCommand, now: int) -> str | None:
@@ -408,6 +413,9 @@ class Gateway:
                 lateness=self.state_delay.summary(),
                 missed_commands=self.missed_commands,
                 watchdog_trips=self.watchdog_trips,
+                answered_pct=self.answered.update(self.steps, self.missed_commands),
+                command_latency=self.answers.window.summary(),
+                command_latency_histogram=self.answers.histogram.tolist(),
                 limit_ticks=dict(self.limit_ticks),
                 commands_forwarded=self.forwarded,
                 rejected=self.rejects.snapshot(),
