@@ -45,6 +45,10 @@ class Backoff:
     def delay(self, consecutive_crashes: int) -> float:
         return float(min(self.initial_s * 2 ** max(consecutive_crashes - 1, 0), self.max_s))
 
+    def crashes_in_a_row(self, before: int, ran_s: float) -> int:
+        """The count after one more crash, of a run that lasted ``ran_s``."""
+        return 1 if ran_s >= self.stable_s else before + 1
+
 
 @dataclass
 class Service:
@@ -220,9 +224,7 @@ class Launcher:
                 )
                 self.exit_code = code if code in service.fatal_exit_codes else 1
                 return
-            service.crashes_in_a_row = (
-                1 if ran_s >= self.backoff.stable_s else service.crashes_in_a_row + 1
-            )
+            service.crashes_in_a_row = self.backoff.crashes_in_a_row(service.crashes_in_a_row, ran_s)
             delay = self.backoff.delay(service.crashes_in_a_row)
             service.restart_at = now + delay
             self.say(

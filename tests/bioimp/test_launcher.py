@@ -122,6 +122,27 @@ def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: lis
 def test_backoff_doubles_up_to_its_cap_and_starts_over_after_a_stable_run() -> None:
     backoff = Backoff(initial_s=0.5, max_s=8.0, stable_s=10.0)
     assert [backoff.delay(n) for n in range(1, 7)] == [0.5, 1.0, 2.0, 4.0, 8.0, 8.0]
+    assert backoff.crashes_in_a_row(4, ran_s=9.99) == 5  # a crash loop goes on
+    assert backoff.crashes_in_a_row(4, ran_s=10.0) == 1  # a stable run starts it over
+    assert backoff.delay(backoff.crashes_in_a_row(4, ran_s=3600.0)) == 0.5
+
+
+@pytest.mark.parametrize(("stable_s", "counts"), [(3600.0, [1, 2, 3]), (0.0, [1, 1, 1])])
+def test_the_launcher_counts_crashes_in_a_row_unless_the_run_was_stable(
+    tmp_path: Path, running: list[Running], stable_s: float, counts: list[int]
+) -> None:
+    # A service that exits at once: every run is shorter than an hour and at least 0 s long,
+    # so stable_s decides the count without depending on how fast the machine is.
+    crasher = Service("crasher", ["sh", "-c", "exit 3"])
+    backoff = Backoff(initial_s=0.01, max_s=0.02, stable_s=stable_s)
+    run = Running(Launcher([crasher], log_dir=tmp_path / "logs", backoff=backoff))
+    running.append(run)
+
+    wait_until(lambda: crasher.starts >= 4, 30, "three restarts")
+    run.finish()
+
+    said = [line.split("(crash ")[1] for line in run.lines if "(crash " in line][:3]
+    assert said == [f"{n} in a row)" for n in counts], run.lines
 
 
 def test_shutdown_is_ordered_by_stage_and_kills_stragglers_with_their_groups(

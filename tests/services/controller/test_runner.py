@@ -149,11 +149,17 @@ def test_latched_posture_when_q_desired_is_null() -> None:
 
 def test_torque_is_saturated_to_the_active_limits() -> None:
     runner = make()
-    limits = SafetyLimits(effort_max=[0.01] * 7, revision=4)
-    change = runner.submit_limits(limits)
-    far = [q + 0.5 for q in NEUTRAL_POSE[:6]] + [0.5]
-    torque = runner.update(state(0, T0, far), T0)
-    assert torque is not None and all(abs(t) <= 0.01 for t in torque)
+    # Caps above some joints' torque and below others', on both signs: each joint must come
+    # out as the law's torque clipped to its own cap, not zeros, not the caps everywhere.
+    caps = [0.5, 0.5, 0.1, 0.05, 0.5, 0.1, 0.2]
+    change = runner.submit_limits(SafetyLimits(effort_max=caps, revision=4))
+    s = state(0, T0)
+    raw = BiomimeticLaw(runner.gains).step(s.position, s.velocity).torque
+
+    torque = runner.update(s, T0)
+
+    assert torque == [-0.5, raw[1], -0.1, 0.05, raw[4], -0.1, 0.2], (raw, torque)
+    assert abs(raw[1]) < 0.5 and abs(raw[4]) < 0.5  # these two pass unclipped
     assert change.applied and change.state_seq == 0
     assert runner.limits.revision == 4
 

@@ -159,6 +159,7 @@ def test_controller_not_acking_in_time_is_503_and_nothing_is_recorded(
     try:
         wait_until(lambda: robot in [r["robot"] for r in api.get("/robots").json()], 60, "slow-arm")
         audit_before = api.get("/audit", params={"robot": robot}).json()
+        revision_before = api.get(f"/robots/{robot}/status").json()["gains_revision"]
 
         res = api.put(f"/robots/{robot}/gains", json=preset("disturbance").model_dump())
 
@@ -166,7 +167,7 @@ def test_controller_not_acking_in_time_is_503_and_nothing_is_recorded(
         assert res.json()["sides"] == {"controller": "no reply"}
         assert slow.sets == 1
         status = api.get(f"/robots/{robot}/status").json()
-        assert status["gains_revision"] != 1  # not recorded as accepted
+        assert status["gains_revision"] == revision_before  # not recorded as accepted
         applied = [
             e
             for e in api.get("/audit", params={"robot": robot}).json()

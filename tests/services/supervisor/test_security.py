@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import stat
 from pathlib import Path
 
@@ -40,13 +41,28 @@ def test_configured_tokens_win_and_nothing_is_generated(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "text",
-    ["no separator here-0123456789", "bob:short", "b o b:0123456789abcdef", "# only a comment"],
+    ("bad_line", "says"),
+    [
+        ("no separator here-0123456789", "expected `name:token`"),
+        ("bob:short", "at least 16"),
+        ("b o b:0123456789abcdef", "token name 'b o b' must be"),
+    ],
 )
-def test_bad_token_files_are_refused_with_the_line(tmp_path: Path, text: str) -> None:
+def test_bad_token_files_are_refused_with_the_line(
+    tmp_path: Path, bad_line: str, says: str
+) -> None:
     path = tmp_path / "tokens"
-    path.write_text(text + "\n")
-    with pytest.raises(ValueError, match="tokens"):
+    # The bad line is line 3, after a comment and a good token: the message must say so.
+    path.write_text(f"# ops\nalice:{GOOD}\n{bad_line}\n")
+    with pytest.raises(ValueError, match=re.escape(f"{path}:3: ")) as refused:
+        parse_token_file(path)
+    assert says in str(refused.value)
+
+
+def test_a_token_file_without_tokens_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "tokens"
+    path.write_text("# only a comment\n\n")
+    with pytest.raises(ValueError, match=re.escape(f"{path}: no tokens")):
         parse_token_file(path)
 
 
