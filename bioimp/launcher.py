@@ -224,7 +224,9 @@ class Launcher:
                 )
                 self.exit_code = code if code in service.fatal_exit_codes else 1
                 return
-            service.crashes_in_a_row = self.backoff.crashes_in_a_row(service.crashes_in_a_row, ran_s)
+            service.crashes_in_a_row = self.backoff.crashes_in_a_row(
+                service.crashes_in_a_row, ran_s
+            )
             delay = self.backoff.delay(service.crashes_in_a_row)
             service.restart_at = now + delay
             self.say(

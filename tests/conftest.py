@@ -12,6 +12,8 @@ from bioimp.bus import open_session
 from bioimp.settings import ServiceSettings
 from tests.support import Proc, free_port
 
+pytest_plugins = ["pytester", "tests.require_all"]
+
 
 @pytest.fixture
 def procs(tmp_path: Path) -> Iterator[Callable[..., Proc]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pybullet as pb
@@ -20,9 +19,11 @@ from schemas.robot import (
     VELOCITY_LIMIT,
     joint_names,
 )
+from tests.support import REPO
 
-# CI lays a copy of shared/ beside the clone, as the workplace does beside the checkout.
-SOURCE = Path(__file__).resolve().parents[3] / "shared" / "baxter" / "left_arm.json"
+# The source figures live outside the repository, in shared/ beside it: CI lays a copy beside
+# its clone, as the workplace does beside each checkout (<repo>/../shared/baxter/).
+SOURCE = REPO.parent / "shared" / "baxter" / "left_arm.json"
 # Published cross-checks of the source figures (pinocchio on the xacro URDF with the electric
 # gripper; own FK): holding torques at the neutral pose, Nm, and the hand's position there, m.
 GRAVITY_AT_NEUTRAL = (0.0, -50.203, 0.026, -14.933, 0.197, -0.168, 0.001)
@@ -103,7 +104,7 @@ def test_saw_blade_lies_horizontal_along_the_reach_at_neutral(client: int) -> No
     np.testing.assert_allclose(blade[:2], [np.sqrt(0.5), np.sqrt(0.5)], atol=1e-4)
 
 
-@pytest.mark.skipif(not SOURCE.exists(), reason="the source figures are not on this machine")
+@pytest.mark.skipif(not SOURCE.is_file(), reason=f"the source figures are not at {SOURCE}")
 def test_typed_figures_equal_the_source() -> None:
     source = json.loads(SOURCE.read_text())
     joints = {j["name"]: j for j in source["joints"]}

@@ -35,7 +35,8 @@ def test_a_chain_process_runs_every_thread_on_its_cpus_and_sched_batch(tmp_path:
         assert set(threads.values()) == {cpu}
         assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_BATCH}
     finally:
-        assert router.stop() == 0
+        code = router.stop()  # asserted after: an assert in here would hide the first failure
+    assert code == 0, router.tail()
 
 
 def test_an_unpinned_process_runs_where_its_parent_may(tmp_path: Path) -> None:
@@ -48,4 +49,5 @@ def test_an_unpinned_process_runs_where_its_parent_may(tmp_path: Path) -> None:
         assert set(threads.values()) == {allowed}
         assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_OTHER}
     finally:
-        assert router.stop() == 0
+        code = router.stop()
+    assert code == 0, router.tail()

@@ -316,11 +316,17 @@ def test_supervisor_killed_and_restarted_loop_does_not_notice_config_and_audit_s
         fault_trips = fault_end.watchdog_trips - control_end.watchdog_trips
         control_missed = control_end.missed_commands - control_start.missed_commands
         fault_missed = fault_end.missed_commands - control_end.missed_commands
-        if control_trips == 0:
-            assert fault_trips == 0, (
-                f"{fault_trips} watchdog trips around the supervisor's kill and restart, none in "
-                "the control window"
-            )
+        # The claim is "no trip because of the supervisor": it can only be checked against a
+        # control window without trips, so a loaded machine fails here, loudly, not silently.
+        assert control_trips == 0, (
+            f"precondition: {control_trips} watchdog trips in the 3 s control window before "
+            f"any fault ({control_missed} missed commands): the machine is too loaded to "
+            "attribute trips to the supervisor's kill and restart"
+        )
+        assert fault_trips == 0, (
+            f"{fault_trips} watchdog trips around the supervisor's kill and restart "
+            f"({fault_missed} missed commands), none in the control window"
+        )
         print(
             f"\nsupervisor kill + restart: gains revision {revision_before.revision} unchanged; "
             f"audit {len(before_ids)} entries kept ({len(after_ids)} now); watchdog trips "
@@ -333,6 +339,10 @@ def test_supervisor_killed_and_restarted_loop_does_not_notice_config_and_audit_s
 
 
 def _entries(audit: object) -> list[dict[str, object]]:
-    if isinstance(audit, dict):
-        return list(audit.get("entries", audit.get("items", [])))  # type: ignore[arg-type]
-    return list(audit)  # type: ignore[arg-type]
+    """GET /audit's entries (a JSON list of objects with an id); anything else fails here,
+    so the audit comparison can never pass by comparing two empty lists."""
+    assert isinstance(audit, list) and audit, (
+        f"GET /audit: expected a non-empty list, got {audit!r}"
+    )
+    assert all(isinstance(e, dict) and isinstance(e.get("id"), int) for e in audit), audit
+    return audit

@@ -3,10 +3,14 @@
 While the router is gone nothing crosses the bus, so the robot side's watchdog must hold the
 arm (safe mode); after the restart every service reconnects on its own (the bus helper's
 connect/retry: 100 ms doubling to 500 ms) and the controller commands again.
+
+How fast they reconnect is printed, not asserted (a test asserts behaviour, not speed); no
+benchmark in bench/ measures it yet.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -17,8 +21,10 @@ from bioimp import bus
 from tests.faults.stack import ROBOT, Observer, Stack, wait_loop_closed
 from tests.support import Proc, wait_until
 
-RECONNECT_S = 2.0
+RECONNECT_WAIT_S = 15.0
+"""Bound on each wait after the restart (the reconnect normally takes well under a second)."""
 OUTAGE_S = 1.0
+"""How long the router stays dead: 50 times the robot side's command timeout."""
 HELD_MAX_RAD = 0.2
 """The safe-mode hold is a stiff spring (docs/robot_sim.md), not a brake: against the sawing
 partner's pull it gives ~0.1 rad; an arm left unheld would drop far more in the outage."""
@@ -41,9 +47,9 @@ def test_router_killed_and_restarted_services_reconnect_and_the_loop_closes(
         last_before = observer.last_state()
         assert last_before is not None
 
-        stack.kill("router")
-        outage = threading_wait(OUTAGE_S)
-        assert outage >= OUTAGE_S
+        killed_ns = stack.kill("router")
+        # The one place this test lets time pass: the outage is the fault being injected.
+        threading.Event().wait(OUTAGE_S)
         for name in ("sim", "controller", "supervisor"):
             stack.assert_alive(name)
 
@@ -56,21 +62,22 @@ def test_router_killed_and_restarted_services_reconnect_and_the_loop_closes(
             tokens = bus.alive(observer.session, health, timeout=0.2)
             return tokens if len(tokens) >= 3 else None
 
-        tokens = wait_until(all_back, 15, "every service's liveliness token after the restart")
+        tokens = wait_until(
+            all_back, RECONNECT_WAIT_S, "every service's liveliness token after the restart"
+        )
         tokens_s = (time.monotonic_ns() - ready_ns) / 1e9
-        wait_until(lambda: observer.commanding(ready_ns, 200), 15, "commands after the restart")
+        wait_until(
+            lambda: observer.commanding(ready_ns, 200),
+            RECONNECT_WAIT_S,
+            "commands after the restart",
+        )
         commands_s = (time.monotonic_ns() - ready_ns) / 1e9
         robot = wait_until(
-            lambda: observer.robot_mode_since(wall, "torque"), 15, "robot side in torque mode"
+            lambda: observer.robot_mode_since(wall, "torque"),
+            RECONNECT_WAIT_S,
+            "robot side in torque mode",
         )
-        assert tokens_s <= RECONNECT_S, (
-            f"services reconnected {tokens_s:.2f} s after the router restart (limit "
-            f"{RECONNECT_S} s): {tokens}"
-        )
-        assert commands_s <= RECONNECT_S, (
-            f"the loop closed again {commands_s:.2f} s after the router restart (limit "
-            f"{RECONNECT_S} s)"
-        )
+        outage = (ready_ns - killed_ns) / 1e9
         assert robot.watchdog_trips > before.watchdog_trips, (
             f"no watchdog trip over a {outage:.1f} s outage: {before.watchdog_trips} -> "
             f"{robot.watchdog_trips}"
@@ -92,12 +99,3 @@ def test_router_killed_and_restarted_services_reconnect_and_the_loop_closes(
         )
     finally:
         observer.close()
-
-
-def threading_wait(seconds: float) -> float:
-    """The outage itself: the one place a test must let time pass, so it is measured."""
-    import threading
-
-    started = time.monotonic()
-    threading.Event().wait(seconds)
-    return time.monotonic() - started

@@ -10,14 +10,12 @@ import math
 import signal
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
 import zenoh
 
 from bioimp.bus import QueryReply, RejectCounter, alive, query, serve
-from bioimp.realtime import DeadlineTimer
 from schemas import keys
 from schemas.messages import (
     Ack,
@@ -345,38 +343,38 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
     assert adaptation.q_desired == trajectory(0, elsewhere)[0]
 
 
-def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_it(
+def test_internal_clock_keeps_commanding_from_a_slower_robot_and_stops_without_it(
     start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
 ) -> None:
     start_controller("--clock", "internal", "--rate", "1000", *FAST_STATUS)
-    # 0.5 s rather than 50 ms: on a loaded test machine a state may be late by more than 50 ms,
-    # and then its ticks would be missing. Reuse is the same either way.
+    # 0.5 s rather than 50 ms: on a loaded test machine the controller may be slow to take a
+    # state, and it would be stale by then. Reuse is the same either way.
     patient = SafetyLimits(state_timeout_s=0.5, revision=1)
     assert only(query(session, keys.limits(ROBOT), Ack, patient, timeout=5)).value is not None
     published: list[JointState] = []
 
-    timer = DeadlineTimer(0.01)  # paces the robot at 100 Hz, like a real Baxter
-    for n in range(50):
-        published.append(robot_side.publish(robot_side.state(*trajectory(n))))
-        timer.wait()
+    def answers(seq: int) -> int:
+        return sum(1 for c in list(robot_side.commands) if c.state_seq == seq)
+
+    # The robot sends its next state only once the current one was answered three times: the
+    # internal clock must keep ticking on a held state, however fast this machine is.
+    for n in range(20):
+        state = robot_side.publish(robot_side.state(*trajectory(n)))
+        published.append(state)
+        wait_until(lambda s=state.seq: answers(s) >= 3, 10, f"3 commands for state {state.seq}")
     last = published[-1].seq
-    wait_until(lambda: robot_side.command_for(last), 10, "a command for the last state")
 
     commands = list(robot_side.commands)
     seqs = [c.state_seq for c in commands]
     assert set(seqs) <= {s.seq for s in published}
     assert seqs == sorted(seqs)  # always the freshest state, never an older one
-    per_state = Counter(seqs)
-    assert len(commands) >= 3 * len(per_state), (
-        f"{len(commands)} commands for {len(per_state)} states"
-    )
     # Reusing a state is still a tick: the law steps, so the torque moves. (Compared on each
     # state's first two ticks: u converges geometrically while a state is held.)
     first_two: dict[int, list[JointCommand]] = {}
     for command in commands:
         first_two.setdefault(command.state_seq, []).append(command)
-    pairs = [c[:2] for c in first_two.values() if len(c) >= 2]
-    assert pairs and all(a.effort != b.effort for a, b in pairs)
+    pairs = [c[:2] for c in first_two.values()]
+    assert len(pairs) == len(published) and all(a.effort != b.effort for a, b in pairs)
 
     stopped = robot_side.wait_status(
         lambda s: s.lifecycle == "faulted", what="faulted without states"
