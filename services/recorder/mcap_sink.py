@@ -41,13 +41,20 @@ WRITER_PERIOD_S = 0.01
 two thirds of the recorder's CPU. 10 ms of samples is ~30 records, far below a chunk."""
 
 
+REORDER_WINDOW = 64
+"""A message at most this many seqs late fills the gap it left: reordered, not lost."""
+
+
 @dataclass(slots=True)
 class _Channel:
     id: int
     messages: int = 0
     last_seq: int | None = None
+    last_stamp: int | None = None
     seq_gaps: int = 0
     restarts: int = 0
+    missing: set[int] = field(default_factory=set)
+    """The seqs of the current gaps within REORDER_WINDOW of ``last_seq``."""
 
 
 def seq_and_stamp(payload: bytes) -> tuple[int | None, int | None]:
@@ -108,7 +115,10 @@ class McapSink:
         compression: Literal["zstd", "lz4", "none"] = "zstd",
         chunk_size: int = 1 << 20,
         keys: str = "",
+        start: bool = True,
     ) -> None:
+        """``start=False``: the writer thread waits for :meth:`start` (or ``close``), so a
+        caller can see what the queue does while the writer is behind."""
         self.path = path
         self._keys = keys
         self._pending: deque[_Item] = deque()
@@ -116,6 +126,11 @@ class McapSink:
         self._closing = threading.Event()
         self._overflow_lock = threading.Lock()
         self._overflows = 0
+        self._refused: deque[tuple[str, int]] = deque()
+        """(key, seq) of samples refused for a full queue, for the writer: counted once, as
+        overflows, not again as seq gaps when the key's next seq arrives."""
+        self._refused_seqs: dict[str, set[int]] = {}
+        """The writer's copy of ``_refused``, by key, until the key's seq passes them."""
         self._messages = 0
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[str, int] = {}
@@ -127,6 +142,10 @@ class McapSink:
         self._stream.flush()  # the header on disk at once: even a killed recorder leaves MCAP
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        if start:
+            self.start()
+
+    def start(self) -> None:
         self._thread.start()
 
     # --- Zenoh side: as little as possible -------------------------------------------------
@@ -145,6 +164,9 @@ class McapSink:
         else:
             with self._overflow_lock:
                 self._overflows += 1
+            seq = seq_and_stamp(item[1])[0]  # parsed only when full: the writer is behind anyway
+            if seq is not None:
+                self._refused.append((item[0], seq))
 
     # --- writer thread ---------------------------------------------------------------------
 
@@ -189,13 +211,11 @@ class McapSink:
         channel = self._channels.get(key) or self._channel(key, encoding, payload)
         seq, stamp = seq_and_stamp(payload)
         if seq is not None:
-            last = channel.last_seq
-            if last is not None:
-                if seq > last + 1:
-                    channel.seq_gaps += seq - last - 1
-                elif seq <= last:
-                    channel.restarts += 1
-            channel.last_seq = seq
+            refused = self._refused
+            while refused:
+                refused_key, refused_seq = refused.popleft()
+                self._refused_seqs.setdefault(refused_key, set()).add(refused_seq)
+            self._account(channel, seq, stamp, self._refused_seqs.get(key))
         self._writer.add_message(
             channel_id=channel.id,
             log_time=receive_ns,
@@ -205,6 +225,33 @@ class McapSink:
         )
         channel.messages += 1
         self._messages += 1
+
+    @staticmethod
+    def _account(channel: _Channel, seq: int, stamp: int | None, refused: set[int] | None) -> None:
+        """Gaps, late arrivals, repeats and restarts of one key's seq; ``refused``: seqs this
+        sink refused itself (already counted as queue overflows), removed once passed."""
+        last, missing = channel.last_seq, channel.missing
+        if last is None or seq > last:
+            if last is not None and seq > last + 1:
+                known = {r for r in refused if last < r < seq} if refused else set()
+                channel.seq_gaps += seq - last - 1 - len(known)
+                missing.update(
+                    m for m in range(max(last + 1, seq - REORDER_WINDOW), seq) if m not in known
+                )
+            if refused:
+                refused.difference_update([r for r in refused if r <= seq])
+            if missing:
+                channel.missing = {m for m in missing if m >= seq - REORDER_WINDOW}
+            channel.last_seq, channel.last_stamp = seq, stamp
+        elif seq in missing:  # late, not lost
+            missing.discard(seq)
+            channel.seq_gaps -= 1
+        elif seq == last and stamp == channel.last_stamp:
+            pass  # the same message delivered again: neither lost nor a restart
+        else:  # backwards to a seq already seen: the publisher started again
+            channel.restarts += 1
+            missing.clear()
+            channel.last_seq, channel.last_stamp = seq, stamp
 
     # --- both --------------------------------------------------------------------------------
 
@@ -232,6 +279,8 @@ class McapSink:
             return self.counts()
         self._closed = True
         self._closing.set()  # the writer drains what is queued, then stops
+        if self._thread.ident is None:
+            self.start()
         self._thread.join()
         counts = self.counts()
         self._writer.add_metadata(
