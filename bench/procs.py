@@ -1,17 +1,22 @@
-"""Child processes of a benchmark: started with their output in a log file, always stopped."""
+"""Child processes of a benchmark: started with their output in a log file, always stopped.
+
+Every child dies with the benchmark (``ChildSetup``: PR_SET_PDEATHSIG), so a benchmark killed
+with SIGKILL leaves no router or peer behind; stopping one stops its whole process group.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+
+from bioimp.experiments.launcher import PORT_ATTEMPTS, ChildSetup, free_port, port_taken
 
 
 class BenchProcessError(RuntimeError):
@@ -26,7 +31,8 @@ class Child:
         log_dir: Path,
         setup: Callable[[], None] | None = None,
     ) -> None:
-        """``setup`` runs in the child before exec (e.g. ``ChildSetup``: CPUs, SCHED_BATCH)."""
+        """``setup`` runs in the child before exec: a ``ChildSetup`` (e.g. ``chain_setup()``:
+        CPUs, SCHED_BATCH); by default one that only ties the child's life to ours."""
         self.name = name
         self.log_path = log_dir / f"{name}.log"
         self._log = self.log_path.open("wb")
@@ -36,7 +42,7 @@ class Child:
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
             start_new_session=True,
-            preexec_fn=setup,
+            preexec_fn=setup or ChildSetup(),
         )
 
     @property
@@ -72,15 +78,14 @@ class Child:
             ) from None
 
     def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGTERM, then SIGKILL on its process group after ``timeout``."""
+        """SIGTERM, SIGKILL after ``timeout``; then SIGKILL to what is left of its group."""
         if self.alive():
             self.popen.send_signal(signal.SIGTERM)
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(5)
+        with contextlib.suppress(ProcessLookupError, PermissionError):  # nothing left
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        self.popen.wait(5)
         self._log.close()
         return self.popen.returncode
 
@@ -114,18 +119,19 @@ def children(log_dir: Path) -> Iterator[Children]:
         group.stop_all()
 
 
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 def start_router(group: Children) -> tuple[str, Child]:
-    """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
-    endpoint = free_endpoint()
-    router = group.bioimp("router", "router", "--listen", endpoint)
-    router.wait_output("router ready")
-    return endpoint, router
+    """A real ``bioimp router`` on a free loopback port (another one if that was taken
+    before the router listened); returns its endpoint."""
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router = group.bioimp("router", "router", "--listen", endpoint)
+        try:
+            router.wait_output("router ready")
+            return endpoint, router
+        except BenchProcessError:
+            if attempt == PORT_ATTEMPTS or not port_taken(router.output()):
+                raise
+    raise AssertionError("unreachable")
 
 
 def ensure_alive(*children: Child) -> None:

@@ -10,7 +10,7 @@ import zenoh
 
 from bioimp.bus import open_session
 from bioimp.settings import ServiceSettings
-from tests.support import Proc, free_port
+from tests.support import Proc, on_free_port
 
 pytest_plugins = ["pytester", "tests.require_all"]
 
@@ -42,10 +42,13 @@ def procs(tmp_path: Path) -> Iterator[Callable[..., Proc]]:
 @pytest.fixture
 def router(procs: Callable[..., Proc]) -> str:
     """A real ``bioimp router`` on a free loopback port; returns its endpoint."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = procs("router", "--listen", endpoint, name="router")
-    proc.wait_output("router ready", timeout=60)
-    return endpoint
+
+    def start(port: int) -> str:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        procs("router", "--listen", endpoint, name="router").wait_output("router ready", 60)
+        return endpoint
+
+    return on_free_port(start)
 
 
 def client_settings(endpoint: str) -> ServiceSettings:

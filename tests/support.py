@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -12,6 +12,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
+
+from bioimp.experiments.launcher import PORT_ATTEMPTS, free_port, port_taken
 
 T = TypeVar("T")
 REPO = Path(__file__).resolve().parents[1]
@@ -30,10 +32,23 @@ def wait_until(condition: Callable[[], T], timeout: float = 10.0, what: str = "c
         event.wait(0.01)  # poll interval, not synchronisation: the loop checks the condition
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+class PortTaken(AssertionError):
+    """A child could not listen: another process took the port ``free_port()`` had found."""
+
+
+def on_free_port(start: Callable[[int], T], attempts: int = PORT_ATTEMPTS) -> T:
+    """``start(port)`` on a free port, again on another one while it raises PortTaken.
+
+    ``start`` starts the child and waits until it listens (``Proc.wait_output`` raises
+    PortTaken when the child says the port was taken).
+    """
+    for attempt in range(1, attempts + 1):
+        try:
+            return start(free_port())
+        except PortTaken:
+            if attempt == attempts:
+                raise
+    raise AssertionError("unreachable")
 
 
 class Proc:
@@ -74,30 +89,51 @@ class Proc:
         return self.popen.poll() is None
 
     def wait_output(self, text: str, timeout: float = 20.0) -> None:
+        """Wait until it prints ``text``; PortTaken (and stopped) if it could not listen."""
         wait_until(
-            lambda: text in self.output or not self.alive(),
+            lambda: text in (out := self.output) or not self.alive() or port_taken(out),
             timeout,
             f"{self.name} to print {text!r}",
         )
-        assert text in self.output, f"{self.name} exited early:\n{self.output[-3000:]}"
+        out = self.output
+        if text not in out and port_taken(out):
+            self.stop()
+            raise PortTaken(f"{self.name}: its port was taken:\n{out[-1500:]}")
+        assert text in out, f"{self.name} exited early:\n{out[-3000:]}"
 
     def signal(self, sig: int) -> None:
         if self.alive():
             self.popen.send_signal(sig)
 
+    def _exited(self) -> bool:
+        """Whether it exited, without reaping it: until reaped, its zombie keeps the process
+        group id from being reused, so a SIGKILL to the group reaches only its own."""
+        if self.popen.returncode is not None:
+            return True
+        try:
+            return (
+                os.waitid(os.P_PID, self.popen.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
+                is not None
+            )
+        except ChildProcessError:
+            return self.popen.poll() is not None
+
     def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM, then SIGKILL after ``timeout``; returns the exit code."""
-        if self.alive():
+        """SIGTERM, SIGKILL after ``timeout``; then SIGKILL to what is left of its process
+        group (what it started and left behind). Returns its exit code."""
+        if not self._exited():
             self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(5)
+            deadline = time.monotonic() + timeout
+            pause = threading.Event()
+            while not self._exited() and time.monotonic() < deadline:
+                pause.wait(0.01)
+        with contextlib.suppress(ProcessLookupError, PermissionError):  # nothing left
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        self.popen.wait(5)
         self._log.close()
         return int(self.popen.returncode)
 
     def kill(self) -> None:
-        if self.alive():
+        if not self._exited():
             os.killpg(self.popen.pid, signal.SIGKILL)
             self.popen.wait(5)

@@ -79,9 +79,23 @@ class StackError(RuntimeError):
 
 
 def free_port() -> int:
+    """A loopback port free now. Another process may take it before the child listens on it:
+    start the child with ``port_taken`` in mind (pick another port and start it again)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+PORT_ATTEMPTS = 5
+
+
+def port_taken(output: str) -> bool:
+    """Whether a child's output says it could not listen because the port was taken.
+
+    Zenoh and uvicorn report the bind failure only as text; both quote the OS's EADDRINUSE
+    message, which is what this looks for.
+    """
+    return "address already in use" in output.lower()
 
 
 _libc = ctypes.CDLL(None, use_errno=True)
@@ -107,12 +121,16 @@ class ChildSetup:
     stack behind), the CPUs it may use and, if asked, SCHED_BATCH; every thread it starts
     inherits both."""
 
-    def __init__(self, cpus: frozenset[int] | None, batch: bool) -> None:
+    def __init__(self, cpus: frozenset[int] | None = None, batch: bool = False) -> None:
+        """Made in the parent, just before the child is started."""
         self._mask = None if cpus is None else _cpu_mask(cpus)
         self._batch = batch
+        self._parent = os.getpid()
 
     def __call__(self) -> None:
         _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        if os.getppid() != self._parent:  # the parent died before prctl took effect
+            os._exit(1)
         if self._mask is not None:
             _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
         if self._batch:
@@ -273,8 +291,6 @@ def run_stack(
 ) -> StackRun:
     """Run the stack once; raises StackError if any part fails, KeyboardInterrupt on ``stop``."""
     config.log_dir.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    connect = ["--connect", endpoint, "--robot", config.robot]
     started: list[Process] = []
     chain_cpus, other_cpus = lockstep_placement()
     if chain_cpus is not None:
@@ -294,10 +310,8 @@ def run_stack(
         router_config = config.log_dir / "router.json5"
         router_config.write_text(ROUTER_CONFIG)
         direct = (*DIRECT_LINK, "--zenoh-config", str(router_config))
-        router = start(
-            "router", "router", "--listen", endpoint, "--zenoh-config", str(router_config)
-        )
-        _wait("the router", lambda: "router ready" in router.output(), started, stop)
+        endpoint, router = _start_router(start, router_config, stop)
+        connect = ["--connect", endpoint, "--robot", config.robot]
         with open_session(ServiceSettings(connect=[endpoint]), stop=stop, wait_s=10) as session:
             recorder_status: list[RecorderStatus] = []
             robot_status: list[RobotStatus] = []
@@ -411,6 +425,27 @@ def run_stack(
         for proc in reversed(started):  # robot side first: never a commanded arm without a sim
             if proc.alive():
                 proc.stop(RECORDER_CLOSE_TIMEOUT_S if proc.name == "recorder" else STOP_TIMEOUT_S)
+
+
+def _start_router(
+    start: Callable[..., Process], config: Path, stop: threading.Event
+) -> tuple[str, Process]:
+    """The run's private router on a free port (another one if that was taken meanwhile)."""
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router = start("router", "router", "--listen", endpoint, "--zenoh-config", str(config))
+
+        def ready(router: Process = router) -> bool:
+            return "router ready" in router.output()
+
+        try:
+            _wait("the router", ready, [router], stop)
+            return endpoint, router
+        except StackError:
+            if attempt == PORT_ATTEMPTS or not port_taken(router.output()):
+                raise
+            router.stop()
+    raise AssertionError("unreachable")
 
 
 def _check_alive(procs: Sequence[Process]) -> None:

@@ -28,7 +28,7 @@ from bioimp.settings import ServiceSettings
 from schemas import Ack, ErrorReply, Gains, keys, preset
 from schemas.messages import Message
 from tests.schemas.test_messages import examples
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, on_free_port, wait_until
 
 ROBOT = "test-bot"
 
@@ -156,13 +156,17 @@ def test_latest_keeps_only_the_newest_and_wake_releases_a_waiter() -> None:
 def test_a_config_files_endpoints_stand_unless_a_flag_overrides_them(
     procs: Callable[..., Proc], tmp_path: Path
 ) -> None:
-    port = free_port()
     config = tmp_path / "router.json5"
-    config.write_text(
-        json.dumps({"mode": "router", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}})
-    )
-    router = procs("router", "--zenoh-config", str(config), name="router")
-    router.wait_output(f"router ready on tcp/127.0.0.1:{port}", timeout=60)
+
+    def start(port: int) -> int:
+        config.write_text(
+            json.dumps({"mode": "router", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]}})
+        )
+        router = procs("router", "--zenoh-config", str(config), name="router")
+        router.wait_output(f"router ready on tcp/127.0.0.1:{port}", timeout=60)
+        return port
+
+    port = on_free_port(start)
     with open_session(ServiceSettings(connect=[f"tcp/127.0.0.1:{port}"]), wait_s=10) as s:
         assert s.zid()
 

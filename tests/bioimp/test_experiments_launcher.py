@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from bioimp.experiments.launcher import Process, lockstep_placement
-from tests.support import free_port, wait_until
+from bioimp.experiments.launcher import Process, lockstep_placement, port_taken
+from tests.support import PortTaken, on_free_port, wait_until
 
 
 def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -> None:
@@ -14,6 +14,24 @@ def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -
     assert lockstep_placement(frozenset({0, 2, 5})) == (frozenset({5}), frozenset({0, 2}))
     # One CPU: nothing to place, nothing pinned.
     assert lockstep_placement(frozenset({3})) == (None, None)
+
+
+def router_on_a_free_port(
+    log_dir: Path, cpus: frozenset[int] | None = None, batch: bool = False
+) -> Process:
+    def start(port: int) -> Process:
+        args = ["router", "--listen", f"tcp/127.0.0.1:{port}", "--no-realtime"]
+        router = Process("router", args, log_dir, cpus, batch=batch)
+        wait_until(lambda: "router ready" in router.output() or not router.alive(), 60, "router")
+        if not router.alive():
+            output = router.output()
+            router.stop()
+            if port_taken(output):
+                raise PortTaken(output[-1500:])
+            raise AssertionError(f"the router exited:\n{output[-3000:]}")
+        return router
+
+    return on_free_port(start)
 
 
 def thread_cpus(pid: int) -> dict[int, frozenset[int]]:
@@ -25,29 +43,24 @@ def thread_cpus(pid: int) -> dict[int, frozenset[int]]:
 
 def test_a_chain_process_runs_every_thread_on_its_cpus_and_sched_batch(tmp_path: Path) -> None:
     cpu = frozenset({min(os.sched_getaffinity(0))})
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    args = ["router", "--listen", endpoint, "--no-realtime"]
-    router = Process("router", args, tmp_path, cpu, batch=True)
+    router = router_on_a_free_port(tmp_path, cpu, batch=True)
     try:
-        wait_until(lambda: "router ready" in router.output(), 60, "the router")
         threads = thread_cpus(router.popen.pid)
         assert len(threads) > 1  # Zenoh's runtime threads, started after the exec
         assert set(threads.values()) == {cpu}
         assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_BATCH}
     finally:
         code = router.stop()  # asserted after: an assert in here would hide the first failure
-    assert code == 0, router.tail()
+    assert code == 0, router.log_path.read_text()
 
 
 def test_an_unpinned_process_runs_where_its_parent_may(tmp_path: Path) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Process("router", ["router", "--listen", endpoint, "--no-realtime"], tmp_path)
+    router = router_on_a_free_port(tmp_path)
     try:
-        wait_until(lambda: "router ready" in router.output(), 60, "the router")
         allowed = frozenset(os.sched_getaffinity(0))
         threads = thread_cpus(router.popen.pid)
         assert set(threads.values()) == {allowed}
         assert {os.sched_getscheduler(tid) for tid in threads} == {os.SCHED_OTHER}
     finally:
         code = router.stop()
-    assert code == 0, router.tail()
+    assert code == 0, router.log_path.read_text()

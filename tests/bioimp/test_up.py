@@ -21,7 +21,7 @@ from schemas import keys
 from schemas.messages import Gains
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, free_port, on_free_port, wait_until
 
 ROBOT = "baxter-left"
 
@@ -91,16 +91,19 @@ def test_the_backend_swaps_the_robot_side_and_the_controllers_clock_only() -> No
 def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
     procs: Callable[..., Proc], tmp_path: Path
 ) -> None:
-    router = f"tcp/127.0.0.1:{free_port()}"
-    port = free_port()
     state = tmp_path / "state"
-    up = procs(
-        "up", "--router", router, "--port", str(port), "--state-dir", str(state),
-        "--record", str(tmp_path / "run.mcap"), name="up",
-    )  # fmt: skip
+
+    def start(router_port: int) -> tuple[str, int, Proc]:
+        router, port = f"tcp/127.0.0.1:{router_port}", free_port()
+        up = procs(
+            "up", "--router", router, "--port", str(port), "--state-dir", str(state),
+            "--record", str(tmp_path / "run.mcap"), name="up",
+        )  # fmt: skip
+        up.wait_output("All services healthy", timeout=180)  # PortTaken if either was taken
+        return router, port, up
 
     # All services healthy, and the dashboard answers.
-    up.wait_output("All services healthy", timeout=180)
+    router, port, up = on_free_port(start)
     assert f"http://127.0.0.1:{port}/" in up.output
     assert str(state / "supervisor" / "tokens") in up.output
     page = httpx.get(f"http://127.0.0.1:{port}/", timeout=30)

@@ -30,7 +30,7 @@ from schemas import keys
 from schemas.messages import EStopReport, Gains, JointCommand, JointState, LimitsReport
 from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
 from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, on_free_port, wait_until
 
 ROBOT = "baxter-left"
 API = "/api/v1"
@@ -233,8 +233,10 @@ class Stack:
 
     start_proc: Callable[..., Proc]
     tmp_path: Path
-    port: int = field(default_factory=free_port)
-    http_port: int = field(default_factory=free_port)
+    port: int = 0
+    """The router's; chosen at its first start."""
+    http_port: int = 0
+    """The supervisor's; chosen at its first start, kept across restarts."""
     procs: dict[str, Proc] = field(default_factory=dict)
     starts: int = 0
 
@@ -258,7 +260,13 @@ class Stack:
         return proc
 
     def router(self) -> Proc:
-        return self._start("router", ["router", "--listen", self.endpoint], "router ready")
+        """The router; a restart listens on the same port (the services reconnect to it)."""
+
+        def start(port: int) -> Proc:
+            self.port = port
+            return self._start("router", ["router", "--listen", self.endpoint], "router ready")
+
+        return start(self.port) if self.port else on_free_port(start)
 
     def sim(self, *extra: str) -> Proc:
         args = ["sim", "--clock", "realtime", "--scenario", "sawing", "--connect", self.endpoint]
@@ -275,18 +283,23 @@ class Stack:
         token_file = self.tmp_path / "tokens"
         token_file.write_text(f"fault-tests:{TOKEN}\n")
         token_file.chmod(0o600)
-        args = [
-            "supervisor",
-            "--port",
-            str(self.http_port),
-            "--state-dir",
-            str(self.state_dir),
-            "--token-file",
-            str(token_file),
-            "--connect",
-            self.endpoint,
-        ]
-        return self._start("supervisor", [*args, *extra], "supervisor ready")
+
+        def start(port: int) -> Proc:
+            self.http_port = port
+            args = [
+                "supervisor",
+                "--port",
+                str(port),
+                "--state-dir",
+                str(self.state_dir),
+                "--token-file",
+                str(token_file),
+                "--connect",
+                self.endpoint,
+            ]
+            return self._start("supervisor", [*args, *extra], "supervisor ready")
+
+        return start(self.http_port) if self.http_port else on_free_port(start)
 
     def start_all(self) -> Observer:
         """Router, observer, sim, controller, supervisor; returns once the loop closes."""

@@ -22,7 +22,7 @@ from bioimp.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Ack, EStop, Gains, JointCommand, SafetyLimits
 from schemas.presets import preset
-from tests.support import REPO, Proc, free_port, wait_until
+from tests.support import REPO, Proc, on_free_port, wait_until
 
 DEPLOY = REPO / "deploy" / "tls-acl"
 ROBOT = "baxter-left"
@@ -64,14 +64,20 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 def tls_router(pki: dict[str, Path]) -> Iterator[str]:
     """One router for the module: its ACL is stateless, each test opens its own sessions."""
     config = render("router.json5", pki["root"] / "router.json5", pki["ours"])
-    endpoint = f"tls/127.0.0.1:{free_port()}"
-    args = ["router", "--zenoh-config", str(config), "--listen", endpoint]
-    proc = Proc(args, pki["root"], "tls-router")
+    started: list[Proc] = []
+
+    def start(port: int) -> str:
+        endpoint = f"tls/127.0.0.1:{port}"
+        args = ["router", "--zenoh-config", str(config), "--listen", endpoint]
+        started.append(Proc(args, pki["root"], "tls-router"))
+        started[-1].wait_output("router ready")
+        return endpoint
+
     try:
-        proc.wait_output("router ready")
-        yield endpoint
+        yield on_free_port(start)
     finally:
-        proc.stop()
+        for proc in started:
+            proc.stop()
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from bioimp.experiments.launcher import PORT_ATTEMPTS, port_taken
 from tests.services.baxter_gateway.ros_stack import STARTUP_S, RosMaster, master_answers
 from tests.support import REPO, free_port, wait_until
 
@@ -55,23 +56,30 @@ def ros_python() -> str:
 @pytest.fixture(scope="module")
 def ros_master(ros_python: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosMaster]:
     """A real ``rosmaster --core`` on a free loopback port, stopped after the module."""
-    port = free_port()
-    uri = f"http://127.0.0.1:{port}"
     executable = shutil.which("rosmaster") or "/usr/bin/rosmaster"
     log_dir = tmp_path_factory.mktemp("roslog")
-    log = (log_dir / "rosmaster.log").open("wb")
-    master = RosMaster(uri, log_dir)
-    env = {**os.environ, **master.env}
-    proc = subprocess.Popen(
-        [ros_python, executable, "--core", "-p", str(port)],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        env=env,
-        start_new_session=True,
-    )
+    for attempt in range(1, PORT_ATTEMPTS + 1):
+        port = free_port()
+        uri = f"http://127.0.0.1:{port}"
+        master = RosMaster(uri, log_dir)
+        log_path = log_dir / f"rosmaster-{attempt}.log"
+        with log_path.open("wb") as log:
+            proc = subprocess.Popen(
+                [ros_python, executable, "--core", "-p", str(port)],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, **master.env},
+                start_new_session=True,
+            )
+        wait_until(
+            lambda u=uri, p=proc: master_answers(u) or p.poll() is not None, STARTUP_S, "rosmaster"
+        )
+        if proc.poll() is None:
+            break
+        output = log_path.read_text(errors="replace")
+        if attempt == PORT_ATTEMPTS or not port_taken(output):
+            raise AssertionError(f"rosmaster exited at start:\n{output[-3000:]}")
     try:
-        wait_until(lambda: master_answers(uri) or proc.poll() is not None, STARTUP_S, "rosmaster")
-        assert proc.poll() is None, "rosmaster exited at start"
         yield master
     finally:
         proc.terminate()
@@ -80,4 +88,3 @@ def ros_master(ros_python: str, tmp_path_factory: pytest.TempPathFactory) -> Ite
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
-        log.close()

@@ -20,7 +20,7 @@ from bioimp.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import EStop, JointState
 from schemas.status import RobotStatus
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, on_free_port, wait_until
 
 STARTUP_S = 90.0
 """Upper bound for a process to come up. A few seconds normally; on a 2-core machine shared
@@ -160,9 +160,16 @@ def start_stack(
 ) -> Stack:
     """Start the processes into ``started``; the caller stops them (``stop_stack``) whatever
     happens, also when this fails half way."""
-    # All at once: each waits for what it needs (router, master), and starting is the slow part.
-    router = f"tcp/127.0.0.1:{free_port()}"
-    started.append(Proc(["router", "--listen", router], log_dir, "router"))
+
+    # The router first, on a port that may have to be picked again; then all the rest at once:
+    # each waits for what it needs (router, master), and starting is the slow part.
+    def start_router(port: int) -> str:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        started.append(Proc(["router", "--listen", endpoint], log_dir, "router"))
+        started[-1].wait_output("router ready", STARTUP_S)
+        return endpoint
+
+    router = on_free_port(start_router)
     emulator = Proc(
         list(emulator_args), log_dir, "emulator", master.env, ros_python,
         "services.baxter_gateway.emulator",
@@ -178,7 +185,6 @@ def start_stack(
             ["controller", "--connect", router, *controller_args], log_dir, "controller"
         )
         started.append(controller)
-    started[0].wait_output("router ready", STARTUP_S)
     session = open_session(ServiceSettings(connect=[router]), wait_s=10)
     stack = Stack(master, router, emulator, gateway, controller, session, Watch(session))
     try:

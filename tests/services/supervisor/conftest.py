@@ -17,7 +17,7 @@ from bioimp.bus import open_session, query
 from bioimp.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import EStopReport, Gains, LimitsReport, SafetyLimits
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, on_free_port, wait_until
 
 ROBOT = "baxter-left"
 API = "/api/v1"
@@ -71,18 +71,22 @@ class Stack:
         return self.start("sim", "sim", "--scenario", "sawing", ready="sim ready")
 
     def start_supervisor(self, *extra: str) -> Proc:
-        self.port = free_port()
         self.supervisor_args = extra
-        return self.start(
-            "supervisor",
-            "supervisor",
-            "--port",
-            str(self.port),
-            "--state-dir",
-            str(self.state_dir),
-            *extra,
-            ready="supervisor ready",
-        )
+
+        def start(port: int) -> Proc:
+            self.port = port
+            return self.start(
+                "supervisor",
+                "supervisor",
+                "--port",
+                str(port),
+                "--state-dir",
+                str(self.state_dir),
+                *extra,
+                ready="supervisor ready",
+            )
+
+        return on_free_port(start)
 
     def close(self) -> None:
         for proc in reversed(list(self.procs.values())):
@@ -145,11 +149,16 @@ def wait_stack_ready(api: httpx.Client) -> None:
 @pytest.fixture(scope="package")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     root = tmp_path_factory.mktemp("supervisor-stack")
-    stack = Stack(root, f"tcp/127.0.0.1:{free_port()}", root / "state")
-    try:
+    stack = Stack(root, "", root / "state")
+
+    def start_router(port: int) -> None:
+        stack.endpoint = f"tcp/127.0.0.1:{port}"
         router = Proc(["router", "--listen", stack.endpoint], root, "router")
         stack.procs["router"] = router
         router.wait_output("router ready", timeout=90)
+
+    try:
+        on_free_port(start_router)
         stack.start_controller()
         stack.start_sim()
         stack.start_supervisor()  # no token configured: it generates one into the state dir
