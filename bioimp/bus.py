@@ -232,13 +232,16 @@ class Latest(Generic[T]):
         self._woken = False
         self.overwritten = 0
 
-    def put(self, value: T) -> None:
+    def put(self, value: T) -> T | None:
+        """Hand over ``value``; returns the value it replaced if that was never taken."""
         with self._cond:
+            replaced = self._value if self._fresh else None
             if self._fresh:
                 self.overwritten += 1
             self._value = value
             self._fresh = True
             self._cond.notify()
+        return replaced
 
     def take(self, timeout: float | None = None) -> T | None:
         """Wait for a value not taken yet; None on timeout or after ``wake()``."""

@@ -23,8 +23,8 @@ where it was (or where the arm stands) and q0 walks to the target at ``POSTURE_R
 joint. The law itself would pull the arm there at once, with torques near the caps (u grows
 like alpha eps e^|eps|), which is what a preset button next to a person must not do.
 
-Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage`` and
-``reset_estop`` may be called from any thread; they hand requests to the loop, which applies
+Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage``,
+``reset_estop`` and ``count_unseen`` may be called from any thread; they hand requests to the loop, which applies
 them at the top of a tick, so a change never lands in the middle of one.
 """
 
@@ -330,6 +330,16 @@ class Runner:
                 return False
             self._pending.remove(change)
             return True
+
+    def count_unseen(self, item: JointState | Rejected, now_ns: int) -> None:
+        """Count a bad input the loop never took (a newer one replaced it in the mailbox) by
+        its reason, as the loop would have: rejected by the decoder, or stale. It does not
+        count towards ``fault_after`` (only the loop sees inputs in order). Any thread."""
+        if isinstance(item, Rejected):
+            self._rejects.reject(item.reason, item.detail)
+        elif now_ns - item.stamp_ns > self._timeout_ns:
+            age_ms = (now_ns - item.stamp_ns) / 1e6
+            self._rejects.reject("stale", f"state seq {item.seq} is {age_ms:.1f} ms old (unseen)")
 
     def engage(self, reason: str, source: str) -> None:
         """Latch the e-stop: from now on no tick commands (checked again before publishing)."""

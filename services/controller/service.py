@@ -3,7 +3,8 @@
 Threads:
 
 - Zenoh's receive thread decodes each JointState (or a Rejected) and drops it in a one-slot
-  mailbox (``bus.Latest``): the newest wins, so no queue builds behind a slow tick.
+  mailbox (``bus.Latest``): the newest wins, so no queue builds behind a slow tick. A bad
+  one it replaces before the loop took it is still counted, by reason (``count_unseen``).
 - The loop thread takes from the mailbox and runs ``Runner.update``; with the state clock at
   once per state, with the internal clock on a drift-free deadline timer using the freshest
   state. It is the only thread that touches the law.
@@ -258,7 +259,9 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
     def on_state(sample: zenoh.Sample) -> None:
         # Rejected states go through the mailbox too: the loop counts them in arrival order
         # towards the fault threshold, and only the loop changes the lifecycle.
-        mailbox.put(decode(JointState, sample.payload.to_bytes(), str(sample.encoding)))
+        replaced = mailbox.put(decode(JointState, sample.payload.to_bytes(), str(sample.encoding)))
+        if replaced is not None:  # never reached the loop: still counted if it was bad
+            runner.count_unseen(replaced, time.time_ns())
 
     io_scheduler = prioritise_io() if settings.realtime else ""  # Zenoh's threads inherit it
     with bus.open_session(settings, stop=stop) as session:

@@ -141,10 +141,11 @@ def test_latest_keeps_only_the_newest_and_wake_releases_a_waiter() -> None:
     import threading
 
     box: Latest[int] = Latest()
-    box.put(1)
-    box.put(2)
+    assert box.put(1) is None
+    assert box.put(2) == 1  # replaced before anyone took it: handed back to be accounted for
     assert box.take(0) == 2 and box.overwritten == 1
     assert box.take(0) is None
+    assert box.put(3) is None and box.take(0) == 3  # 2 was taken: nothing replaced
     results: list[int | None] = []
     waiter = threading.Thread(target=lambda: results.append(box.take(30)))
     waiter.start()

@@ -177,12 +177,12 @@ class Observer:
         values = [r.value for r in replies if r.value is not None]
         return values[0] if values else None
 
-    def limits(self) -> dict[str, Any]:
-        replies = bus.query(self.session, keys.limits(ROBOT), LimitsReport, timeout=1.0)
+    def limits(self, timeout: float = 1.0) -> dict[str, Any]:
+        replies = bus.query(self.session, keys.limits(ROBOT), LimitsReport, timeout=timeout)
         return {r.value.side: r.value.limits for r in replies if r.value is not None}
 
-    def estops(self) -> dict[str, EStopReport]:
-        replies = bus.query(self.session, keys.estop(ROBOT), EStopReport, timeout=1.0)
+    def estops(self, timeout: float = 1.0) -> dict[str, EStopReport]:
+        replies = bus.query(self.session, keys.estop(ROBOT), EStopReport, timeout=timeout)
         return {r.value.side: r.value for r in replies if r.value is not None}
 
     def close(self) -> None:

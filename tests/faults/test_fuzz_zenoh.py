@@ -39,6 +39,7 @@ from tests.support import wait_until
 
 COUNT = 10_000
 IN_FLIGHT = 32
+QUERY_S = 5.0
 DECODE_REASONS = {"malformed", "validation", "too_large", "wrong_schema"}
 SIM_DECODE_REASONS = DECODE_REASONS | {"non_finite", "wrong_length", "wrong_mode"}
 LOOP_REASONS = {"stale", "duplicate"}
@@ -59,9 +60,9 @@ class Env:
             lambda m, _s: self.scenario.append(m),
             observer.rejects,
         )
-        self.gains_before = observer.controller_gains()
+        self.gains_before = observer.controller_gains(QUERY_S)
         self.close = self._sub.undeclare
-        self.limits_before = observer.limits()
+        self.limits_before = observer.limits(QUERY_S)
 
     def statuses_after(
         self, wall_ns: int
@@ -176,13 +177,14 @@ def assert_safe(env: Env, since_ns: int, what: str) -> str:
         f"caps {list(EFFORT_LIMIT)}"
     )
     assert not any(s.perturbation_active for s in env.scenario), f"{what}: a perturbation ran"
-    estops = env.observer.estops()
+    # Generous query timeouts: on a loaded machine a late reply is not a changed value.
+    estops = env.observer.estops(QUERY_S)
     assert not any(e.engaged for e in estops.values()), f"{what}: e-stop engaged: {estops}"
-    gains = env.observer.controller_gains()
+    gains = env.observer.controller_gains(QUERY_S)
     assert gains == env.gains_before, (
         f"{what}: gains changed to revision {gains and gains.revision}"
     )
-    assert env.observer.limits() == env.limits_before, f"{what}: limits changed"
+    assert env.observer.limits(QUERY_S) == env.limits_before, f"{what}: limits changed"
     env.stack.assert_alive("router", "sim", "controller", "supervisor")
     wait_loop_closed(env.observer, time.monotonic_ns(), f"after the {what} fuzz")
     return (
@@ -224,26 +226,39 @@ def test_fuzzed_states(env: Env, corpora: Corpora) -> None:
     ctl0, _, sup0 = env.statuses_after(wall)
     elapsed = publish_all(env, keys.joint_state(ROBOT), corpus)
     schema_invalid = corpus.schema_invalid
+    # The rest decode and are refused by rule: stale (2 s old). Each bad state is a rejection
+    # by reason, whether the loop took it or a newer state replaced it in the mailbox first.
+    stale = COUNT - schema_invalid
 
     def counted() -> ControllerStatus | None:
         s = env.observer.latest_controller_status()
         if s is None:
             return None
-        seen = total(delta(s.rejected, ctl0.rejected), DECODE_REASONS | {"stale"})
-        skipped = s.states_skipped - ctl0.states_skipped
-        return s if seen + skipped >= COUNT else None
+        grew = delta(s.rejected, ctl0.rejected)
+        done = total(grew, DECODE_REASONS) >= schema_invalid and grew.get("stale", 0) >= stale
+        return s if done else None
 
-    ctl1 = wait_until(counted, 30, f"the controller to account for {COUNT} bad states")
+    try:
+        ctl1 = wait_until(counted, 30, f"the controller to reject {COUNT} bad states by reason")
+    except AssertionError:
+        s = env.observer.latest_controller_status()
+        grew = delta(s.rejected, ctl0.rejected) if s else {}
+        raise AssertionError(
+            f"{COUNT} bad states ({schema_invalid} refused by the decoder, {stale} stale): the "
+            f"controller counted {grew}"
+        ) from None
     grew = delta(ctl1.rejected, ctl0.rejected)
-    decoded_bad = total(grew, DECODE_REASONS)
+    assert total(grew, DECODE_REASONS) == schema_invalid, (
+        f"controller counted {grew} for {schema_invalid} refused by the decoder"
+    )
+    # "stale" may also count late states of the running sim (LOOP_REASONS): at least these.
+    assert grew.get("stale", 0) >= stale, grew
     skipped = ctl1.states_skipped - ctl0.states_skipped
-    assert decoded_bad <= schema_invalid, f"controller counted {grew} for {schema_invalid}"
     no_handler_errors(ctl1)
     figures = assert_safe(env, mono, "state")
     print(
-        f"\nstates: {COUNT} sent in {elapsed:.2f} s; controller rejected {grew}, "
-        f"states_skipped +{skipped} (a bad state replaced in the one-slot mailbox before the "
-        f"loop took it is counted there, not by reason); {figures}"
+        f"\nstates: {COUNT} sent in {elapsed:.2f} s; controller rejected {grew} "
+        f"(states_skipped +{skipped}, each bad one among them counted by reason too); {figures}"
     )
 
 

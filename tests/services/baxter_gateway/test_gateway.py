@@ -1,8 +1,8 @@
 """The gateway between a real rosmaster + the Baxter emulator and a real Zenoh router.
 
-One stack for the module (starting it is the slow part); the tests run in file order and
-each leaves the robot enabled and idle, until the shutdown test stops the gateway and the
-last one starts a second gateway of its own.
+One stack for the module (starting it is the slow part). No test depends on another having
+run: each leaves the robot enabled and idle, and the gateway the stack started is running at
+the start of every test (``module_gateway`` starts it again after a test that stopped it).
 """
 
 from __future__ import annotations
@@ -73,7 +73,34 @@ def stack(
         set_limits(running)
         yield running
     finally:
-        stop_stack(started, running)
+        stop_stack([*started, running.gateway] if running else started, running)
+
+
+@pytest.fixture(autouse=True)
+def module_gateway(stack: Stack, ros_python: str, tmp_path: Path) -> Proc:
+    """The stack's gateway, running: started again (default options) if a test stopped it."""
+    if not stack.gateway.alive():
+        stack.gateway.stop()
+        started_ns = time.time_ns()
+        gateway = Proc(
+            ["gateway", "--connect", stack.router], tmp_path, "gateway", stack.master.env,
+            ros_python,
+        )  # fmt: skip
+        stack.gateway = gateway
+        wait_until(
+            lambda: (
+                (s := stack.watch.status) is not None
+                and s.stamp_ns > started_ns
+                and s.robot_enabled
+                and s.ros_connected
+                or not gateway.alive()
+            ),
+            STARTUP_S,
+            "the gateway started again to report Baxter enabled",
+        )
+        assert gateway.alive(), gateway.output[-3000:]
+        set_limits(stack)
+    return stack.gateway
 
 
 def command_for_newest_state(
@@ -314,7 +341,11 @@ def test_shutdown_leaves_torque_mode_and_holds_the_angles(stack: Stack, tmp_path
 def test_gateway_asked_to_suppresses_gravity_compensation_only_while_commanding(
     stack: Stack, ros_python: str, tmp_path: Path
 ) -> None:
-    """A second gateway, started with --suppress-gravity-compensation on the same robot."""
+    """A gateway of its own, started with --suppress-gravity-compensation, in place of the
+    stack's (two robot sides on one robot would fight)."""
+    stack.gateway.signal(signal.SIGTERM)
+    assert stack.gateway.popen.wait(10) == 0
+    wait_until(lambda: alive(stack.session, keys.health(ROBOT, "robot")) == [], 10, "no robot side")
     gateway = Proc(
         ["gateway", "--connect", stack.router, "--suppress-gravity-compensation"],
         tmp_path, "gateway-suppress", stack.master.env, ros_python,

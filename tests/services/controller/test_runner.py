@@ -79,6 +79,18 @@ def test_stale_backwards_and_rejected_states_command_nothing_then_fault_and_reco
     assert runner._rejects.snapshot() == {"stale": 1, "seq_backwards": 1, "validation": 1}
 
 
+def test_bad_inputs_the_loop_never_took_are_still_counted_by_reason() -> None:
+    runner = make(fault_after=1)
+    runner.update(state(0, T0), T0)
+    timeout_ns = int(runner.limits.state_timeout_s * 1e9)
+    runner.count_unseen(Rejected("validation", "position.0: NaN"), T0)
+    runner.count_unseen(Rejected("malformed", "x"), T0)
+    runner.count_unseen(state(1, T0), T0 + timeout_ns + 1)  # stale by the time it was replaced
+    runner.count_unseen(state(2, T0), T0 + timeout_ns)  # fresh, merely superseded: no rejection
+    assert runner._rejects.snapshot() == {"validation": 1, "malformed": 1, "stale": 1}
+    assert runner.lifecycle == "active"  # only inputs the loop takes count towards a fault
+
+
 def test_a_good_state_resets_the_bad_run() -> None:
     runner = make(fault_after=2)
     runner.update(state(0, T0), T0)

@@ -194,3 +194,16 @@ def estop_released(api: httpx.Client, bus: Bus) -> None:
     if any(r.engaged for r in bus.estops().values()):
         assert api.post(f"/robots/{ROBOT}/estop/reset").status_code == 200
     wait_until(lambda: not any(r.engaged for r in bus.estops().values()), 60, "e-stop released")
+
+
+@pytest.fixture
+def limits_restored(api: httpx.Client, bus: Bus) -> Iterator[None]:
+    """Put the limits in force before the test back after it (on both sides, through the
+    API): the next test must not run with a timeout or caps this one set."""
+    before = bus.limits()["controller"]
+    yield
+    res = api.put(f"/robots/{ROBOT}/limits", json=before.model_dump(exclude={"revision"}))
+    assert res.status_code == 200, res.text
+    skip = {"revision"}
+    restored = {side: lim.model_dump(exclude=skip) for side, lim in bus.limits().items()}
+    assert restored == {s: before.model_dump(exclude=skip) for s in ("controller", "robot")}

@@ -184,6 +184,7 @@ def test_unknown_robot_is_404(api: httpx.Client) -> None:
     assert api.get("/robots/bad id!/gains").status_code in (404, 422)
 
 
+@pytest.mark.usefixtures("limits_restored")
 def test_limits_are_applied_only_with_both_acks(api: httpx.Client, bus: Bus) -> None:
     wanted = {"effort_max": [40, 40, 40, 40, 12, 12, 12], "command_timeout_s": 0.05}
 

@@ -24,10 +24,7 @@ ARGS = [
 ]
 
 playwright_api = pytest.importorskip("playwright.sync_api")
-pytestmark = [
-    pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian's chromium"),
-    pytest.mark.usefixtures("estop_released"),
-]
+pytestmark = pytest.mark.skipif(shutil.which(CHROMIUM) is None, reason="needs Debian's chromium")
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +35,10 @@ def browser() -> Iterator[object]:
         chromium.close()
 
 
-@pytest.fixture(scope="module")
-def page(browser: object, stack: Stack) -> Iterator[object]:
-    """One page for the module, like an operator keeping it open; the tests run in order."""
+@pytest.fixture
+def page(browser: object, stack: Stack, estop_released: None) -> Iterator[object]:
+    """A page opened for each test, once no e-stop is latched: no test sees what another left
+    on the page or in the stack, whatever order they run in."""
     context = browser.new_context(viewport={"width": 1600, "height": 1000})  # type: ignore[attr-defined]
     page = context.new_page()
     problems: list[str] = []
@@ -85,7 +83,11 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
         60,
         "controller shown alive",
     )
-    assert page.locator("#estop-state").inner_text() == "running"  # type: ignore[attr-defined]
+    wait_until(
+        lambda: page.locator("#estop-state").inner_text() == "running",  # type: ignore[attr-defined]
+        60,
+        "the page to show the loop running",
+    )
     page.screenshot(path=str(tmp_path / "dashboard.png"))  # type: ignore[attr-defined]
 
 
