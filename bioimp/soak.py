@@ -25,11 +25,12 @@ import statistics
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bioimp.experiments.launcher import Process, free_port
+from bioimp.experiments.launcher import PORT_ATTEMPTS, Process, free_port, port_taken
 
 PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
 SERVICES = ("router", "sim", "controller", "supervisor")
@@ -81,8 +82,8 @@ class Figures:
 class Stack:
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.http_port = free_port()
+        self.endpoint = ""
+        self.http_port = 0
         self.procs: dict[str, Process] = {}
         self.token = "soak-" + os.urandom(16).hex()
 
@@ -95,9 +96,26 @@ class Stack:
                 raise RuntimeError(f"{name} did not start; see {proc.log_path}")
             stop.wait(0.05)
 
+    def start_listening(self, name: str, args: Callable[[int], list[str]], ready: str) -> int:
+        """``start`` on a free port, another one if that was taken meanwhile; returns it."""
+        for attempt in range(1, PORT_ATTEMPTS + 1):
+            port = free_port()
+            try:
+                self.start(name, args(port), ready)
+                return port
+            except RuntimeError:
+                output = self.procs[name].output()
+                self.procs[name].stop()
+                if attempt == PORT_ATTEMPTS or not port_taken(output):
+                    raise
+        raise AssertionError("unreachable")
+
     def start_all(self) -> None:
+        router_port = self.start_listening(
+            "router", lambda port: ["router", "--listen", f"tcp/127.0.0.1:{port}"], "router ready"
+        )
+        self.endpoint = f"tcp/127.0.0.1:{router_port}"
         connect = ["--connect", self.endpoint]
-        self.start("router", ["router", "--listen", self.endpoint], "router ready")
         self.start(
             "sim", ["sim", "--clock", "realtime", "--scenario", "sawing", *connect], "sim ready"
         )
@@ -105,9 +123,11 @@ class Stack:
         tokens = self.log_dir / "tokens"
         tokens.write_text(f"soak:{self.token}\n")
         tokens.chmod(0o600)
-        args = ["supervisor", "--port", str(self.http_port), "--token-file", str(tokens)]
+        args = ["supervisor", "--token-file", str(tokens)]
         args += ["--state-dir", str(self.log_dir / "supervisor"), *connect]
-        self.start("supervisor", args, "supervisor ready")
+        self.http_port = self.start_listening(
+            "supervisor", lambda port: [*args, "--port", str(port)], "supervisor ready"
+        )
 
     def exited(self) -> dict[str, int]:
         return {n: int(p.popen.returncode) for n, p in self.procs.items() if not p.alive()}

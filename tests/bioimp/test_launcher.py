@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 
 from bioimp.bus import open_session
+from bioimp.experiments.launcher import port_taken
 from bioimp.launcher import Backoff, Launcher, Service
 from bioimp.settings import ServiceSettings
-from tests.support import REPO, free_port, wait_until
+from tests.support import REPO, PortTaken, free_port, on_free_port, wait_until
 
 # A child that reports its pid, leaves a grandchild in its process group, writes its name to
 # ORDER when SIGTERM arrives (or ignores SIGTERM when told to), and then exits.
@@ -97,13 +98,25 @@ def ready_pids(launcher: Launcher, service: Service) -> tuple[int, int]:
 
 
 def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: list[Running]) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Service("router", [sys.executable, "-m", "bioimp.cli", "router", "--listen", endpoint])
-    launcher = Launcher(
-        [router], log_dir=tmp_path / "logs", backoff=Backoff(initial_s=0.1, max_s=0.4)
-    )
-    run = Running(launcher)
-    running.append(run)
+    def start(port: int) -> tuple[str, Launcher, Running]:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        argv = [sys.executable, "-m", "bioimp.cli", "router", "--listen", endpoint]
+        backoff = Backoff(initial_s=0.1, max_s=0.4)
+        launcher = Launcher([Service("router", argv)], log_dir=tmp_path / "logs", backoff=backoff)
+        run = Running(launcher)
+        running.append(run)
+        log = launcher.log_path(launcher.services[0])
+
+        def said() -> str:
+            return log.read_text(errors="replace") if log.exists() else ""
+
+        wait_until(lambda: "router ready" in said() or port_taken(said()), 60, "router ready")
+        if "router ready" not in said():
+            run.finish()
+            raise PortTaken(said()[-1500:])
+        return endpoint, launcher, run
+
+    endpoint, launcher, run = on_free_port(start)
     first = wait_until(lambda: launcher.pids().get("router"), 10, "router started")
 
     os.kill(first, signal.SIGKILL)

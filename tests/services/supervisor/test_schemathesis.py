@@ -31,6 +31,17 @@ CHECKS = [
     response_schema_conformance,
 ]
 EXAMPLES_PER_MODE = 3
+NOTHING_TO_NEGATE = {f"GET {API}/healthz"}
+"""Operations without any parameter, header or body (the health check takes no token): the
+negative mode has nothing to make invalid, and Hypothesis says so (Unsatisfiable). Only there
+is that accepted; anywhere else, and in positive mode always, it is a failure."""
+
+
+def inputs(operation: schemathesis.APIOperation) -> list[str]:
+    kinds = ("path_parameters", "query", "headers", "cookies")
+    return [p.name for kind in kinds for p in getattr(operation, kind)] + [
+        b.media_type for b in operation.body
+    ]
 
 
 def exercise(strategy: object, positive: bool, base_url: str, headers: dict[str, str]) -> None:
@@ -59,13 +70,18 @@ def test_responses_match_the_openapi_document(stack: Stack) -> None:
     operations = [result.ok() for result in schema.get_all_operations()]
     assert len(operations) >= 14, [op.label for op in operations]
 
+    labels = {op.label for op in operations}
+    assert labels >= NOTHING_TO_NEGATE, labels
     for operation in operations:
+        if operation.label in NOTHING_TO_NEGATE:
+            assert inputs(operation) == [], f"{operation.label} takes {inputs(operation)} now"
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
             strategy = operation.as_strategy(generation_mode=mode)
             try:
                 exercise(strategy, mode.is_positive, stack.url, headers)
             except Unsatisfiable:
-                pass  # nothing to make invalid (an operation without parameters or body)
+                if mode.is_positive or operation.label not in NOTHING_TO_NEGATE:
+                    failures.append(f"{operation.label} [{mode.value}]: no case could be made")
             except Exception as exc:  # collect every operation's failure, then report all
                 detail = "".join(traceback.format_exception(exc))[-4000:]
                 failures.append(f"{operation.label} [{mode.value}]: {detail}")
