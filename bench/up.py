@@ -28,10 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.procs import BenchProcessError, Child, Children, ensure_alive, free_endpoint, wait_for
+from bench.procs import BenchProcessError, Child, Children, ensure_alive, wait_for
 from bench.report import ratio
 from bench.transport import measure
 from bioimp.bus import RejectCounter, open_session, subscribe
+from bioimp.experiments.launcher import free_port
 from bioimp.launcher import ChildSetup, pair_placement
 from bioimp.settings import ServiceSettings
 from bioimp.timing import histogram_percentile_us
@@ -49,8 +50,8 @@ WARMUP_S = 3.0
 """After the first commands: imports, first allocations and the first gains set pass."""
 
 
-def _free_port() -> int:
-    return int(free_endpoint().rsplit(":", 1)[1])
+def free_endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 class Statuses:
@@ -199,7 +200,7 @@ def _median(values: list[float]) -> float | None:
 
 def _stack_settings(state_dir: Path, record: Path | None) -> tuple[UpSettings, list[str]]:
     router = free_endpoint()
-    port = _free_port()
+    port = free_port()
     argv = ["--router", router, "--port", str(port), "--state-dir", str(state_dir)]
     if record is not None:
         argv += ["--record", str(record)]

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 
 from bioimp.bus import open_session
+from bioimp.experiments.launcher import port_taken
 from bioimp.launcher import Backoff, Launcher, Service
 from bioimp.settings import ServiceSettings
-from tests.support import REPO, free_port, wait_until
+from tests.support import REPO, PortTaken, free_port, on_free_port, wait_until
 
 # A child that reports its pid, leaves a grandchild in its process group, writes its name to
 # ORDER when SIGTERM arrives (or ignores SIGTERM when told to), and then exits.
@@ -97,13 +98,25 @@ def ready_pids(launcher: Launcher, service: Service) -> tuple[int, int]:
 
 
 def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: list[Running]) -> None:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Service("router", [sys.executable, "-m", "bioimp.cli", "router", "--listen", endpoint])
-    launcher = Launcher(
-        [router], log_dir=tmp_path / "logs", backoff=Backoff(initial_s=0.1, max_s=0.4)
-    )
-    run = Running(launcher)
-    running.append(run)
+    def start(port: int) -> tuple[str, Launcher, Running]:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        argv = [sys.executable, "-m", "bioimp.cli", "router", "--listen", endpoint]
+        backoff = Backoff(initial_s=0.1, max_s=0.4)
+        launcher = Launcher([Service("router", argv)], log_dir=tmp_path / "logs", backoff=backoff)
+        run = Running(launcher)
+        running.append(run)
+        log = launcher.log_path(launcher.services[0])
+
+        def said() -> str:
+            return log.read_text(errors="replace") if log.exists() else ""
+
+        wait_until(lambda: "router ready" in said() or port_taken(said()), 60, "router ready")
+        if "router ready" not in said():
+            run.finish()
+            raise PortTaken(said()[-1500:])
+        return endpoint, launcher, run
+
+    endpoint, launcher, run = on_free_port(start)
     first = wait_until(lambda: launcher.pids().get("router"), 10, "router started")
 
     os.kill(first, signal.SIGKILL)
@@ -122,6 +135,27 @@ def test_a_killed_service_is_restarted_with_backoff(tmp_path: Path, running: lis
 def test_backoff_doubles_up_to_its_cap_and_starts_over_after_a_stable_run() -> None:
     backoff = Backoff(initial_s=0.5, max_s=8.0, stable_s=10.0)
     assert [backoff.delay(n) for n in range(1, 7)] == [0.5, 1.0, 2.0, 4.0, 8.0, 8.0]
+    assert backoff.crashes_in_a_row(4, ran_s=9.99) == 5  # a crash loop goes on
+    assert backoff.crashes_in_a_row(4, ran_s=10.0) == 1  # a stable run starts it over
+    assert backoff.delay(backoff.crashes_in_a_row(4, ran_s=3600.0)) == 0.5
+
+
+@pytest.mark.parametrize(("stable_s", "counts"), [(3600.0, [1, 2, 3]), (0.0, [1, 1, 1])])
+def test_the_launcher_counts_crashes_in_a_row_unless_the_run_was_stable(
+    tmp_path: Path, running: list[Running], stable_s: float, counts: list[int]
+) -> None:
+    # A service that exits at once: every run is shorter than an hour and at least 0 s long,
+    # so stable_s decides the count without depending on how fast the machine is.
+    crasher = Service("crasher", ["sh", "-c", "exit 3"])
+    backoff = Backoff(initial_s=0.01, max_s=0.02, stable_s=stable_s)
+    run = Running(Launcher([crasher], log_dir=tmp_path / "logs", backoff=backoff))
+    running.append(run)
+
+    wait_until(lambda: crasher.starts >= 4, 30, "three restarts")
+    run.finish()
+
+    said = [line.split("(crash ")[1] for line in run.lines if "(crash " in line][:3]
+    assert said == [f"{n} in a row)" for n in counts], run.lines
 
 
 def test_shutdown_is_ordered_by_stage_and_kills_stragglers_with_their_groups(

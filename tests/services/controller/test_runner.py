@@ -79,6 +79,18 @@ def test_stale_backwards_and_rejected_states_command_nothing_then_fault_and_reco
     assert runner._rejects.snapshot() == {"stale": 1, "seq_backwards": 1, "validation": 1}
 
 
+def test_bad_inputs_the_loop_never_took_are_still_counted_by_reason() -> None:
+    runner = make(fault_after=1)
+    runner.update(state(0, T0), T0)
+    timeout_ns = int(runner.limits.state_timeout_s * 1e9)
+    runner.count_unseen(Rejected("validation", "position.0: NaN"), T0)
+    runner.count_unseen(Rejected("malformed", "x"), T0)
+    runner.count_unseen(state(1, T0), T0 + timeout_ns + 1)  # stale by the time it was replaced
+    runner.count_unseen(state(2, T0), T0 + timeout_ns)  # fresh, merely superseded: no rejection
+    assert runner._rejects.snapshot() == {"validation": 1, "malformed": 1, "stale": 1}
+    assert runner.lifecycle == "active"  # only inputs the loop takes count towards a fault
+
+
 def test_a_good_state_resets_the_bad_run() -> None:
     runner = make(fault_after=2)
     runner.update(state(0, T0), T0)
@@ -149,11 +161,17 @@ def test_latched_posture_when_q_desired_is_null() -> None:
 
 def test_torque_is_saturated_to_the_active_limits() -> None:
     runner = make()
-    limits = SafetyLimits(effort_max=[0.01] * 7, revision=4)
-    change = runner.submit_limits(limits)
-    far = [q + 0.5 for q in NEUTRAL_POSE[:6]] + [0.5]
-    torque = runner.update(state(0, T0, far), T0)
-    assert torque is not None and all(abs(t) <= 0.01 for t in torque)
+    # Caps above some joints' torque and below others', on both signs: each joint must come
+    # out as the law's torque clipped to its own cap, not zeros, not the caps everywhere.
+    caps = [0.5, 0.5, 0.1, 0.05, 0.5, 0.1, 0.2]
+    change = runner.submit_limits(SafetyLimits(effort_max=caps, revision=4))
+    s = state(0, T0)
+    raw = BiomimeticLaw(runner.gains).step(s.position, s.velocity).torque
+
+    torque = runner.update(s, T0)
+
+    assert torque == [-0.5, raw[1], -0.1, 0.05, raw[4], -0.1, 0.2], (raw, torque)
+    assert abs(raw[1]) < 0.5 and abs(raw[4]) < 0.5  # these two pass unclipped
     assert change.applied and change.state_seq == 0
     assert runner.limits.revision == 4
 

@@ -17,7 +17,7 @@ from bioimp.bus import open_session, query
 from bioimp.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import EStopReport, Gains, LimitsReport, SafetyLimits
-from tests.support import Proc, free_port, wait_until
+from tests.support import Proc, on_free_port, wait_until
 
 ROBOT = "baxter-left"
 API = "/api/v1"
@@ -71,18 +71,22 @@ class Stack:
         return self.start("sim", "sim", "--scenario", "sawing", ready="sim ready")
 
     def start_supervisor(self, *extra: str) -> Proc:
-        self.port = free_port()
         self.supervisor_args = extra
-        return self.start(
-            "supervisor",
-            "supervisor",
-            "--port",
-            str(self.port),
-            "--state-dir",
-            str(self.state_dir),
-            *extra,
-            ready="supervisor ready",
-        )
+
+        def start(port: int) -> Proc:
+            self.port = port
+            return self.start(
+                "supervisor",
+                "supervisor",
+                "--port",
+                str(port),
+                "--state-dir",
+                str(self.state_dir),
+                *extra,
+                ready="supervisor ready",
+            )
+
+        return on_free_port(start)
 
     def close(self) -> None:
         for proc in reversed(list(self.procs.values())):
@@ -145,11 +149,16 @@ def wait_stack_ready(api: httpx.Client) -> None:
 @pytest.fixture(scope="package")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     root = tmp_path_factory.mktemp("supervisor-stack")
-    stack = Stack(root, f"tcp/127.0.0.1:{free_port()}", root / "state")
-    try:
+    stack = Stack(root, "", root / "state")
+
+    def start_router(port: int) -> None:
+        stack.endpoint = f"tcp/127.0.0.1:{port}"
         router = Proc(["router", "--listen", stack.endpoint], root, "router")
         stack.procs["router"] = router
         router.wait_output("router ready", timeout=90)
+
+    try:
+        on_free_port(start_router)
         stack.start_controller()
         stack.start_sim()
         stack.start_supervisor()  # no token configured: it generates one into the state dir
@@ -185,3 +194,16 @@ def estop_released(api: httpx.Client, bus: Bus) -> None:
     if any(r.engaged for r in bus.estops().values()):
         assert api.post(f"/robots/{ROBOT}/estop/reset").status_code == 200
     wait_until(lambda: not any(r.engaged for r in bus.estops().values()), 60, "e-stop released")
+
+
+@pytest.fixture
+def limits_restored(api: httpx.Client, bus: Bus) -> Iterator[None]:
+    """Put the limits in force before the test back after it (on both sides, through the
+    API): the next test must not run with a timeout or caps this one set."""
+    before = bus.limits()["controller"]
+    yield
+    res = api.put(f"/robots/{ROBOT}/limits", json=before.model_dump(exclude={"revision"}))
+    assert res.status_code == 200, res.text
+    skip = {"revision"}
+    restored = {side: lim.model_dump(exclude=skip) for side, lim in bus.limits().items()}
+    assert restored == {s: before.model_dump(exclude=skip) for s in ("controller", "robot")}
