@@ -17,7 +17,7 @@ import argparse
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -37,6 +37,9 @@ class BenchSettings(CommandSettings):
     )
     keep_logs: Path | None = Field(default=None, description="Keep the children's logs here.")
     record: bool = Field(default=False, description="up: bioimp up --record as well.")
+    backend: Literal["sim", "gateway"] = Field(
+        default="sim", description="up: the robot side (gateway: against the Baxter emulator)."
+    )
     baseline_duration: float | None = Field(
         default=None, gt=0.0, description="up: seconds of the loop-alone phase."
     )
@@ -76,6 +79,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         default=None,
         help="up: run `bioimp up --record FILE` (a temporary MCAP) as a user recording would",
+    )
+    parser.add_argument(
+        "--backend",
+        choices=["sim", "gateway"],
+        help="up: the robot side; gateway runs a rosmaster and the Baxter emulator for it and "
+        "reports the controller's internal clock (default sim)",
     )
     parser.add_argument(
         "--baseline-duration",
@@ -147,7 +156,12 @@ def run(parsed: argparse.Namespace) -> int:
                     seconds = settings.duration or (3.0 if settings.quick else 60.0)
                     baseline = settings.baseline_duration or min(seconds, 120.0)
                     results["up"] = up.run(
-                        group, seconds, baseline, settings.record, 2.0 if settings.quick else 15.0
+                        group,
+                        seconds,
+                        baseline,
+                        settings.record,
+                        2.0 if settings.quick else 15.0,
+                        settings.backend,
                     )
                     print_table("up: the deployed stack + dashboard", up.rows(results["up"]))
             except BenchProcessError as exc:

@@ -101,7 +101,13 @@ class Children:
         return self.python(name, "-m", "bioimp.cli", *args, setup=setup)
 
     def python(self, name: str, *args: str, setup: Callable[[], None] | None = None) -> Child:
-        child = Child(name, [sys.executable, *args], self.log_dir, setup)
+        return self.command(name, [sys.executable, *args], setup)
+
+    def command(
+        self, name: str, argv: Sequence[str], setup: Callable[[], None] | None = None
+    ) -> Child:
+        """Any command line (e.g. a service under another interpreter)."""
+        child = Child(name, argv, self.log_dir, setup)
         self._started.append(child)
         return child
 

@@ -36,10 +36,10 @@ from bioimp.experiments.launcher import free_port
 from bioimp.launcher import ChildSetup, pair_placement
 from bioimp.settings import ServiceSettings
 from bioimp.timing import histogram_percentile_us
-from bioimp.up import Plan, UpSettings, plan
+from bioimp.up import Plan, UpSettings, plan, ros_python
 from schemas import keys
 from schemas.keys import DEFAULT_ROBOT
-from schemas.status import ControllerStatus, RobotStatus
+from schemas.status import LATE_TICK_US, ControllerStatus, RobotStatus
 
 TARGET_ANSWERED_PCT = 99.9
 TARGET_P50_US = 250.0
@@ -191,6 +191,23 @@ def figures(
         "sim_lateness_p99_us_median_second": _median([s.lateness.p99_us for s in inside]),
         "controller_compute_p99_us_median_second": _median([s.compute.p99_us for s in controller]),
         "controller_scheduler": controller[-1].scheduler if controller else None,
+        **internal_clock(controller),
+    }
+
+
+def internal_clock(controller: list[ControllerStatus]) -> dict[str, Any]:
+    """The controller's own deadline timer (with the gateway): ticks within LATE_TICK_US."""
+    if len(controller) < 2 or controller[-1].clock != "internal":
+        return {}
+    first, last = controller[0], controller[-1]
+    ticks = last.ticks - first.ticks
+    late = last.late_ticks - first.late_ticks
+    return {
+        "controller_ticks": ticks,
+        "controller_late_ticks": late,
+        "controller_on_time_pct": round(100.0 * (ticks - late) / ticks, 3) if ticks else None,
+        "controller_deadline_misses": last.deadline_misses - first.deadline_misses,
+        "controller_jitter_p99_us_median_second": _median([s.jitter.p99_us for s in controller]),
     }
 
 
@@ -198,14 +215,55 @@ def _median(values: list[float]) -> float | None:
     return round(float(np.median(values)), 1) if values else None
 
 
-def _stack_settings(state_dir: Path, record: Path | None) -> tuple[UpSettings, list[str]]:
+def start_robot(group: Children, python: str, log_dir: Path, cpus: frozenset[int] | None) -> None:
+    """The robot a gateway drives: a real rosmaster and the Baxter emulator (on the CPUs that
+    are not the pair's: on hardware they are another machine). Their environment becomes ours,
+    so the gateways started later find them."""
+    import xmlrpc.client
+
+    port = free_port()
+    os.environ.update(
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}",
+        ROS_IP="127.0.0.1",
+        ROS_HOSTNAME="127.0.0.1",
+        ROS_LOG_DIR=str(log_dir / "ros"),
+    )
+    master = group.command(
+        "rosmaster", [python, "/usr/bin/rosmaster", "--core", "-p", str(port)], ChildSetup(cpus)
+    )
+
+    def answers() -> bool:
+        try:
+            reply: Any = xmlrpc.client.ServerProxy(os.environ["ROS_MASTER_URI"]).getPid("/b")
+            return bool(reply[0] == 1)
+        except OSError:
+            return False
+
+    wait_for(answers, 60, "rosmaster", [master])
+    emulator = group.command(
+        "emulator", [python, "-m", "services.baxter_gateway.emulator"], ChildSetup(cpus)
+    )
+    emulator.wait_output('"event": "ready"', 90)
+
+
+def _stack_settings(
+    state_dir: Path, record: Path | None, ros_python: str | None
+) -> tuple[UpSettings, list[str]]:
     router = free_endpoint()
     port = free_port()
     argv = ["--router", router, "--port", str(port), "--state-dir", str(state_dir)]
     if record is not None:
         argv += ["--record", str(record)]
+    if ros_python is not None:
+        argv += ["--backend", "gateway", "--ros-python", ros_python]
     settings = UpSettings(
-        router=router, port=port, state_dir=state_dir, record=record, log_level="warning"
+        router=router,
+        port=port,
+        state_dir=state_dir,
+        record=record,
+        log_level="warning",
+        backend="sim" if ros_python is None else "gateway",
+        ros_python=ros_python,
     )
     return settings, [*argv, "--log-level", "warning"]
 
@@ -216,7 +274,7 @@ def loop_alone(group: Children, seconds: float, stack: Plan, router: str) -> dic
     started: list[Child] = []
     for name in ("router", "controller", "robot"):
         service = services[name]
-        child = group.python(f"alone-{name}", *service.argv[1:], setup=ChildSetup(service.cpus))
+        child = group.command(f"alone-{name}", service.argv, setup=ChildSetup(service.cpus))
         started.append(child)
         if name == "router":
             child.wait_output("router ready", 60)
@@ -230,19 +288,25 @@ def loop_alone(group: Children, seconds: float, stack: Plan, router: str) -> dic
 
 
 def deployed(
-    group: Children, seconds: float, state_dir: Path, record: bool, cpus: frozenset[int]
+    group: Children,
+    seconds: float,
+    state_dir: Path,
+    record: bool,
+    cpus: frozenset[int],
+    ros_python: str | None,
 ) -> dict[str, Any]:
     """``bioimp up`` on ``cpus`` (all the machine's: it places its services itself)."""
     out = state_dir / "run.mcap" if record else None
-    settings, argv = _stack_settings(state_dir, out)
+    settings, argv = _stack_settings(state_dir, out, ros_python)
     up = group.bioimp("up", "up", *argv, setup=ChildSetup(cpus))
     up.wait_output("All services healthy", 180)
     statuses = Statuses(settings.router)
     client = StreamClient(settings.port)
     try:
-        frames_before = client.frames
+        frames_before, since = client.frames, time.monotonic()
         result = _window(statuses, seconds, [up])
-        result["stream_frames_per_s"] = round((client.frames - frames_before) / seconds, 1)
+        elapsed = time.monotonic() - since
+        result["stream_frames_per_s"] = round((client.frames - frames_before) / elapsed, 1)
         result["stream_error"] = client.error
     finally:
         client.close()
@@ -255,12 +319,25 @@ def deployed(
 
 
 def run(
-    group: Children, seconds: float, baseline_s: float, record: bool, raw_s: float
+    group: Children,
+    seconds: float,
+    baseline_s: float,
+    record: bool,
+    raw_s: float,
+    backend: str = "sim",
 ) -> dict[str, Any]:
     allowed = frozenset(os.sched_getaffinity(0))
     pair_cpus, other_cpus = pair_placement(allowed)
+    ros = None
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-up-") as tmp:
-        alone_settings, _argv = _stack_settings(Path(tmp) / "alone", None)
+        if backend == "gateway":
+            ros = ros_python(None)
+            if ros is None:
+                raise BenchProcessError(
+                    "--backend gateway needs ROS 1's rospy (see docs/gateway.md)"
+                )
+            start_robot(group, ros, Path(tmp), other_cpus)
+        alone_settings, _argv = _stack_settings(Path(tmp) / "alone", None, ros)
         alone_plan_first = plan(alone_settings)  # placed while this process may use every CPU
         if other_cpus is not None:  # from here on the benchmark keeps off the pair's CPU
             for tid in os.listdir("/proc/self/task"):
@@ -273,7 +350,7 @@ def run(
         raw = measure(group, endpoint, raw_s, 1.0, mode="peer", setup=ChildSetup(pair_cpus))
         router.stop()
         alone = loop_alone(group, baseline_s, alone_plan_first, alone_settings.router)
-        full = deployed(group, seconds, Path(tmp) / "up", record, allowed)
+        full = deployed(group, seconds, Path(tmp) / "up", record, allowed, ros)
     rtt = raw["paced_1khz"]["rtt"]
     return {
         "load_average_1m": round(os.getloadavg()[0], 2),
@@ -282,15 +359,20 @@ def run(
             "other_cpus": sorted(other_cpus) if other_cpus else None,
         },
         "record": record,
+        "backend": backend,
         "raw_rtt_us": {k: rtt.get(f"{k}_us") for k in ("p50", "p99", "p99.9", "max")},
         "loop_alone": alone,
         "deployed": full,
         "ratios": {
-            "deployed_p50_over_alone": ratio(full["latency_us"]["p50"], alone["latency_us"]["p50"]),
-            "deployed_p99_over_alone": ratio(full["latency_us"]["p99"], alone["latency_us"]["p99"]),
-            "deployed_p50_over_raw": ratio(full["latency_us"]["p50"], rtt.get("p50_us")),
-            "deployed_p99_over_raw": ratio(full["latency_us"]["p99"], rtt.get("p99_us")),
-            "deployed_missed_over_alone": ratio(_missed_share(full), _missed_share(alone)),
+            "deployed_p50_over_alone": _finite_ratio(
+                full["latency_us"]["p50"], alone["latency_us"]["p50"]
+            ),
+            "deployed_p99_over_alone": _finite_ratio(
+                full["latency_us"]["p99"], alone["latency_us"]["p99"]
+            ),
+            "deployed_p50_over_raw": _finite_ratio(full["latency_us"]["p50"], rtt.get("p50_us")),
+            "deployed_p99_over_raw": _finite_ratio(full["latency_us"]["p99"], rtt.get("p99_us")),
+            "deployed_missed_over_alone": _finite_ratio(_missed_share(full), _missed_share(alone)),
         },
         "targets": {
             "answered_pct": TARGET_ANSWERED_PCT,
@@ -300,6 +382,15 @@ def run(
             "watchdog_trips": 0,
         },
     }
+
+
+def _finite_ratio(numerator: float | None, denominator: float | None) -> float | None:
+    """A ratio, or None where a side is missing or open-ended (beyond the histogram)."""
+    if numerator is None or denominator is None:
+        return None
+    if not (np.isfinite(numerator) and np.isfinite(denominator)):
+        return None
+    return ratio(numerator, denominator)
 
 
 def _missed_share(result: dict[str, Any]) -> float | None:
@@ -332,6 +423,9 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
             (f"{label}: latency p99 us", lat["p99"], f"target <= {TARGET_P99_US:g}"),
             (f"{label}: latency p99.9 us", lat["p99.9"], ""),
         ]  # fmt: skip
+        if "controller_on_time_pct" in phase:
+            out.append((f"{label}: controller ticks on time %", phase["controller_on_time_pct"],
+                        f"within {LATE_TICK_US} us of the deadline, target >= 99.9"))  # fmt: skip
     out += [
         ("up / alone p50", ratios["deployed_p50_over_alone"], "target <= 1.10"),
         ("up / alone p99", ratios["deployed_p99_over_alone"], "target <= 1.10"),
