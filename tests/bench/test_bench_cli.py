@@ -22,7 +22,7 @@ def test_bench_all_quick_writes_every_benchmark(tmp_path: Path) -> None:
         cwd=REPO,
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=480,
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     data = json.loads(out.read_text())
@@ -61,5 +61,11 @@ def test_bench_all_quick_writes_every_benchmark(tmp_path: Path) -> None:
         assert run["steps"] > 0 and run["steps_per_s"] > 0 and run["ratio_to_raw"] > 0
         assert run["real_time_factor"] is not None
         assert set(run["exit_codes"].values()) == {0}
+
+    up = data["up"]  # the deployed stack, the loop alone, the raw RTT of the pair's placement
+    assert up["raw_rtt_us"]["p50"] > 0
+    for phase in (up["loop_alone"], up["deployed"]):
+        assert phase["steps"] > 0 and phase["latency_us"]["count"] > 0
+    assert up["deployed"]["up_exit_code"] == 0 and up["deployed"]["stream_frames_per_s"] > 0
 
     assert "transport: raw zenoh ping-pong" in result.stdout
