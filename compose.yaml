@@ -9,9 +9,11 @@
 # to the router by name; across machines only --connect changes (docs/deploy.md). The
 # service command lines below are the ones tests/deploy runs (with only the endpoints changed).
 #
-# Placement, as `bioimp up --placement pair` does it (docs/deploy.md "Real-time placement"):
-# the real-time pair (robot side + controller) on CPU ${BIOIMP_PAIR_CPUS:-1}, the router,
-# supervisor and recorder on ${BIOIMP_OTHER_CPUS:-0}. On a one-CPU host set both to 0.
+# Placement: `bioimp up` puts the real-time pair (robot side + controller) on one CPU over a
+# direct peer link. Here the pair still talks through the router container, and pinning the
+# pair apart from the router made every hop a cross-CPU wake-up (worse than no pinning), while
+# the peer link did not close the loop across the multi-host test's namespaces; so compose
+# leaves CPUs to the host for now (docs/deploy.md "Real-time placement").
 
 name: bioimp
 
@@ -42,7 +44,6 @@ services:
     # REST (the healthcheck's probe) on the container's loopback only: on the network it
     # would let any neighbour put samples on any key.
     command: ["-c", "/etc/zenoh/router.json5", "--rest-http-port", "127.0.0.1:8000"]
-    cpuset: "${BIOIMP_OTHER_CPUS:-0}"
     volumes:
       - ./deploy/router.json5:/etc/zenoh/router.json5:ro
     ports:
@@ -56,7 +57,6 @@ services:
     <<: *bioimp
     profiles: [sim]
     command: ["controller", "--preset", "sawing", "--connect", "tcp/router:7447"]
-    cpuset: "${BIOIMP_PAIR_CPUS:-1}"
     # Real-time scheduling: SCHED_FIFO within rtprio and mlockall within memlock. Where the
     # host refuses (e.g. no RT budget for containers), the controller falls back and its
     # status says which scheduler it got.
@@ -75,7 +75,6 @@ services:
     profiles: [sim]
     command:
       ["sim", "--clock", "realtime", "--scenario", "sawing", "--connect", "tcp/router:7447"]
-    cpuset: "${BIOIMP_PAIR_CPUS:-1}"
     # Started after the controller and so stopped before it: the robot side is the last
     # process up and the first one down.
     depends_on:
@@ -102,7 +101,6 @@ services:
     <<: *bioimp
     profiles: [gateway]
     command: ["gateway", "--connect", "tcp/router:7447"]
-    cpuset: "${BIOIMP_PAIR_CPUS:-1}"
     environment:
       BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
       # Passed through from your shell: Baxter's master (http://<serial>.local:11311) and
@@ -132,7 +130,6 @@ services:
         "--state-dir", "/var/lib/bioimp",
         "--connect", "tcp/router:7447",
       ]
-    cpuset: "${BIOIMP_OTHER_CPUS:-0}"
     environment:
       BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
       BIOIMP_TOKENS: >-
@@ -154,7 +151,6 @@ services:
     <<: *bioimp
     # A file per start: a restarted recorder must not overwrite what was recorded before.
     entrypoint: ["sh", "-c"]
-    cpuset: "${BIOIMP_OTHER_CPUS:-0}"
     command:
       - exec bioimp record --out "/recordings/bioimp-$$(date -u +%Y%m%dT%H%M%SZ).mcap" --connect tcp/router:7447
     volumes:
