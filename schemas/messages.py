@@ -99,10 +99,17 @@ class AdaptationState(Message):
         description="Commanded torque tau = u + K e + D e_dot after saturation, Nm."
     )
     q_desired: Vec7 = Field(description="Posture q0 the law holds this tick, rad.")
+    period_s: float = Field(
+        default=0.001,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Period this tick integrated K and u over, s (the paper's is 0.001).",
+    )
 
 
 class Gains(Model):
-    """Gains of the biomimetic law (Algorithm 1). Increments are per 1 ms tick."""
+    """Gains of the biomimetic law (Algorithm 1). Increments are per 1 ms tick (the paper's
+    period); the controller scales them to its own (docs/controller.md)."""
 
     pi: float = Field(gt=0.0, allow_inf_nan=False, description="Sliding-error gain pi, 1.")
     delta: NonNegative = Field(description="Velocity weight delta in eps = pi(e + delta e_dot), s.")

@@ -9,8 +9,8 @@ API (stable):
     fixed to the hand: ``"gripper"`` (the electric gripper lumped into one plausible rigid
     body, 0.36 kg), ``"saw"`` (the sawing experiment's saw, 0.784 kg) or ``"none"``. Numbers
     and derivations: ``bioimp.arm.tools``.
-``connect(gui=False) -> int``
-    A pybullet client id (DIRECT, or GUI) with gravity -9.81 z and a 1 ms time step.
+``connect(gui=False, dt=DT) -> int``
+    A pybullet client id (DIRECT, or GUI) with gravity -9.81 z and a ``dt`` (1 ms) time step.
 ``load(client, tool="gripper", q=None) -> ArmHandle``
     Load the arm into a pybullet client, fixed base at the origin, ready for torque control:
     default velocity motors disabled (force 0), Bullet's damping zeroed, inertias from the

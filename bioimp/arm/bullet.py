@@ -14,7 +14,7 @@ from bioimp.arm.figures import ARM_JOINTS
 from bioimp.arm.urdf import urdf_text
 
 DT = 0.001
-"""s, the physics step: one control tick."""
+"""s, the physics step at the paper's 1 kHz control rate (the default)."""
 GRAVITY = 9.81
 Vector = Sequence[float] | np.ndarray
 
@@ -26,8 +26,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def connect(gui: bool = False) -> int:
-    """A new pybullet client (DIRECT unless ``gui``) with gravity and a 1 ms step.
+def connect(gui: bool = False, dt: float = DT) -> int:
+    """A new pybullet client (DIRECT unless ``gui``) with gravity and a ``dt`` (1 ms) step.
 
     The step is taken explicitly (``stepSimulation``); real-time simulation stays off, and the
     solver is configured the same way every time so runs are reproducible.
@@ -39,7 +39,7 @@ def connect(gui: bool = False) -> int:
     if client < 0:
         raise RuntimeError("pybullet could not connect (GUI needs a display)")
     pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=client)
-    pb.setTimeStep(DT, physicsClientId=client)
+    pb.setTimeStep(dt, physicsClientId=client)
     pb.setRealTimeSimulation(0, physicsClientId=client)
     pb.setPhysicsEngineParameter(
         numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=client

@@ -63,6 +63,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "its figures, summary.json and report.md",
     )
     parser.add_argument(
+        "--rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="control rate of the sim and the controller, 50-5000 Hz (default 1000, the "
+        "paper's); the law keeps its continuous-time behaviour at any rate",
+    )
+    parser.add_argument(
         "--ablation",
         action="store_true",
         help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
@@ -90,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
     if duration <= 0:
         print("bioimp experiment: --duration must be > 0", file=sys.stderr)
         return 2
+    if not 50.0 <= args.rate <= 5000.0:
+        print("bioimp experiment: --rate must be within 50-5000 Hz", file=sys.stderr)
+        return 2
     if args.analyse is not None:
         if not (args.analyse / "summary.json").is_file():
             print(f"bioimp experiment: no summary.json in {args.analyse}", file=sys.stderr)
@@ -111,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
             ablation=args.ablation,
             stop=stop,
             label=None if args.gains is None else f"gains from {args.gains.name}",
+            rate_hz=args.rate,
         )
     except KeyboardInterrupt:
         print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)

@@ -91,6 +91,7 @@ def run_experiment(
     stop: threading.Event,
     say: Callable[[str], None] = print,
     label: str | None = None,
+    rate_hz: float = 1000.0,
 ) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     base = gains if gains is not None else preset(preset_name)
@@ -107,6 +108,7 @@ def run_experiment(
             # The preset as the controller loads it needs no set; anything else goes through
             # the gains queryable before the first state.
             gains=None if variant == preset(preset_name) else variant,
+            rate_hz=rate_hz,
         )
         say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
         load_average = round(os.getloadavg()[0], 2)
@@ -130,6 +132,7 @@ def run_experiment(
         "ablation": ablation,
         "custom_gains": gains is not None,
         "label": label,
+        "rate_hz": rate_hz,
     }
     return build(out_dir, experiment, config_out, runs)
 

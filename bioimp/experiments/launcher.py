@@ -240,6 +240,8 @@ class StackConfig:
     gains: Gains | None = None
     """Applied through the gains queryable before the sim starts (None: the preset as is)."""
     robot: str = keys.DEFAULT_ROBOT
+    rate_hz: float = 1000.0
+    """Control rate of sim and controller (the paper's is 1000)."""
 
 
 Progress = Callable[[float, float], None]
@@ -336,6 +338,8 @@ def run_stack(
                 "controller",
                 "--preset",
                 config.preset,
+                "--rate",
+                f"{config.rate_hz:g}",
                 "--no-realtime",
                 *connect,
                 *direct,
@@ -359,6 +363,8 @@ def run_stack(
                 f"{config.duration:g}",
                 "--seed",
                 str(config.seed),
+                "--rate",
+                f"{config.rate_hz:g}",
                 "--lockstep-timeout",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 *connect,

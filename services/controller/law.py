@@ -13,6 +13,17 @@ Per joint i and tick t, in the algorithm's order:
 
 with K^0 = 0 and u^0 = 0. The first tick therefore already clamps K into [K_min, K_max].
 
+The paper's increments are per 1 ms tick (``PAPER_PERIOD_S``); ``step`` takes the tick's period
+T and keeps the law's continuous-time behaviour at any rate (r = T / 1 ms, docs/controller.md
+"The law at any rate"): K's increment scales with r, and (15), which is the exact 1 ms step of
+du/dt = -lambda u + lambda u* with c = 1 - exp(-|eps|) = exp(-lambda 1 ms) and u* =
+alpha eps / (1 - c), is stepped exactly over T:
+
+    u <- c^r u + alpha eps (1 - c^r) / (1 - c)
+    K <- clamp(K + r (beta |eps| - gamma), K_min, K_max)
+
+At r == 1 the literal (15) and (17) run, so the paper's period is bit-identical to Algorithm 1.
+
 Seven joints are too few for numpy to pay off (each ufunc call costs more than the whole
 scalar loop), so the step is a single pass over plain floats; ``bioimp bench law`` measures it
 against a literal transcription.
@@ -23,9 +34,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
 from schemas.messages import AdaptationState, Gains
 from schemas.robot import N_JOINTS
+
+PAPER_PERIOD_S: Final = 0.001
+"""s, the period the paper's gains are defined at (its 1 kHz tick)."""
 
 
 @dataclass(slots=True)
@@ -45,6 +60,7 @@ class LawOutput:
     damping: list[float]
     torque: list[float]
     q_desired: list[float]
+    period_s: float
 
     def message(
         self, *, seq: int, stamp_ns: int, state_seq: int, torque: list[float]
@@ -63,6 +79,7 @@ class LawOutput:
             damping=self.damping,
             torque=torque,
             q_desired=self.q_desired,
+            period_s=self.period_s,
         )
 
 
@@ -133,13 +150,23 @@ class BiomimeticLaw:
         if self._gains.q_desired is None:
             self._q0 = None
 
-    def step(self, position: Sequence[float], velocity: Sequence[float]) -> LawOutput:
-        """One control tick from the measured (q, q_dot). Raises if no posture is set."""
+    def step(
+        self,
+        position: Sequence[float],
+        velocity: Sequence[float],
+        period_s: float = PAPER_PERIOD_S,
+    ) -> LawOutput:
+        """One control tick of ``period_s`` from the measured (q, q_dot). Raises if no posture
+        is set. ``period_s`` must be > 0 (the runner clamps it)."""
         q0 = self._q0
         if q0 is None:
             raise RuntimeError("no desired posture: set gains.q_desired or call latch() first")
         pi, delta, a, b = self._scalars
+        r = period_s / PAPER_PERIOD_S
+        paper = r == 1.0
         exp = math.exp
+        expm1 = math.expm1
+        log1p = math.log1p
         sqrt = math.sqrt
         error: list[float] = []
         error_rate: list[float] = []
@@ -158,8 +185,19 @@ class BiomimeticLaw:
             eps = pi * (e + delta * e_dot)
             abs_eps = eps if eps >= 0.0 else -eps
             gamma = a / (1.0 + b * abs_eps)
-            u = u + alpha * eps - exp(-abs_eps) * u
-            k = k + beta * abs_eps - gamma
+            if paper:
+                u = u + alpha * eps - exp(-abs_eps) * u
+                k = k + beta * abs_eps - gamma
+            else:
+                x = exp(-abs_eps)  # 1 - c: what one paper tick forgets
+                if x == 1.0:  # c == 0: eps is 0 to double precision, u is forgotten at once
+                    u = alpha * eps
+                elif x == 0.0:  # c == 1 (|eps| > 745): nothing forgotten, r ticks of learning
+                    u = u + r * alpha * eps
+                else:
+                    rl = r * log1p(-x)  # r ln c, accurate when c is near 0 or 1
+                    u = exp(rl) * u - alpha * eps * expm1(rl) / x
+                k = k + r * (beta * abs_eps - gamma)
             k = k_max if k > k_max else (k_min if k < k_min else k)
             d = eta * sqrt(k)
             feedforward.append(u)
@@ -182,4 +220,5 @@ class BiomimeticLaw:
             damping=damping,
             torque=torque,
             q_desired=list(q0),
+            period_s=period_s,
         )

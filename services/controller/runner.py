@@ -17,10 +17,20 @@ again once it sends fresh state. K and u are only reset at start and by an e-sto
 (re-arm from K⁰ = 0, u⁰ = 0); a posture latched from the robot (gains without q_desired) is
 latched at the first activation after either.
 
+The period: each step of the law integrates over ``period_s`` (the nominal period, 1 / --rate)
+times the periods elapsed since the last step, counted in whole periods: with the state clock
+the robot side's own count (the seq difference to the state stepped last: a lost state is a
+period the arm lived through), with the internal clock the deadline timer's (now_ns difference,
+rounded: a skipped deadline is a period). Capped at ``PERIOD_MAX_TICKS``, 1 after activation.
+Not the wall-clock interval: in lockstep simulated time stands still while the controller
+thinks, so wall time would make a run depend on the machine's load, and delivery jitter is not
+jitter of the arm's physics; at the paper's period this keeps the law bit-identical to
+Algorithm 1 (docs/controller.md "The law at any rate").
+
 Posture moves are ramped: when new gains move q_desired, or the first state after activation
 stands, by more than ``POSTURE_JUMP_MAX`` rad on some joint away from it, the law keeps holding
 where it was (or where the arm stands) and q0 walks to the target at ``POSTURE_RATE`` rad/s per
-joint. The law itself would pull the arm there at once, with torques near the caps (u grows
+joint (times the tick's period). The law itself would pull the arm there at once, with torques near the caps (u grows
 like alpha eps e^|eps|), which is what a preset button next to a person must not do.
 
 Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage`` and
@@ -42,7 +52,7 @@ from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT
 
-from .law import BiomimeticLaw, LawOutput
+from .law import PAPER_PERIOD_S, BiomimeticLaw, LawOutput
 
 log = logging.getLogger("bioimp.controller")
 Lifecycle = Literal["inactive", "active", "faulted"]
@@ -52,8 +62,10 @@ POSTURE_JUMP_MAX = 0.1
 POSTURE_RATE = 0.25
 """rad/s per joint: how fast q0 walks to a farther posture (5 s for the 1.25 rad elbow move
 between the neutral and the sawing posture)."""
-POSTURE_STEP = POSTURE_RATE / 1000.0
-"""rad per tick: the law's ticks are 1 ms (the paper's rate; --rate is 1000 by default)."""
+PERIOD_MAX_TICKS = 10
+"""At most this many periods per step of the law: a longer gap (a robot side that paused
+within ``state_timeout_s``, a restarted one whose seq jumped) integrates no more than 10
+ticks' worth of K and u in one step."""
 
 
 @dataclass(eq=False)
@@ -78,10 +90,19 @@ class Runner:
         *,
         fault_after: int = 10,
         reuse_state: bool = False,
+        period_s: float = PAPER_PERIOD_S,
     ) -> None:
         """``reuse_state``: the internal clock's mode; each tick steps the law with the
-        freshest admitted state, reusing it until it is older than ``state_timeout_s``."""
+        freshest admitted state, reusing it until it is older than ``state_timeout_s``.
+        ``period_s``: the nominal period (1 / --rate): the robot side's publishing period
+        with the state clock, the timer's with the internal clock."""
         self._law = BiomimeticLaw(gains)
+        self.period_s = period_s
+        self._period_ns = max(1, round(period_s * 1e9))
+        self._ticks = 1
+        """Periods the next step integrates over (see the module docstring)."""
+        self._stepped_ns: int | None = None
+        """Internal clock: now_ns of the last step (None: none since activation)."""
         self.gains = gains
         self.limits = limits
         self._rejects = rejects
@@ -150,6 +171,10 @@ class Runner:
         if now_ns - held.stamp_ns > self._timeout_ns:
             self._age_out(now_ns)
             return None
+        if self._reuse:
+            last, self._stepped_ns = self._stepped_ns, now_ns
+            ticks = 1 if last is None else round((now_ns - last) / self._period_ns)
+            self._ticks = min(max(ticks, 1), PERIOD_MAX_TICKS)
         return self._step(held)
 
     def _admit(self, item: JointState | Rejected, now_ns: int) -> Literal["good", "bad", "repeat"]:
@@ -171,6 +196,7 @@ class Runner:
             # holds the re-sent, fresher copy below.)
             return "repeat"
         self._bad_in_row = 0
+        self._ticks = 1 if baseline is None else min(item.seq - baseline, PERIOD_MAX_TICKS)
         self._baseline_seq = item.seq
         self._held = item
         if self.lifecycle != "active":
@@ -182,9 +208,10 @@ class Runner:
         return "good"
 
     def _step(self, state: JointState) -> list[float] | None:
+        period_s = self.period_s * self._ticks
         if self._posture_goal is not None:
-            self._advance_posture()
-        out = self._law.step(state.position, state.velocity)
+            self._advance_posture(POSTURE_RATE * period_s)
+        out = self._law.step(state.position, state.velocity, period_s)
         torque: list[float] = []
         isfinite = math.isfinite
         for tau, cap in zip(out.torque, self._caps, strict=True):
@@ -217,10 +244,10 @@ class Runner:
             self._posture_goal = [float(t) for t in target]
             log.info("posture: walking q0 to %s at %g rad/s", self._posture_goal, POSTURE_RATE)
 
-    def _advance_posture(self) -> None:
+    def _advance_posture(self, step: float) -> None:
+        """Move q0 up to ``step`` rad per joint towards the goal."""
         goal, current = self._posture_goal, self._law.q_desired
         assert goal is not None and current is not None
-        step = POSTURE_STEP
         if all(abs(g - q) <= step for g, q in zip(goal, current, strict=True)):
             self._law.latch(goal)
             self._posture_goal = None
@@ -251,6 +278,7 @@ class Runner:
     def _stand_down(self, lifecycle: Lifecycle, reason: str) -> None:
         self._held = None
         self._baseline_seq = None
+        self._stepped_ns = None
         self.torque = None
         self._set_lifecycle(lifecycle, reason)
 

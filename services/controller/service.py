@@ -251,6 +251,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         rejects,
         fault_after=settings.fault_after,
         reuse_state=settings.clock == "internal",
+        period_s=1.0 / settings.rate,
     )
     queries = Queries(runner, settings.change_timeout_s)
     mailbox: Latest[JointState | Rejected] = Latest()

@@ -1,6 +1,6 @@
 """Simulate Baxter's left arm under joint-torque control, with a simulated human partner.
 
-Publishes bioimp/{robot}/joint_state (1 kHz of simulated time) and bioimp/{robot}/scenario,
+Publishes bioimp/{robot}/joint_state (1 kHz of simulated time, --rate) and bioimp/{robot}/scenario,
 consumes bioimp/{robot}/joint_command, and behaves like Baxter's robot side: built-in gravity
 compensation on its own channel, torque saturation to the safety limits, joint-limit handling,
 a command watchdog that falls back to a damped posture hold, and a latched e-stop. Serves the
@@ -30,6 +30,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="realtime (default): step at 1 kHz on the wall clock with the freshest command; "
         "lockstep: publish state n, wait for the command answering n, then step "
         "(deterministic, as fast as the controller answers)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="control rate, 50-5000: one state published and one command taken per period "
+        "(default 1000); below 1 kHz each period is several 1 ms physics steps with the "
+        "command held, above it the physics steps one period",
     )
     parser.add_argument(
         "--duration",

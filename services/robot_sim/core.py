@@ -1,11 +1,15 @@
 """The simulated robot side, without any transport: physics, partner, Baxter's own rules.
 
-``ArmSim.step(command)`` advances the simulation by one 1 ms tick. ``command`` is seven joint
-torques (Nm) for this tick, or None when no fresh command arrived. Per tick:
+``ArmSim.step(command)`` advances the simulation by one control period (1 ms at the default
+``rate_hz`` 1000). ``command`` is seven joint torques (Nm) for this period, or None when no
+fresh command arrived. The physics steps at most 1 ms at a time: a longer period (a control
+rate below 1 kHz) is several physics steps with the command held, as a motor driver holds it,
+while steps 2-5 below (the robot's own channels, the partner) run on every physics step. Per
+control period:
 
 1. Mode. A fresh command puts the sim in ``torque`` mode (unless the e-stop is latched). No
-   fresh command for ``command_timeout_s`` (counted in ticks: the timeout-th consecutive tick
-   without one) trips the watchdog into ``safe`` mode; until then the last command is held,
+   fresh command for ``command_timeout_s`` (counted in periods: the timeout-th consecutive
+   period without one) trips the watchdog into ``safe`` mode; until then the last command is held,
    as Baxter holds its last torque command. The e-stop latches ``estop`` mode at once.
 2. Command channel. ``torque``: the command. ``safe``/``estop``: a hold of the posture
    latched on entry, tau = Kp (q_hold - q) - Kd q_dot, Kd critically damping each joint's
@@ -56,6 +60,8 @@ Critically damped; at 1 kHz even the wrist's omega dt stays under 0.07."""
 HOLD_DAMPING_RATIO: Final = 1.0
 BRAKE_TIME_S: Final = 0.01
 """Overspeed brake: Kv = M_ii / BRAKE_TIME_S removes an overspeed in about 10 ms."""
+RATE_MIN_HZ: Final = 50.0
+RATE_MAX_HZ: Final = 5000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,19 +85,31 @@ class ArmSim:
         saw_frequency_hz: float = 0.5,
         start: Sequence[float] | None = None,
         gui: bool = False,
+        rate_hz: float = 1000.0,
     ) -> None:
+        if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ:
+            raise ValueError(f"rate {rate_hz} Hz must be within {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
+        self.period_s = 1.0 / rate_hz
+        """s, one control period: one state published, one command taken."""
+        self.substeps = max(1, math.ceil(self.period_s / DT - 1e-9))
+        self.dt = self.period_s / self.substeps
+        """s, one physics step (at most 1 ms)."""
         self.scenario = (
             scenario
             if isinstance(scenario, Scenario)
-            else make_scenario(scenario, seed, saw_frequency_hz)
+            else make_scenario(scenario, seed, saw_frequency_hz, self.dt)
         )
+        if self.scenario.dt != self.dt:
+            raise ValueError(f"the scenario steps {self.scenario.dt} s, the physics {self.dt} s")
         start = self.scenario.start_pose if start is None else start
-        self.client = connect(gui=gui)
+        self.client = connect(gui=gui, dt=self.dt)
         self.arm: ArmHandle = load(self.client, self.scenario.tool, start)
         self.scenario.setup(self.arm)
         self.gravity_compensation = gravity_compensation
         self.set_limits(limits or SafetyLimits())
         self.steps = 0
+        """Control periods simulated (the published states' seq)."""
+        self.physics_steps = 0
         self.mode: Mode = "safe"
         self.estop_reason = ""
         self.estop_source = ""
@@ -111,7 +129,7 @@ class ArmSim:
 
     @property
     def sim_time(self) -> float:
-        return self.steps * DT
+        return self.steps * self.period_s
 
     @property
     def estop_engaged(self) -> bool:
@@ -119,7 +137,7 @@ class ArmSim:
 
     @property
     def timeout_ticks(self) -> int:
-        return max(1, math.ceil(self.limits.command_timeout_s / DT - 1e-9))
+        return max(1, math.ceil(self.limits.command_timeout_s / self.period_s - 1e-9))
 
     def set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
@@ -148,28 +166,31 @@ class ArmSim:
         """A world-frame wrench at ``link``'s origin for ``duration_s`` of sim time."""
         if link not in self.arm.links or self.arm.links[link] < 0:
             return False
-        steps = max(1, round(duration_s / DT))
+        steps = max(1, round(duration_s / self.dt))
         self.perturbation = Perturbing(
-            link, np.asarray(force, float), np.asarray(torque, float), self.steps + steps
+            link, np.asarray(force, float), np.asarray(torque, float), self.physics_steps + steps
         )
         return True
 
     @property
     def perturbation_active(self) -> bool:
-        return self.perturbation is not None and self.steps < self.perturbation.until_step
+        p = self.perturbation
+        return p is not None and self.physics_steps < p.until_step
 
     # --- the tick -----------------------------------------------------------------------
 
     def step(self, command: Sequence[float] | np.ndarray | None) -> None:
-        tau_command = self._command_channel(self._accept(command))
-        applied = tau_command + self._gravity(self.q)
-        self.arm.apply_torques(applied + self.arm.passive_torques(self.qd))
-        self.partner = self.scenario.apply(self.steps, self.arm)
-        self._apply_perturbation()
-        pb.stepSimulation(physicsClientId=self.client)
+        self._take(self._accept(command))
+        for _ in range(self.substeps):
+            applied = self._command_channel() + self._gravity(self.q)
+            self.arm.apply_torques(applied + self.arm.passive_torques(self.qd))
+            self.partner = self.scenario.apply(self.physics_steps, self.arm)
+            self._apply_perturbation()
+            pb.stepSimulation(physicsClientId=self.client)
+            self.physics_steps += 1
+            self.q, self.qd = self.arm.state()
         self.steps += 1
         self.effort = applied
-        self.q, self.qd = self.arm.state()
 
     def _accept(self, command: Sequence[float] | np.ndarray | None) -> np.ndarray | None:
         """The command as an array, or None if missing (malformed ones count as missing)."""
@@ -180,7 +201,8 @@ class ArmSim:
             return None
         return array
 
-    def _command_channel(self, command: np.ndarray | None) -> np.ndarray:
+    def _take(self, command: np.ndarray | None) -> None:
+        """The mode for this period: a fresh command, or one more period without one."""
         if command is not None:
             self._since_command = 0
             self._last_command = command
@@ -193,6 +215,9 @@ class ArmSim:
                 self.watchdog_trips += 1
                 self.mode = "safe"
                 self._hold(self.q)
+
+    def _command_channel(self) -> np.ndarray:
+        """This physics step's command-channel torque, limits handled and saturated."""
         if self.mode == "torque":
             tau = self._last_command.copy()
         else:
@@ -233,7 +258,7 @@ class ArmSim:
         p = self.perturbation
         if p is None:
             return
-        if self.steps >= p.until_step:
+        if self.physics_steps >= p.until_step:
             self.perturbation = None
             return
         position, _ = self.arm.link_pose(p.link)

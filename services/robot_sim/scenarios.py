@@ -2,7 +2,8 @@
 
 Each plugin applies its forces to the arm once per physics step (pybullet clears external
 forces after every step) and returns what it did, for ScenarioState. Forces depend only on
-the seed, the step number and the simulated state, never on wall-clock time.
+the seed, the physics step number (of ``dt`` s each, 1 ms by default) and the simulated state,
+never on wall-clock time.
 
 disturbance (Fig. 3 of the paper)
     From 2 s to 16 s the partner grips the wrist and shakes the arm: per world axis a sum of
@@ -60,6 +61,10 @@ class Scenario:
     start_pose: tuple[float, ...] = NEUTRAL_POSE
     """rad, where the arm starts (and what the scenario's preset holds as q0)."""
 
+    def __init__(self, dt: float = DT) -> None:
+        self.dt = dt
+        """s, the physics step ``apply``'s step numbers count."""
+
     def setup(self, arm: ArmHandle) -> None:
         """Build the scene once the arm stands at its start pose."""
 
@@ -75,7 +80,8 @@ class Disturbance(Scenario):
     rms_per_axis_n, max_n = 10.0, 40.0
     components = 12
 
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, dt: float = DT) -> None:
+        super().__init__(dt)
         rng = np.random.default_rng(seed)
         self.freq = rng.uniform(0.2, 1.5, size=(3, self.components)) * 2.0 * math.pi
         self.phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.components))
@@ -101,7 +107,7 @@ class Disturbance(Scenario):
         return scale * force
 
     def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
-        t = step * DT
+        t = step * self.dt
         force = self.force_at(t)
         point, _ = arm.link_pose(self.link)
         if force is not ZERO3:
@@ -141,11 +147,12 @@ class Sawing(Scenario):
     )
     line_points, cut_point, handle_point = points[:2], points[3], points[4]
 
-    def __init__(self, seed: int, frequency_hz: float = 0.5) -> None:
+    def __init__(self, seed: int, frequency_hz: float = 0.5, dt: float = DT) -> None:
         if not 0.05 <= frequency_hz <= 5.0:
             raise ValueError(f"saw frequency {frequency_hz} Hz must be within 0.05-5 Hz")
+        super().__init__(dt)
         self.rng = np.random.default_rng(seed)
-        self.period_steps = max(2, round(1.0 / (frequency_hz * DT)))
+        self.period_steps = max(2, round(1.0 / (frequency_hz * dt)))
         self.amplitudes: list[float] = []
         self.origin = ZERO3
         self.direction = np.array([1.0, 0.0, 0.0])
@@ -153,7 +160,7 @@ class Sawing(Scenario):
 
     @property
     def frequency_hz(self) -> float:
-        return 1.0 / (self.period_steps * DT)
+        return 1.0 / (self.period_steps * self.dt)
 
     def setup(self, arm: ArmHandle) -> None:
         position, rotation = arm.link_pose(self.link)
@@ -197,7 +204,7 @@ class Sawing(Scenario):
 
     def partner_force(self, step: int) -> tuple[str, float, int]:
         """(phase, pull along the cut line in N, completed cycles) at ``step``."""
-        start = round(self.start_s / DT)
+        start = round(self.start_s / self.dt)
         if step < start:
             return "idle", 0.0, 0
         cycle, within = divmod(step - start, self.period_steps)
@@ -237,11 +244,13 @@ class Sawing(Scenario):
         return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
 
 
-def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5) -> Scenario:
+def make_scenario(
+    name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT
+) -> Scenario:
     if name == "none":
-        return Scenario()
+        return Scenario(dt)
     if name == "disturbance":
-        return Disturbance(seed)
+        return Disturbance(seed, dt)
     if name == "sawing":
-        return Sawing(seed, saw_frequency_hz)
+        return Sawing(seed, saw_frequency_hz, dt)
     raise ValueError(f"unknown scenario {name!r}; choose one of {SCENARIOS}")

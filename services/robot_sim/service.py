@@ -41,10 +41,9 @@ from services.robot_sim.settings import SimSettings
 
 log = logging.getLogger("bioimp.sim")
 JOINT_NAMES = list(joint_names("left"))
-SCENARIO_EVERY = 10
-"""ScenarioState every 10th step: 100 Hz of simulated time, plenty for a 0.5 Hz partner."""
-ESTOP_PACE_S = 0.001
-"""Lockstep while the e-stop is latched: commands are ignored, so step at about real time."""
+SCENARIO_PERIOD_S = 0.01
+"""ScenarioState every 10 ms of simulated time (every 10th step at 1 kHz), plenty for a 0.5 Hz
+partner."""
 
 
 def classify(rejected: Rejected) -> str:
@@ -133,6 +132,7 @@ class RobotSide:
         self.lateness = Window()
         self.deadline_misses = 0
         self.limits_revision = sim.limits.revision
+        self._scenario_every = max(1, round(SCENARIO_PERIOD_S / sim.period_s))
         robot = settings.robot
         self.state_pub = bus.Publisher(session, keys.joint_state(robot), JointState, bus.CONTROL)
         self.scenario_pub = bus.Publisher(
@@ -252,7 +252,7 @@ class RobotSide:
                 sim_time=sim.sim_time,
             )
         )
-        if sim.steps % SCENARIO_EVERY == 0:
+        if sim.steps % self._scenario_every == 0:
             self._publish_scenario()
 
     def _publish_scenario(self) -> None:
@@ -337,13 +337,14 @@ class RobotSide:
             return
         self._step(command)
         while not self._done():
-            command = self.inbox.take(ESTOP_PACE_S if self.sim.estop_engaged else timeout)
+            # While the e-stop is latched commands are ignored: step at about real time.
+            command = self.inbox.take(self.sim.period_s if self.sim.estop_engaged else timeout)
             if self.stop.is_set():
                 break
             self._step(command)
 
     def run_realtime(self) -> None:
-        timer = DeadlineTimer(0.001)
+        timer = DeadlineTimer(self.sim.period_s)
         with self.lock:
             self._publish_state()
         while not self._done():
@@ -356,10 +357,14 @@ class RobotSide:
         status.start()
         threading.Thread(target=self._wake_on_stop, name="sim-stop", daemon=True).start()
         log.info(
-            "sim ready: robot %s, scenario %s, %s clock, gravity compensation %s, seed %d",
+            "sim ready: robot %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
+            "gravity compensation %s, seed %d",
             self.settings.robot,
             self.sim.scenario.name,
             self.settings.clock,
+            self.settings.rate,
+            self.sim.substeps,
+            self.sim.dt * 1e3,
             "on" if self.sim.gravity_compensation else "off",
             self.settings.seed,
         )
@@ -392,6 +397,7 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
             gravity_compensation=settings.gravity_compensation,
             saw_frequency_hz=settings.saw_frequency,
             gui=settings.gui,
+            rate_hz=settings.rate,
         )
     except RuntimeError as exc:
         log.error("cannot start the simulation: %s", exc)

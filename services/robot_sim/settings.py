@@ -17,6 +17,12 @@ class SimSettings(ServiceSettings):
         default="realtime",
         description="realtime: 1 kHz on the wall clock; lockstep: step once per answered state.",
     )
+    rate: float = Field(
+        default=1000.0,
+        ge=50.0,
+        le=5000.0,
+        description="Control rate, Hz: one state per period; the physics steps at most 1 ms.",
+    )
     duration: float | None = Field(
         default=None, gt=0.0, description="Stop after this much simulated time, s (default: run)."
     )

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bench.law import ReferenceLaw, recorded_inputs
 from schemas import preset
 from schemas.robot import NEUTRAL_POSE
 from services.controller.law import BiomimeticLaw
@@ -156,3 +157,121 @@ def test_gains_swap_keeps_state_clamped_into_the_new_range(
     law.configure(preset("sawing").model_copy(update={"k_max": [new_kmax] * 7}))
     assert law.feedforward == u_before
     assert law.stiffness == [min(max(k, 5.0), new_kmax) for k in k_before]
+
+
+# --- the law at any rate -------------------------------------------------------------------
+
+RATES_HZ = (250.0, 500.0, 1000.0, 2000.0)
+
+
+def test_the_paper_period_is_bit_identical_to_the_literal_algorithm_1() -> None:
+    gains = preset("sawing")
+    ours = BiomimeticLaw(gains, NEUTRAL_POSE)
+    default = BiomimeticLaw(gains, NEUTRAL_POSE)
+    reference = ReferenceLaw(gains, list(NEUTRAL_POSE))
+    for q, qd in recorded_inputs(3000):
+        out = ours.step(q, qd, 1.0 / 1000.0)  # what the runner passes at --rate 1000
+        assert default.step(q, qd).torque == out.torque
+        expected = reference.step(q, qd)
+        for name, values in expected.items():
+            assert getattr(out, name) == values, name  # ==, not approx: the same arithmetic
+
+
+def hold(law: BiomimeticLaw, e: float, rate_hz: float, seconds: float) -> None:
+    """Hold S1 at a constant posture error ``e`` (so a constant eps) for ``seconds``."""
+    for _ in range(round(seconds * rate_hz)):
+        law.step(offset(1, e), [0.0] * 7, 1.0 / rate_hz)
+
+
+@pytest.mark.parametrize(("e", "beta"), [(0.05, 1.0), (0.2, 1.0), (2.5, 0.1)])
+def test_a_constant_error_held_for_one_second_gives_the_same_k_and_u_at_any_rate(
+    e: float, beta: float
+) -> None:
+    # S1: alpha 8, a 0.1, b 10; beta and K_max such that one second never reaches K_max.
+    # e = 2.5 rad: eps = 3.25, the relaxation c = 0.96 per paper tick (u settles in ~0.1 s).
+    gains = preset("disturbance").model_copy(update={"beta": [beta] * 7, "k_max": [500.0] * 7})
+    results = {}
+    for rate in RATES_HZ:
+        law = BiomimeticLaw(gains)
+        hold(law, e, rate, 1.0 / rate)  # one tick: K^0 = 0 clamps up to K_min
+        k_start = law.stiffness[1]
+        hold(law, e, rate, 1.0)
+        results[rate] = (law.stiffness[1] - k_start, law.feedforward[1])
+    eps = 1.3 * e
+    per_tick = beta * eps - 0.1 / (1.0 + 10.0 * eps)  # beta |eps| - gamma, per 1 ms
+    settled = 8.0 * eps / math.exp(-eps)  # u* = alpha eps / (1 - c)
+    assert results[1000.0][0] == pytest.approx(1000 * per_tick, rel=1e-9)
+    for rate, (delta_k, u) in results.items():
+        assert delta_k == pytest.approx(results[1000.0][0], rel=0.01), rate
+        assert u == pytest.approx(settled, rel=0.01), rate
+        assert u == pytest.approx(results[1000.0][1], rel=0.01), rate
+
+
+def test_naively_scaling_eq_15_by_the_period_diverges_where_the_exact_step_settles() -> None:
+    # The naive step u <- u + r (alpha eps - exp(-|eps|) u) has relaxation factor
+    # 1 - r exp(-|eps|), about 1 - r for small eps: -3 at 250 Hz. The exact one is c^r.
+    gains = preset("disturbance")
+    law = BiomimeticLaw(gains)
+    r, eps = 4.0, 1.3 * 0.01
+    naive = 0.0
+    for _ in range(250):
+        naive = naive + r * (8.0 * eps - math.exp(-eps) * naive)
+        law.step(offset(1, 0.01), [0.0] * 7, 0.004)
+    assert abs(naive) > 1e6
+    assert law.feedforward[1] == pytest.approx(8.0 * eps / math.exp(-eps), rel=1e-9)
+
+
+def test_a_wandering_error_gives_the_same_k_and_u_trajectory_at_any_rate() -> None:
+    """A smooth eps(t) sampled at each rate: K(t) and u(t) agree with the 2 kHz run."""
+    gains = preset("disturbance")
+    trajectories = {}
+    for rate in RATES_HZ:
+        law = BiomimeticLaw(gains)
+        samples = {}
+        n = round(3.0 * rate)
+        for i in range(n + 1):
+            t = i / rate
+            e = 0.25 * math.sin(2.0 * math.pi * 0.7 * t) + 0.1 * math.sin(2.0 * math.pi * 1.9 * t)
+            e_dot = 0.25 * 2.0 * math.pi * 0.7 * math.cos(
+                2.0 * math.pi * 0.7 * t
+            ) + 0.1 * 2.0 * math.pi * 1.9 * math.cos(2.0 * math.pi * 1.9 * t)
+            out = law.step(offset(3, e), velocity(3, -e_dot), 1.0 / rate)
+            if i % round(rate / 10) == 0:  # every 100 ms
+                samples[round(t, 3)] = (out.stiffness[3], out.feedforward[3])
+        trajectories[rate] = samples
+    finest = trajectories[2000.0]
+    for rate, samples in trajectories.items():
+        for t, (k, u) in samples.items():
+            k_ref, u_ref = finest[t]
+            assert abs(k - k_ref) <= max(2.0, 0.05 * k_ref), (rate, t, k, k_ref)
+            assert u == pytest.approx(u_ref, rel=0.05, abs=0.05), (rate, t)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.tuples(angles, speeds), min_size=1, max_size=30),
+    st.floats(1e-4, 0.02),
+    st.sampled_from(["disturbance", "sawing"]),
+)
+def test_at_any_period_stiffness_stays_in_range_and_feedforward_is_finite(
+    trajectory: list[tuple[list[float], list[float]]], period_s: float, name: str
+) -> None:
+    gains = preset(name)
+    law = BiomimeticLaw(gains)
+    for q, qd in trajectory:
+        out = law.step(q, qd, period_s)
+        for j in range(7):
+            assert gains.k_min[j] <= out.stiffness[j] <= gains.k_max[j]
+            assert math.isfinite(out.feedforward[j]) and math.isfinite(out.torque[j])
+        assert out.period_s == period_s
+
+
+def test_the_exact_step_at_its_limits() -> None:
+    law = BiomimeticLaw(preset("disturbance"))
+    law.step(offset(0, 0.3), [0.0] * 7, 0.002)
+    out = law.step(list(Q0), [0.0] * 7, 0.002)  # eps = 0: c = 0, u is forgotten at once
+    assert out.feedforward == [0.0] * 7
+    # |eps| beyond 745: exp(-|eps|) underflows to 0, c = 1: u learns r ticks' worth.
+    law = BiomimeticLaw(preset("disturbance").model_copy(update={"delta": 0.0}))
+    out = law.step(offset(0, 600.0), [0.0] * 7, 0.002)
+    assert out.feedforward[0] == pytest.approx(2.0 * 8.0 * 1.3 * 600.0, rel=1e-12)

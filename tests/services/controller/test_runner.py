@@ -17,12 +17,14 @@ from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
 from schemas.presets import preset
 from schemas.robot import NEUTRAL_POSE, joint_names
 from services.controller.law import BiomimeticLaw
-from services.controller.runner import POSTURE_STEP, Change, Runner
+from services.controller.runner import PERIOD_MAX_TICKS, POSTURE_RATE, Change, Runner
 
 MS = 1_000_000
 T0 = 1_700_000_000 * 10**9
 NAMES = list(joint_names())
 OFFSET = [0.02, -0.01, 0.03, -0.02, 0.01, 0.02, -0.03]
+POSTURE_STEP = POSTURE_RATE * 0.001
+"""rad per 1 ms tick (the runner's default period)."""
 
 
 def state(seq: int, stamp_ns: int, position: list[float] | None = None) -> JointState:
@@ -287,3 +289,41 @@ def test_a_near_posture_is_taken_at_once_and_activation_far_away_walks_from_the_
     assert max(abs(a - b) for a, b in zip(runner.output.q_desired, standing, strict=True)) <= (
         POSTURE_STEP + 1e-12
     )
+
+
+def test_the_law_steps_over_the_robot_periods_elapsed_since_the_last_state() -> None:
+    runner = Runner(preset("disturbance"), SafetyLimits(), RejectCounter("test"), period_s=0.002)
+    periods = []
+    for seq in (0, 1, 3, 4, 200):  # state 2 lost; then a jump past PERIOD_MAX_TICKS
+        runner.update(state(seq, T0 + seq * MS), T0 + seq * MS)
+        assert runner.output is not None
+        periods.append(runner.output.period_s)
+    assert periods == [0.002, 0.002, 0.004, 0.002, 0.002 * PERIOD_MAX_TICKS]
+    runner.engage("test", "pytest")  # after standing down the first step is one period again
+    runner.update(state(201, T0 + 201 * MS), T0 + 201 * MS)
+    runner.reset_estop("done", "pytest")
+    runner.update(state(202, T0 + 202 * MS), T0 + 202 * MS)
+    assert runner.output is not None and runner.output.period_s == 0.002
+
+
+def test_the_internal_clock_steps_over_the_timer_periods_elapsed() -> None:
+    runner = make(reuse=True)
+    s = state(0, T0)
+    periods = []
+    for now in (0, 1, 2, 4, 5, 5.3):  # ms: a skipped deadline at 3; a tick 0.3 ms late
+        runner.update(s if now == 0 else None, T0 + int(now * MS))
+        assert runner.output is not None
+        periods.append(runner.output.period_s)
+    assert periods == [0.001, 0.001, 0.001, 0.002, 0.001, 0.001]
+
+
+def test_the_posture_walks_at_the_same_speed_at_any_rate() -> None:
+    for period_s in (0.0005, 0.002):
+        runner = Runner(preset("sawing"), SafetyLimits(), RejectCounter("test"), period_s=period_s)
+        standing = list(NEUTRAL_POSE)
+        seen = []
+        for n in range(round(1.0 / period_s) + 1):  # one second
+            runner.update(state(n, T0 + n * MS, standing), T0 + n * MS)
+            assert runner.output is not None
+            seen.append(runner.output.q_desired[3])
+        assert seen[-1] - seen[0] == pytest.approx(POSTURE_RATE * 1.0, rel=1e-9)

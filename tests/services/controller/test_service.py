@@ -54,15 +54,21 @@ class Algorithm1:
         if self.ticks:  # gains swapped mid-run keep K, within the new range
             self.K = np.clip(self.K, self.k_min, self.k_max)
 
-    def step(self, q: list[float], qd: list[float]) -> np.ndarray:
+    def step(self, q: list[float], qd: list[float], periods: int = 1) -> np.ndarray:
+        """One tick; ``periods`` > 1: a tick after lost states, stepped over that many
+        periods (docs/controller.md: u exactly, c^r u + alpha eps (1 - c^r) / (1 - c))."""
         g = self.g
         e = self.q0 - np.array(q)  # (4)
         e_dot = np.array(g.qd_desired) - np.array(qd)
         eps = g.pi * (e + g.delta * e_dot)  # (8)
         gamma = g.a / (1.0 + g.b * np.abs(eps))  # (16)
-        self.u = self.u + np.array(g.alpha) * eps - np.exp(-np.abs(eps)) * self.u  # (15)
+        if periods == 1:
+            self.u = self.u + np.array(g.alpha) * eps - np.exp(-np.abs(eps)) * self.u  # (15)
+        else:
+            c = 1.0 - np.exp(-np.abs(eps))
+            self.u = c**periods * self.u + np.array(g.alpha) * eps * (1 - c**periods) / (1 - c)
         self.K = np.clip(
-            self.K + np.array(g.beta) * np.abs(eps) - gamma, self.k_min, self.k_max
+            self.K + periods * (np.array(g.beta) * np.abs(eps) - gamma), self.k_min, self.k_max
         )  # (17, 18)
         damping = np.array(g.eta) * np.sqrt(self.K)
         self.ticks += 1
@@ -194,12 +200,18 @@ def test_stale_nan_wrong_length_and_backwards_states_command_nothing(
     assert only(query(session, keys.limits(ROBOT), Ack, patient, timeout=5)).value is not None
     reference = Algorithm1(preset("disturbance"))
     n = 0
+    last_good: int | None = None
 
     def good_step() -> JointCommand:
-        nonlocal n
+        """A good state; after bad ones (each took a seq) the law steps over the periods
+        they stood for."""
+        nonlocal n, last_good
         state, command = robot_side.step(*trajectory(n))
-        assert_matches(command, reference.step(state.position, state.velocity), state)
+        periods = 1 if last_good is None else state.seq - last_good
+        expected = reference.step(state.position, state.velocity, periods)
+        assert_matches(command, expected, state)
         n += 1
+        last_good = state.seq
         return command
 
     for _ in range(10):
@@ -248,6 +260,7 @@ def test_stale_nan_wrong_length_and_backwards_states_command_nothing(
     faulted = robot_side.wait_status(lambda s: s.lifecycle == "faulted", what="faulted")
     assert "3 bad states in a row" in faulted.lifecycle_reason
     assert faulted.rejected == {"stale": 4, "validation": 2, "seq_backwards": 1}
+    last_good = None  # re-activated: the first step is one period, however long the fault
     recovered = good_step()  # a fresh good state: commanded again, K and u kept
     robot_side.wait_status(
         lambda s: s.last_state_seq == recovered.state_seq and s.lifecycle != "faulted",

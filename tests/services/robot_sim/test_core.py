@@ -205,3 +205,39 @@ def test_sawing_force_is_periodic_and_the_saw_stays_on_its_cut_line(make_sim) ->
     motion = np.ptp(np.array(angles), axis=0)
     pitch, others = motion[[1, 3, 5]], motion[[0, 2, 4, 6]]
     assert others.max() < 0.1 * pitch.max(), "sawing moves mostly S1, E1, W1"
+
+
+def test_below_1_khz_a_period_is_several_1_ms_physics_steps_with_the_command_held(
+    make_sim,
+) -> None:
+    """At 500 Hz the arm lives through the same 1 ms physics as at 1 kHz: the same command
+    held over two 1 ms steps gives the 1 kHz run's trajectory at every other step, exactly."""
+    fast = make_sim("disturbance", seed=3)
+    slow = make_sim("disturbance", seed=3, rate_hz=500.0)
+    assert (slow.substeps, slow.dt, slow.period_s) == (2, 0.001, 0.002)
+    commands = [np.full(7, 0.3 * np.sin(0.01 * n)) for n in range(1500)]  # through 3 s
+    for n, command in enumerate(commands):
+        fast.step(command)
+        fast.step(command)
+        slow.step(command)
+        assert slow.steps == n + 1 and slow.physics_steps == 2 * (n + 1)
+        np.testing.assert_array_equal(slow.q, fast.q)
+    assert slow.sim_time == pytest.approx(fast.sim_time, abs=1e-12) and slow.sim_time == 3.0
+    assert slow.partner.phase == "shaking" and np.any(slow.partner.force)
+
+
+def test_above_1_khz_the_physics_steps_one_period_and_timeouts_count_in_periods(make_sim) -> None:
+    sim = make_sim(limits=SafetyLimits(command_timeout_s=0.02), rate_hz=2000.0)
+    assert (sim.substeps, sim.dt, sim.timeout_ticks) == (1, 0.0005, 40)
+    q = run(sim, 2000, zero)
+    assert np.abs(q - Q0).max() < 1e-3 and sim.sim_time == pytest.approx(1.0)
+    sim.perturb("left_wrist", (0.0, 5.0, 0.0), (0.0, 0.0, 0.0), 0.01)
+    run(sim, 19, zero)
+    assert sim.perturbation_active
+    run(sim, 1, zero)
+    assert not sim.perturbation_active, "a 10 ms perturbation lasts 20 steps of 0.5 ms"
+    for _ in range(40):
+        sim.step(None)
+    assert sim.mode == "safe" and sim.watchdog_trips == 1
+    with pytest.raises(ValueError, match="rate"):
+        ArmSim(rate_hz=10.0)
