@@ -42,6 +42,9 @@ class ExperimentSettings(CommandSettings):
     gains: Path | None = Field(default=None, description="A Gains JSON file to set first.")
     analyse: Path | None = Field(default=None, description="Re-analyse this earlier run.")
     ablation: bool = Field(default=False, description="Also run fixed K_min and fixed K_max.")
+    rate: float = Field(
+        default=1000.0, ge=50.0, le=5000.0, description="Control rate of sim and controller, Hz."
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,6 +81,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="run nothing: analyse the recordings of an earlier run in DIR again and rewrite "
         "its figures, summary.json and report.md",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="control rate of the sim and the controller, 50-5000 Hz (default 1000, the "
+        "paper's); the law keeps its continuous-time behaviour at any rate",
     )
     parser.add_argument(
         "--ablation",
@@ -131,6 +141,7 @@ def run(parsed: argparse.Namespace) -> int:
             ablation=settings.ablation,
             stop=stop,
             label=None if settings.gains is None else f"gains from {settings.gains.name}",
+            rate_hz=settings.rate,
         )
     except KeyboardInterrupt:
         print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)
