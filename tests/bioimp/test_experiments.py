@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from bioimp.experiments.analysis import contact_window, sawing_cycles
+from bioimp.experiments.analysis import Performance, contact_window, sawing_cycles
+from bioimp.experiments.claims import ablation_claim
 from bioimp.experiments.experiment import reanalyse
 from bioimp.experiments.recording import load
 from bioimp.experiments.report import RunResult, build, evaluate
@@ -126,7 +127,15 @@ def disturbance(start: float = 1.0, stop: float = 6.0) -> ErrorAt:
     return at
 
 
-def sawing(frequency: float = 0.5, start: float = 1.0, saw_stroke: float = 0.12) -> ErrorAt:
+def sawing(
+    frequency: float = 0.5,
+    start: float = 1.0,
+    saw_stroke: float = 0.12,
+    amplitude: np.ndarray = SAWING_AMPLITUDE,
+    pulled_back: bool = True,
+) -> ErrorAt:
+    """The partner pulls for half a cycle and relaxes for the other half; with
+    ``pulled_back=False`` the saw stays out in the relax half (the robot does not pull back)."""
     period = 1.0 / frequency
 
     def at(t: float):  # type: ignore[no-untyped-def]
@@ -142,12 +151,13 @@ def sawing(frequency: float = 0.5, start: float = 1.0, saw_stroke: float = 0.12)
             if pulling
             else np.zeros(3)
         )
+        saw = saw_stroke * (shape if pulled_back or pulling else 1.0)
         return (
-            SAWING_AMPLITUDE * shape,
-            SAWING_AMPLITUDE * rate,
+            amplitude * shape,
+            amplitude * rate,
             "pull" if pulling else "relax",
             force,
-            saw_stroke * shape,
+            saw,
             int(cycle),
         )
 
@@ -212,6 +222,48 @@ def test_disturbance_claims_hold_for_the_law_and_fail_without_adaptation(
     )
     assert not verdicts(broken)["D1"], broken[0].measured
     assert not verdicts(broken)["D3"]
+
+
+def test_d2_fails_without_forgetting_though_d1_holds(tmp_path: Path) -> None:
+    """a = 0: gamma = 0, so K never comes down once risen. D1 (it rose) still holds; D2
+    (it relaxes) must fail: the claim tests the forgetting, not only the stiffening."""
+    gains = preset("disturbance").model_copy(update={"a": 0.0})
+    path = tmp_path / "a0.mcap"
+    write_run(path, gains, 11.0, disturbance())
+    claims = {c.id: c for c in evaluate("disturbance", load(path), gains)}
+    assert claims["D1"].passed, claims["D1"].measured
+    assert not claims["D2"].passed, claims["D2"].measured
+    assert not claims["D2"].measured.startswith("not measurable")
+
+
+def test_s2_fails_when_the_other_joints_are_pushed_off_too(tmp_path: Path) -> None:
+    """The same sawing, but S0, E0, W0, W2 pushed off their posture as far as E1 and W1: they
+    stiffen, so S2 ("the other joints stay near K_min") must fail."""
+    path = tmp_path / "all-joints.mcap"
+    write_run(path, preset("sawing"), 9.5, sawing(amplitude=np.full(7, 0.5)))
+    claims = {c.id: c for c in evaluate("sawing", load(path), preset("sawing"))}
+    assert not claims["S2"].passed, claims["S2"].measured
+
+
+def test_s3_fails_when_the_saw_is_not_pulled_back(tmp_path: Path) -> None:
+    """The same sawing, but the saw stays out while the partner relaxes: S3 must fail."""
+    path = tmp_path / "no-return.mcap"
+    write_run(path, preset("sawing"), 9.5, sawing(pulled_back=False))
+    claims = {c.id: c for c in evaluate("sawing", load(path), preset("sawing"))}
+    assert not claims["S3"].passed, claims["S3"].measured
+
+
+def test_a1_holds_and_fails_on_its_two_ratios() -> None:
+    def rows(adaptive_error: float, adaptive_k: float) -> dict[str, Performance]:
+        return {
+            "adaptive": Performance(adaptive_error, 1.0, adaptive_k, 1.0),
+            "fixed_k_min": Performance(1.0, 1.0, 5.0, 1.0),
+            "fixed_k_max": Performance(0.1, 1.0, 100.0, 1.0),
+        }
+
+    assert ablation_claim(rows(0.4, 20.0)).passed
+    assert not ablation_claim(rows(0.6, 20.0)).passed  # posture no better than half K_min's
+    assert not ablation_claim(rows(0.4, 60.0)).passed  # over half of K_max's stiffness
 
 
 def test_d2_is_not_measurable_when_the_run_ends_too_soon(tmp_path: Path) -> None:
