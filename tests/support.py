@@ -32,6 +32,15 @@ def wait_until(condition: Callable[[], T], timeout: float = 10.0, what: str = "c
         event.wait(0.01)  # poll interval, not synchronisation: the loop checks the condition
 
 
+def gone(pid: int) -> bool:
+    """No such process, or only its zombie is left (dead, waiting for whoever reaps it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
 class PortTaken(AssertionError):
     """A child could not listen: another process took the port ``free_port()`` had found."""
 

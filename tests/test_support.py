@@ -8,15 +8,7 @@ from collections.abc import Callable
 
 import pytest
 
-from tests.support import PortTaken, Proc, on_free_port, wait_until
-
-
-def gone(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
+from tests.support import PortTaken, Proc, gone, on_free_port, wait_until
 
 
 def test_a_router_whose_port_was_taken_starts_again_on_another(

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.support import REPO, wait_until
+from tests.support import REPO, gone, wait_until
 
 BENCHMARK = r"""
 import sys, threading
@@ -18,14 +18,6 @@ with children(Path(sys.argv[1])) as group:
     print(f"child {child.pid}", flush=True)
     threading.Event().wait()
 """
-
-
-def gone(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 def test_a_child_follows_a_killed_benchmark(tmp_path: Path) -> None:

@@ -16,7 +16,7 @@ from bioimp.bus import open_session
 from bioimp.experiments.launcher import port_taken
 from bioimp.launcher import Backoff, Launcher, Service
 from bioimp.settings import ServiceSettings
-from tests.support import REPO, PortTaken, free_port, on_free_port, wait_until
+from tests.support import REPO, PortTaken, free_port, gone, on_free_port, wait_until
 
 # A child that reports its pid, leaves a grandchild in its process group, writes its name to
 # ORDER when SIGTERM arrives (or ignores SIGTERM when told to), and then exits.
@@ -36,15 +36,6 @@ print(f"ready {os.getpid()} {grandchild.pid}", flush=True)
 while True:
     time.sleep(1)
 """
-
-
-def gone(pid: int) -> bool:
-    """No such process, or only its zombie is left (dead, waiting for whoever reaps it)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 class Running:

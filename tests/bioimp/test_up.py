@@ -23,7 +23,7 @@ from schemas import keys
 from schemas.messages import Gains
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
-from tests.support import Proc, free_port, on_free_port, wait_until
+from tests.support import Proc, free_port, gone, on_free_port, wait_until
 
 ROBOT = "baxter-left"
 
@@ -40,14 +40,6 @@ def started_pids(output: str) -> dict[str, int]:
         name: int(pid)
         for name, pid in re.findall(r"^(\w+): (?:re)?started \(pid (\d+)\)", output, re.M)
     }
-
-
-def gone(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 def thread_cpus(pid: int) -> set[frozenset[int]]:
