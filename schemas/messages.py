@@ -13,6 +13,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 
 from schemas.robot import (
     EFFORT_LIMIT,
+    EFFORT_RATE_LIMIT,
     JOINT_SUFFIXES,
     N_JOINTS,
     NEUTRAL_POSE,
@@ -162,6 +163,10 @@ class SafetyLimits(Model):
         default=list(EFFORT_LIMIT),
         description="Torque saturation per joint, Nm (> 0, at most 50 S0-E1 / 15 W0-W2).",
     )
+    effort_rate_max: NonNegVec7 = Field(
+        default=list(EFFORT_RATE_LIMIT),
+        description="How fast a commanded torque may change per joint, Nm/s (> 0, at most 1000).",
+    )
     position_min: Vec7 = Field(default=list(POSITION_LOWER), description="Lower joint angle, rad.")
     position_max: Vec7 = Field(default=list(POSITION_UPPER), description="Upper joint angle, rad.")
     velocity_max: NonNegVec7 = Field(
@@ -192,6 +197,11 @@ class SafetyLimits(Model):
                 raise ValueError(
                     f"effort_max[{i}]={self.effort_max[i]} must be in (0, {EFFORT_LIMIT[i]}] Nm "
                     f"for joint {name}"
+                )
+            if not 0.0 < self.effort_rate_max[i] <= EFFORT_RATE_LIMIT[i]:
+                raise ValueError(
+                    f"effort_rate_max[{i}]={self.effort_rate_max[i]} must be in "
+                    f"(0, {EFFORT_RATE_LIMIT[i]}] Nm/s for joint {name}"
                 )
             if not 0.0 < self.velocity_max[i] <= VELOCITY_LIMIT[i]:
                 raise ValueError(

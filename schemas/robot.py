@@ -26,6 +26,10 @@ VELOCITY_LIMIT: Final = (1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0)
 """rad/s, the URDF's per-joint velocity limits."""
 EFFORT_LIMIT: Final = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
 """Nm, the hard torque caps: no layer may ever command more."""
+EFFORT_RATE_LIMIT: Final = (1000.0,) * 7
+"""Nm/s, the hard cap on how fast a commanded joint torque may change: libfranka's
+kMaxTorqueRate (1000 Nm/s per joint); Rethink publishes none for Baxter. The law's own torques
+change at under 250 Nm/s in the disturbance experiment."""
 NEUTRAL_POSE: Final = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 """rad, baxter_interface's ``move_to_neutral`` angles."""
 SAWING_POSE: Final = (0.0, -0.4, 0.0, 2.0, 0.0, 0.0, 0.0)

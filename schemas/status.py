@@ -65,7 +65,7 @@ class RobotStatus(Message):
     watchdog_trips: int = Field(ge=0, description="Entries into safe mode by the watchdog.")
     limit_ticks: dict[str, int] = Field(
         default_factory=dict,
-        description="Steps on which joint-limit handling acted, by kind (position, velocity).",
+        description="Steps (sim) or commands (gateway) on which a limit rule acted, by kind.",
     )
     rejected: dict[str, int] = Field(description="Rejected commands/inputs by reason since start.")
     limits_revision: int = Field(ge=0)

@@ -70,13 +70,19 @@ class ArmIndex:
 
 
 def saturate(
-    effort: Sequence[float], limits: SafetyLimits, position: Sequence[float]
+    effort: Sequence[float],
+    limits: SafetyLimits,
+    position: Sequence[float],
+    previous: Sequence[float],
+    elapsed_s: float,
 ) -> tuple[list[float], frozenset[str]]:
     """The gateway's own torque saturation (safety layer 2), whatever the controller did.
 
     Each torque is clamped to +-effort_max; at or beyond a joint's position limit, torque that
-    would push it further out is removed (torque back towards the range still passes).
-    Returns the torques and which rules acted ("effort", "position").
+    would push it further out is removed (torque back towards the range still passes); then
+    it may differ from ``previous`` (the torque forwarded last) by at most effort_rate_max x
+    ``elapsed_s`` (the time since), so even the position rule's cut is a ramp, and is capped
+    once more. Returns the torques and which rules acted ("effort", "position", "rate").
     """
     out = []
     acted = set()
@@ -90,7 +96,11 @@ def saturate(
         ):
             tau = 0.0
             acted.add("position")
-        out.append(tau)
+        change = limits.effort_rate_max[i] * elapsed_s
+        limited = min(max(tau, previous[i] - change), previous[i] + change)
+        if limited != tau:
+            acted.add("rate")
+        out.append(min(max(limited, -cap), cap))
     return out, frozenset(acted)
 
 

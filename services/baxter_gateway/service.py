@@ -43,7 +43,7 @@ from schemas.messages import (
     LimitsReport,
     SafetyLimits,
 )
-from schemas.robot import joint_names
+from schemas.robot import N_JOINTS, joint_names
 from schemas.status import RobotStatus
 
 from .baxter_msgs import ESTOP_BUTTON_NAMES, ESTOP_SOURCE_NAMES, AssemblyState
@@ -171,6 +171,8 @@ class Gateway:
         self.sample: ArmSample | None = None
         self.sample_ns = 0
         self.last_command_ns = 0
+        self.last_efforts = [0.0] * N_JOINTS
+        """The torques forwarded last (in torque mode): the reference of the rate limit."""
         self.stamps = StateStamps()
         self.steps = 0
         self.forwarded = 0
@@ -260,7 +262,14 @@ class Gateway:
                 self.rejects.reject(reason, f"command for state {command.state_seq}")
                 return
             assert self.sample is not None
-            efforts, acted = saturate(command.effort, self.limits, self.sample.position)
+            if self.mode == "torque":
+                previous, elapsed_s = self.last_efforts, (now - self.last_command_ns) / 1e9
+            else:  # entering torque mode: from zero torque, one state period ago
+                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint
+            efforts, acted = saturate(
+                command.effort, self.limits, self.sample.position, previous, elapsed_s
+            )
+            self.last_efforts = efforts
             for kind in acted:
                 self.limit_ticks[kind] = self.limit_ticks.get(kind, 0) + 1
             if self.mode != "torque":

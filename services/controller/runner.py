@@ -1,5 +1,10 @@
 """The control runner around the law: lifecycle, input checks, saturation, atomic changes.
 
+Saturation: each torque changes by at most ``effort_rate_max`` x the tick's period from the
+last one commanded (from 0 at start and after an e-stop re-arm, as the law's tau^0 = 0; kept
+across a fault, while the robot side may still hold that command), then is capped to
+``effort_max``: a lowered cap applies at once.
+
 ros2_control style: ``update(item, now_ns) -> torque | None`` is one control tick. It has no
 I/O and no clock of its own (the caller passes ``now_ns``), so the service drives it from
 either clock and tests drive it directly. It never learns what produced the state.
@@ -50,7 +55,7 @@ from typing import Literal
 from bioimp.bus import RejectCounter
 from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
-from schemas.robot import EFFORT_LIMIT
+from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
 
 from .law import PAPER_PERIOD_S, BiomimeticLaw, LawOutput
 
@@ -127,6 +132,8 @@ class Runner:
         self.last_state_seq: int | None = None
         """seq of the last JointState received, whatever became of it (for status)."""
 
+        self._last_effort = [0.0] * N_JOINTS
+        """The torque commanded last: the reference of the rate limit."""
         self._posture_goal: list[float] | None = None
         """Where q0 is walking to (None: q0 is where it should be)."""
         self._held: JointState | None = None
@@ -214,15 +221,19 @@ class Runner:
         out = self._law.step(state.position, state.velocity, period_s)
         torque: list[float] = []
         isfinite = math.isfinite
-        for tau, cap in zip(out.torque, self._caps, strict=True):
+        for tau, cap, rate, last in zip(
+            out.torque, self._caps, self._rates, self._last_effort, strict=True
+        ):
             if not isfinite(tau):
                 self._rejects.reject("nonfinite_torque", f"law output {out.torque}")
                 self._law.reset()  # K, u are no longer meaningful: re-arm when state is good
                 self._stand_down("faulted", "the law produced a non-finite torque")
                 return None
+            hi, lo = last + rate * period_s, last - rate * period_s
+            tau = hi if tau > hi else (lo if tau < lo else tau)
             torque.append(cap if tau > cap else (-cap if tau < -cap else tau))
         self.output = out
-        self.torque = torque
+        self.torque = self._last_effort = torque
         self.state_seq = state.seq
         self.state_stamp_ns = state.stamp_ns
         self.stepped = True
@@ -299,6 +310,7 @@ class Runner:
                 change.applied = True
         if rearm:
             self._law.reset()
+            self._last_effort = [0.0] * N_JOINTS
             log.info("re-armed from K0 = 0, u0 = 0")
         for change in changes:
             if isinstance(change.value, Gains):
@@ -322,6 +334,9 @@ class Runner:
         # even for a model built without validation.
         self._caps = tuple(
             min(m, cap) for m, cap in zip(limits.effort_max, EFFORT_LIMIT, strict=True)
+        )
+        self._rates = tuple(
+            min(m, cap) for m, cap in zip(limits.effort_rate_max, EFFORT_RATE_LIMIT, strict=True)
         )
         self._timeout_ns = int(limits.state_timeout_s * 1e9)
 

@@ -16,7 +16,9 @@ control period:
    inertia at q_hold (plus the gravity torque when the gravity channel is off, as Baxter's
    position hold does). Then joint-limit handling: past position_min/max the part of the
    command pushing further out is dropped and a spring-damper (the hold gains) pushes back;
-   above velocity_max a brake -Kv (|q_dot| - v_max) acts. Then saturation to
+   above velocity_max a brake -Kv (|q_dot| - v_max) acts. Then the rate limit: the channel's
+   torque changes by at most SafetyLimits.effort_rate_max x dt per physics step, whatever the
+   mode (so a mode switch does not step the motors either). Then saturation to
    SafetyLimits.effort_max (never above the hard caps 50 Nm S0-E1, 15 Nm W0-W2).
 3. Gravity channel (on by default, like Baxter's built-in compensation): the model's holding
    torque g(q) at the measured q, added after the saturation. It is not capped by
@@ -44,7 +46,7 @@ import pybullet as pb
 
 from bioimp.arm import DT, ArmHandle, connect, load
 from schemas.messages import SafetyLimits
-from schemas.robot import EFFORT_LIMIT, N_JOINTS
+from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
 Mode = Literal["torque", "safe", "estop"]
@@ -120,6 +122,8 @@ class ArmSim:
         self.partner = PartnerSample("idle", np.zeros(3), np.zeros(3), "")
         self._since_command = 0
         self._last_command = np.zeros(N_JOINTS)
+        self._channel = np.zeros(N_JOINTS)
+        """The command channel's torque on the last physics step: the rate limit's reference."""
         self._brake_gain = np.diag(self.arm.mass_matrix(start)) / BRAKE_TIME_S
         self.q, self.qd = self.arm.state()
         self._hold(self.q)
@@ -145,6 +149,9 @@ class ArmSim:
         self._position_max = np.array(limits.position_max)
         self._velocity_max = np.array(limits.velocity_max)
         self._effort_cap = np.minimum(np.array(limits.effort_max), EFFORT_LIMIT)
+        self._effort_step = (
+            np.minimum(np.array(limits.effort_rate_max), EFFORT_RATE_LIMIT) * self.dt
+        )
 
     def engage_estop(self, reason: str = "", source: str = "") -> None:
         if self.mode != "estop":
@@ -225,7 +232,10 @@ class ArmSim:
             if not self.gravity_compensation:
                 tau += self.arm.gravity_torques(self.q)
         tau = self._joint_limits(tau)
-        return np.clip(tau, -self._effort_cap, self._effort_cap)
+        last = self._channel
+        tau = np.clip(tau, last - self._effort_step, last + self._effort_step)
+        self._channel = np.clip(tau, -self._effort_cap, self._effort_cap)
+        return self._channel
 
     def _hold(self, q: np.ndarray) -> None:
         self._q_hold = np.clip(q, self._position_min, self._position_max)

@@ -244,9 +244,7 @@ class Sawing(Scenario):
         return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
 
 
-def make_scenario(
-    name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT
-) -> Scenario:
+def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT) -> Scenario:
     if name == "none":
         return Scenario(dt)
     if name == "disturbance":

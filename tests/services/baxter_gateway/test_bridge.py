@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 import random
 
+import pytest
+
 from schemas.messages import SafetyLimits
 from services.baxter_gateway.bridge import (
     ArmIndex,
@@ -75,20 +77,46 @@ def test_unusable_messages_say_why() -> None:
     assert index.extract(BAXTER_NAMES, position, velocity, effort) == "not_finite"
 
 
+ZERO = [0.0] * 7
+LONG_S = 1.0
+"""A second since the last forward: the rate limit (1000 Nm/s) allows 1000 Nm, i.e. no limit."""
+
+
 def test_saturation_clamps_effort_and_stops_pushing_past_a_limit() -> None:
     limits = SafetyLimits(effort_max=[40.0, 40.0, 40.0, 40.0, 10.0, 10.0, 10.0])
     inside = [0.0, -0.5, 0.0, 1.0, 0.0, 1.0, 0.0]
-    torques, acted = saturate([100.0, -100.0, 5.0, -5.0, 11.0, -11.0, 2.0], limits, inside)
+    asked = [100.0, -100.0, 5.0, -5.0, 11.0, -11.0, 2.0]
+    torques, acted = saturate(asked, limits, inside, ZERO, LONG_S)
     assert torques == [40.0, -40.0, 5.0, -5.0, 10.0, -10.0, 2.0]
     assert acted == {"effort"}
 
     at_limits = list(inside)
     at_limits[1] = limits.position_max[1] + 0.01  # S1 beyond its upper limit
     at_limits[3] = limits.position_min[3]  # E1 on its lower limit
-    torques, acted = saturate([0.0, 3.0, 0.0, -3.0, 0.0, 0.0, 0.0], limits, at_limits)
+    torques, acted = saturate([0.0, 3.0, 0.0, -3.0, 0.0, 0.0, 0.0], limits, at_limits, ZERO, 1.0)
     assert torques == [0.0] * 7 and acted == {"position"}
-    torques, acted = saturate([0.0, -3.0, 0.0, 3.0, 0.0, 0.0, 0.0], limits, at_limits)
+    torques, acted = saturate([0.0, -3.0, 0.0, 3.0, 0.0, 0.0, 0.0], limits, at_limits, ZERO, 1.0)
     assert torques == [0.0, -3.0, 0.0, 3.0, 0.0, 0.0, 0.0] and acted == frozenset()
+
+
+def test_saturation_limits_how_fast_a_forwarded_torque_changes() -> None:
+    limits = SafetyLimits(effort_rate_max=[1000.0] * 4 + [200.0] * 3)
+    inside = [0.0, -0.5, 0.0, 1.0, 0.0, 1.0, 0.0]
+    previous = [10.0, -10.0, 0.0, 0.0, 1.0, 1.0, 1.0]
+    asked = [40.0, 40.0, 0.5, -0.5, 5.0, -5.0, 1.1]
+    torques, acted = saturate(asked, limits, inside, previous, 0.01)  # 10 ms: 10 / 2 Nm
+    assert torques == pytest.approx([20.0, 0.0, 0.5, -0.5, 3.0, -1.0, 1.1], abs=1e-12)
+    assert acted == {"rate"}
+    # A lowered cap applies at once: the cap comes after the rate limit.
+    capped = limits.model_copy(update={"effort_max": [5.0] * 7})
+    torques, acted = saturate(asked, capped, inside, previous, 0.01)
+    assert torques == pytest.approx([5.0, 0.0, 0.5, -0.5, 3.0, -1.0, 1.1], abs=1e-12)
+    assert acted == {"effort", "rate"}
+    # Torque pushing past a limit is removed as a ramp, not a step.
+    beyond = list(inside)
+    beyond[0] = limits.position_max[0] + 0.01
+    torques, _ = saturate([10.0] + ZERO[1:], limits, beyond, [10.0] + ZERO[1:], 0.001)
+    assert torques[0] == pytest.approx(9.0)
 
 
 def test_overspeed_names_the_first_fast_joint() -> None:

@@ -327,3 +327,27 @@ def test_the_posture_walks_at_the_same_speed_at_any_rate() -> None:
             assert runner.output is not None
             seen.append(runner.output.q_desired[3])
         assert seen[-1] - seen[0] == pytest.approx(POSTURE_RATE * 1.0, rel=1e-9)
+
+
+def test_torque_changes_by_at_most_effort_rate_max_per_period_and_caps_apply_at_once() -> None:
+    runner = Runner(preset("disturbance"), SafetyLimits(), RejectCounter("test"), period_s=0.0005)
+    step = 1000.0 * 0.0005  # Nm per tick at 2 kHz
+
+    def moving(n: int) -> JointState:  # e_dot = 2 rad/s: D e_dot ~ 8 Nm on S0 from the start
+        return state(n, T0 + n * MS).model_copy(update={"velocity": [-2.0] * 7})
+
+    torques = [runner.update(moving(n), T0 + n * MS) for n in range(20)]
+    assert runner.output is not None and max(runner.output.torque) > 6.0
+    assert all(abs(t) <= step + 1e-12 for t in torques[0] or [])  # from 0
+    for a, b in zip(torques, torques[1:], strict=False):
+        assert a is not None and b is not None
+        assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= step + 1e-12
+    runner.submit_limits(SafetyLimits(effort_max=[0.5] * 7, revision=1))
+    capped = runner.update(moving(21), T0 + 21 * MS)
+    assert capped is not None and max(abs(t) for t in capped) <= 0.5  # at once
+    runner.engage("test", "pytest")
+    runner.update(moving(22), T0 + 22 * MS)
+    runner.reset_estop("done", "pytest")
+    runner.submit_limits(SafetyLimits(revision=2))
+    rearmed = runner.update(moving(23), T0 + 23 * MS)
+    assert rearmed is not None and max(abs(t) for t in rearmed) <= step + 1e-12  # from 0 again

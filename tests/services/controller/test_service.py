@@ -14,6 +14,7 @@ from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
+import pytest
 import zenoh
 
 from bioimp.bus import QueryReply, RejectCounter, alive, query, serve
@@ -30,20 +31,24 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.presets import preset
-from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
+from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
 from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
 from tests.support import Proc, wait_until
 
 TOLERANCE = 1e-9
+CAPS = np.array(EFFORT_LIMIT)
 
 
 class Algorithm1:
-    """Algorithm 1 (eqs. 2-18) per tick, plus the controller's saturation to the limits."""
+    """Algorithm 1 (eqs. 2-18) per tick, plus the controller's saturation to the limits:
+    at most effort_rate_max (1000 Nm/s) x the period from the last command, then the caps."""
 
     def __init__(self, gains: Gains, caps: tuple[float, ...] = EFFORT_LIMIT) -> None:
         self.K = np.zeros(7)  # K^0 = 0
         self.u = np.zeros(7)  # u^0 = 0
         self.caps = np.array(caps)
+        self.last = np.zeros(7)  # tau^0 = 0: the rate limit's first reference
+        self.rate = np.array(EFFORT_RATE_LIMIT)
         self.ticks = 0
         self.use(gains)
 
@@ -73,7 +78,10 @@ class Algorithm1:
         damping = np.array(g.eta) * np.sqrt(self.K)
         self.ticks += 1
         tau = self.u + self.K * e + damping * e_dot  # (2), (3)
-        return np.clip(tau, -self.caps, self.caps)
+        change = self.rate * 0.001 * periods
+        tau = np.clip(tau, self.last - change, self.last + change)
+        self.last = np.clip(tau, -self.caps, self.caps)
+        return self.last
 
 
 def trajectory(n: int, around: tuple[float, ...] = NEUTRAL_POSE) -> tuple[list[float], list[float]]:
@@ -400,3 +408,35 @@ def test_internal_clock_keeps_commanding_from_a_100_hz_robot_and_stops_without_i
     assert later.commands == stopped.commands and len(robot_side.commands) == received
     assert later.ticks > stopped.ticks  # the timer keeps ticking, commanding nothing
     assert later.jitter.count > 0 and later.scheduler
+
+
+def test_a_step_in_k_reaches_the_commands_no_faster_than_effort_rate_max(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller()
+    limits = SafetyLimits(effort_rate_max=[500.0] * 4 + [100.0] * 3, revision=3)
+    ack = only(query(session, keys.limits(ROBOT), Ack, limits, timeout=5)).value
+    assert ack is not None and (ack.side, ack.revision) == ("controller", 3)
+    off = [
+        q - d for q, d in zip(NEUTRAL_POSE, (0.1, -0.1, 0.1, -0.1, 0.05, -0.05, 0.02), strict=True)
+    ]
+    still = [0.0] * 7
+    run = [robot_side.step(off, still) for _ in range(30)]
+    # K from ~5 to 300 Nm/rad at once (k_min = k_max = 300): tau = K e steps by ~30 Nm.
+    stiff = preset("disturbance").model_copy(update={"k_min": [300.0] * 7, "k_max": [300.0] * 7})
+    thread, replies = in_background(
+        lambda: query(session, keys.gains(ROBOT), Ack, stiff, timeout=5)
+    )
+    while thread.is_alive() or len(run) < 230:
+        run.append(robot_side.step(off, still))
+    assert only(replies).value is not None
+    efforts = np.array([command.effort for _, command in run])
+    per_tick = np.array(limits.effort_rate_max) * 0.001
+    assert np.all(np.abs(np.diff(efforts, axis=0)) <= per_tick + 1e-9)
+    assert np.abs(np.diff(efforts, axis=0)).max(axis=0) == pytest.approx(per_tick)
+    # Delayed, not lost: the last command is the law's torque (within the caps).
+    last_state, last_command = run[-1]
+    a = robot_side.wait_adaptation(last_state.seq)
+    law = np.array(a.feedforward) + np.array(a.stiffness) * np.array(a.error)
+    np.testing.assert_allclose(last_command.effort, np.clip(law, -CAPS, CAPS), atol=1e-9)
+    assert a.stiffness == [300.0] * 7 and a.torque == last_command.effort

@@ -67,21 +67,23 @@ def test_without_gravity_compensation_the_arm_falls(make_sim) -> None:
 
 
 def test_effort_is_the_saturated_command_plus_the_gravity_channel(make_sim) -> None:
-    sim = make_sim()
+    tight = SafetyLimits(effort_max=[10.0] * 4 + [2.0] * 3)
+    sim = make_sim(limits=tight)
     command = np.array([1000.0, -1000.0, 3.0, -2.0, 100.0, -100.0, 0.5])
-    gravity = sim.arm.gravity_torques(sim.q)
-    sim.step(command)
-    expected = np.clip(command, -np.array(EFFORT_LIMIT), EFFORT_LIMIT) + gravity
+    for _ in range(12):  # 1000 Nm/s: the channel needs 10 ms to reach the 10 Nm cap
+        gravity = sim.arm.gravity_torques(sim.q)
+        sim.step(command)
+    expected = np.clip(command, -np.array(tight.effort_max), tight.effort_max) + gravity
     np.testing.assert_allclose(sim.effort, expected)
 
-    tighter = SafetyLimits(effort_max=[10.0] * 4 + [2.0] * 3)
-    sim.set_limits(tighter)
+    tighter = SafetyLimits(effort_max=[5.0] * 4 + [1.0] * 3)
+    sim.set_limits(tighter)  # a lowered cap applies at once, rate limit or not
     gravity = sim.arm.gravity_torques(sim.q)
     sim.step(command)
     np.testing.assert_allclose(
-        sim.effort - gravity,
-        np.clip(command, -10.0, 10.0).clip(-np.array(tighter.effort_max), tighter.effort_max),
+        sim.effort - gravity, np.clip(command, -np.array(tighter.effort_max), tighter.effort_max)
     )
+    assert np.all(np.abs(sim.effort - gravity) <= EFFORT_LIMIT)
 
 
 def test_watchdog_trips_within_the_timeout_holds_and_resumes(make_sim) -> None:
@@ -241,3 +243,27 @@ def test_above_1_khz_the_physics_steps_one_period_and_timeouts_count_in_periods(
     assert sim.mode == "safe" and sim.watchdog_trips == 1
     with pytest.raises(ValueError, match="rate"):
         ArmSim(rate_hz=10.0)
+
+
+@pytest.mark.parametrize("rate_hz", [1000.0, 2000.0])  # one physics step per state
+def test_the_command_channel_never_changes_faster_than_effort_rate_max(make_sim, rate_hz) -> None:
+    """A torque step, a step back, then silence (the watchdog's hold takes over): on every
+    physics step the channel (effort minus the gravity channel) moves at most rate x dt."""
+    limits = SafetyLimits(effort_rate_max=[1000.0] * 4 + [300.0] * 3)
+    sim = make_sim(limits=limits, rate_hz=rate_hz)
+    step = np.array(limits.effort_rate_max) * sim.dt
+    commands = [np.zeros(7)] * 50 + [np.array([30.0, -30.0, 10.0, 10.0, 8.0, -8.0, 3.0])] * 100
+    commands += [np.array([-30.0, 30.0, -10.0, -10.0, -8.0, 8.0, -3.0])] * 100 + [None] * 100
+    channel = np.zeros(7)
+    reached = np.zeros(7, dtype=bool)
+    for command in commands:
+        gravity = sim.arm.gravity_torques(sim.q)  # the gravity channel of the next step
+        sim.step(command)
+        now = sim.effort - gravity
+        # 1e-9: gravity recomputed here, not the sim's own array
+        assert np.all(np.abs(now - channel) <= step + 1e-9)
+        if command is not None:
+            reached |= np.isclose(now, command)
+        channel = now
+    assert reached.all(), "every joint reached the commanded step (the limit only delays it)"
+    assert sim.mode == "safe" and sim.watchdog_trips == 1

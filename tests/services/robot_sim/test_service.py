@@ -183,6 +183,40 @@ def test_lockstep_streams_are_identical_for_the_same_seed(
     assert moved > 1e-4, "the partner was pulling the saw by the end"
 
 
+def test_a_torque_step_command_reaches_the_joints_no_faster_than_effort_rate_max(
+    procs: Callable[..., Proc],
+    router: str,
+    session: zenoh.Session,
+    controller_factory: Callable[..., ScriptedController],
+) -> None:
+    # A torque step up at state 50 and down at 250. Without the gravity channel
+    # JointState.effort is exactly the command channel's torque.
+    proc = sim(
+        procs, router, "--clock", "lockstep", "--no-gravity-compensation", "--duration", "0.5"
+    )
+    limits = SafetyLimits(effort_rate_max=[500.0] * 4 + [100.0] * 3, revision=7)
+    acks = wait_until(
+        lambda: [r for r in bus.query(session, keys.limits(ROBOT), Ack, limits) if r.value],
+        60,
+        "the sim's limits queryable",
+    )
+    assert acks[0].value == Ack(side="robot", revision=7, applied_at_state_seq=0)
+    up = np.array([30.0, 30.0, -20.0, 20.0, 10.0, -10.0, 5.0])
+    controller = controller_factory(
+        lambda state: [0.0] * 7 if state.seq < 50 else list(up if state.seq < 250 else -up)
+    )
+    wait_until(lambda: not proc.alive(), 120, "the lockstep run to finish")
+    assert proc.stop() == 0, proc.output[-2000:]
+    by_seq = {s.seq: s.effort for s in controller.states}  # state 0 may have been re-sent
+    efforts = np.array([by_seq[seq] for seq in sorted(by_seq)])
+    assert len(efforts) == 501
+    per_step = np.array(limits.effort_rate_max) * 0.001
+    assert np.all(np.abs(np.diff(efforts, axis=0)) <= per_step + 1e-9)
+    # The steps were large enough for the limit to act on every joint. (The arm, without its
+    # gravity channel, also falls into the overspeed brake: limited all the same.)
+    assert np.abs(np.diff(efforts, axis=0)).max(axis=0) == pytest.approx(per_step)
+
+
 def test_bad_commands_are_rejected_counted_and_never_reach_a_joint(
     procs: Callable[..., Proc],
     router: str,
