@@ -80,6 +80,7 @@ def test_an_estop_engaged_during_a_tick_stops_its_command(
         mailbox,
         Publisher(session, keys.joint_command(ROBOT), JointCommand, CONTROL),
         Publisher(session, keys.adaptation(ROBOT), AdaptationState, TELEMETRY),
+        Publisher(session, keys.telemetry(ROBOT, "adaptation"), AdaptationState, TELEMETRY),
         stop,
     )
     loop.thread.start()
