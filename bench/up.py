@@ -60,7 +60,6 @@ class Statuses:
     def __init__(self, endpoint: str) -> None:
         self.robot: list[RobotStatus] = []
         self.controller: list[ControllerStatus] = []
-        self._lock = threading.Lock()
         self._session = open_session(ServiceSettings(connect=[endpoint]), wait_s=60)
         rejects = RejectCounter("bench up")
         self._subs = [
@@ -81,12 +80,11 @@ class Statuses:
         ]
 
     def _keep(self, into: list[Any], message: Any) -> None:
-        with self._lock:
-            into.append(message)
+        into.append(message)  # atomic under the GIL; no lock held in a Zenoh callback
 
     def latest_robot(self) -> RobotStatus | None:
-        with self._lock:
-            return self.robot[-1] if self.robot else None
+        robot = self.robot
+        return robot[-1] if robot else None
 
     def close(self) -> None:
         for sub in self._subs:

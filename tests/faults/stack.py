@@ -100,8 +100,10 @@ class Observer:
         ]
 
     def _append(self, target: list[Any], value: Any) -> None:
-        with self._lock:
-            target.append(value)
+        # No lock: list.append is atomic under the GIL, and a garbage collection that runs
+        # Zenoh objects' finalizers while a Zenoh callback thread held our lock deadlocked
+        # this observer (every callback and the test waiting on it for 300 s).
+        target.append(value)
 
     def _on_state(self, state: JointState, _sample: zenoh.Sample) -> None:
         if state.sim_time is None or abs(time.time_ns() - state.stamp_ns) > 10**9:
