@@ -18,8 +18,11 @@ from schemas import keys
 from schemas.messages import EStopReport
 
 log = logging.getLogger("bioimp.estop")
-STARTUP_QUERY_S = 0.5
-"""How long a starting process waits for the e-stop queryables; they answer in milliseconds."""
+STARTUP_QUERY_S = 2.0
+"""How long a starting process waits for the e-stop queryables. They answer in milliseconds and
+the query returns once all have; the bound only matters for a slow one, and on a loaded
+machine 0.5 s let a starting gateway miss an engaged latch (the supervisor's re-send covers a
+real supervisor, not every holder of a latch)."""
 
 
 def latched_at_startup(
