@@ -387,8 +387,12 @@ def test_gateway_asked_to_suppresses_gravity_compensation_only_while_commanding(
 def test_a_gateway_started_under_an_engaged_estop_starts_latched_and_stops_baxter(
     stack: Stack, ros_python: str, tmp_path: Path
 ) -> None:
-    """A third gateway, started while an operator's e-stop is latched (served here as the
-    supervisor serves its latch) next to an enabled Baxter."""
+    """A gateway of its own, started while an operator's e-stop is latched (served here as the
+    supervisor serves its latch) next to an enabled Baxter, in place of the stack's (two robot
+    sides on one robot would fight, and its status would be taken for the new one's)."""
+    stack.gateway.signal(signal.SIGTERM)
+    assert stack.gateway.popen.wait(10) == 0
+    wait_until(lambda: alive(stack.session, keys.health(ROBOT, "robot")) == [], 10, "no robot side")
     stop_operator = serve(
         stack.session,
         keys.estop(ROBOT),
