@@ -23,6 +23,9 @@ from schemas.robot import (
     VELOCITY_LIMIT,
 )
 
+SMOOTHING_S = 0.5
+"""s, the default time constant of a gains change: 95 % of the way in 1.5 s, a K bound moved
+from 5 to 200 Nm/rad changes by at most ~0.4 Nm/rad per 1 ms tick."""
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(allow_inf_nan=False, ge=0.0)]
 
@@ -136,6 +139,19 @@ class Gains(Model):
         ge=0,
         description="On a set: refuse unless the current revision equals this (optimistic lock).",
     )
+    smoothing_s: float = Field(
+        default=SMOOTHING_S,
+        ge=0.05,
+        le=10.0,
+        allow_inf_nan=False,
+        description="Time constant of the first-order filter that moves K bounds, alpha, beta, "
+        "eta and q_desired to a set's values, s (q_desired also at most 0.25 rad/s).",
+    )
+    immediate: bool = Field(
+        default=False,
+        description="On a set: take K bounds, alpha, beta, eta at once, q_desired at once within "
+        "0.1 rad (else walked at 0.25 rad/s): for experiments. Never stored.",
+    )
 
     @model_validator(mode="after")
     def _check_ranges(self) -> Gains:
@@ -154,6 +170,18 @@ class Gains(Model):
                         f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad"
                     )
         return self
+
+
+class JointGains(Model):
+    """The law's per-joint gains in force on a tick: a set's values are reached through the
+    smoothing filter (``Gains.smoothing_s``), so for a while they lie between old and new."""
+
+    alpha: NonNegVec7 = Field(description="Feedforward learning rate alpha, Nm/rad per 1 ms.")
+    beta: NonNegVec7 = Field(description="Stiffness learning rate beta, Nm/rad^2 per 1 ms.")
+    eta: NonNegVec7 = Field(description="Damping ratio eta, sqrt(kg m^2).")
+    k_min: NonNegVec7 = Field(description="Lower stiffness bound, Nm/rad.")
+    k_max: NonNegVec7 = Field(description="Upper stiffness bound, Nm/rad.")
+    q_desired: Vec7 | None = Field(description="Posture q0, rad (null: none latched yet).")
 
 
 class SafetyLimits(Model):
@@ -271,6 +299,10 @@ class Ack(Model):
     revision: int | None = Field(default=None, ge=0, description="Revision now in force.")
     applied_at_state_seq: int | None = Field(
         default=None, ge=0, description="First JointState seq handled with the change in force."
+    )
+    gains_applied: JointGains | None = Field(
+        default=None,
+        description="Gains set: the law's gains on that first state (the start of the filter).",
     )
 
 

@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.messages import Message, Model, NonNegative
+from schemas.messages import JointGains, Message, Model, NonNegative
 
 
 class Summary(Model):
@@ -42,6 +42,15 @@ class ControllerStatus(Message):
     gains_revision: int = Field(ge=0)
     limits_revision: int = Field(ge=0)
     last_state_seq: int | None = Field(default=None, ge=0)
+    gains_target: JointGains | None = Field(
+        default=None, description="The per-joint gains of the revision in force (the target)."
+    )
+    gains_applied: JointGains | None = Field(
+        default=None, description="The per-joint gains the law uses now, on their way there."
+    )
+    gains_settling: bool = Field(
+        default=False, description="The applied gains are still moving to the target."
+    )
 
 
 class RobotStatus(Message):

@@ -350,7 +350,9 @@ def run_stack(
             _set(session, keys.limits(config.robot), limits, "limits", started, stop)
             ack = None
             if config.gains is not None:
-                ack = _set(session, keys.gains(config.robot), config.gains, "gains", started, stop)
+                # immediate: the run starts from these gains, not from a filter towards them
+                gains = config.gains.model_copy(update={"immediate": True})
+                ack = _set(session, keys.gains(config.robot), gains, "gains", started, stop)
 
             sim = start(
                 "sim",

@@ -111,33 +111,52 @@ class BiomimeticLaw:
     def feedforward(self) -> list[float]:
         return list(self._feedforward)
 
-    def configure(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
+    def configure(
+        self,
+        gains: Gains,
+        q_desired: Sequence[float] | None = None,
+        joint_gains: Sequence[Sequence[float]] | None = None,
+    ) -> None:
         """Swap gains between two steps, keeping K and u (K clamped into the new range).
 
         ``q_desired`` overrides ``gains.q_desired``; if both are None the posture latched
-        earlier (or at the next ``latch``) is kept.
+        earlier (or at the next ``latch``) is kept. ``joint_gains`` (alpha, beta, eta, k_min,
+        k_max) replaces the gains' own per-joint values (where the runner's smoothing filter
+        starts from); K then stays as it is until the next step clamps it.
         """
         target = q_desired if q_desired is not None else gains.q_desired
         self._gains = gains
-        self._params = tuple(
-            zip(
-                gains.qd_desired,
-                gains.alpha,
-                gains.beta,
-                gains.k_min,
-                gains.k_max,
-                gains.eta,
-                strict=True,
-            )
-        )
+        if joint_gains is None:
+            self.set_joint_gains(gains.alpha, gains.beta, gains.eta, gains.k_min, gains.k_max)
+        else:
+            self.set_joint_gains(*joint_gains)
         self._scalars = (gains.pi, gains.delta, gains.a, gains.b)
         if target is not None:
             self._q0 = [float(x) for x in target]
-        if any(k != 0.0 for k in self._stiffness):
+        if joint_gains is None and any(k != 0.0 for k in self._stiffness):
             self._stiffness = [
                 min(max(k, lo), hi)
                 for k, lo, hi in zip(self._stiffness, gains.k_min, gains.k_max, strict=True)
             ]
+
+    def set_joint_gains(
+        self,
+        alpha: Sequence[float],
+        beta: Sequence[float],
+        eta: Sequence[float],
+        k_min: Sequence[float],
+        k_max: Sequence[float],
+    ) -> None:
+        """Replace the per-joint gains alone, between two steps (the runner's smoothing filter
+        moves them a little each tick). K is clamped into [k_min, k_max] at the next step."""
+        self._params = tuple(
+            zip(self._gains.qd_desired, alpha, beta, k_min, k_max, eta, strict=True)
+        )
+
+    def joint_gains(self) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+        """The per-joint gains in force: (alpha, beta, eta, k_min, k_max)."""
+        _, alpha, beta, k_min, k_max, eta = (list(v) for v in zip(*self._params, strict=True))
+        return alpha, beta, eta, k_min, k_max
 
     def latch(self, posture: Sequence[float]) -> None:
         """Hold ``posture`` as q0 (used when the gains leave q_desired unset)."""

@@ -32,10 +32,17 @@ thinks, so wall time would make a run depend on the machine's load, and delivery
 jitter of the arm's physics; at the paper's period this keeps the law bit-identical to
 Algorithm 1 (docs/controller.md "The law at any rate").
 
-Posture moves are ramped: when new gains move q_desired, or the first state after activation
-stands, by more than ``POSTURE_JUMP_MAX`` rad on some joint away from it, the law keeps holding
-where it was (or where the arm stands) and q0 walks to the target at ``POSTURE_RATE`` rad/s per
-joint (times the tick's period). The law itself would pull the arm there at once, with torques near the caps (u grows
+Gains changes are smoothed: a set's K bounds, alpha, beta, eta and q_desired are reached
+through a first-order filter with the set's ``smoothing_s`` time constant (each tick they move
+1 - exp(-T / smoothing_s) of the way; within ``SNAP`` they take the target exactly), q0 at
+most ``POSTURE_RATE`` rad/s on top. pi, delta, a, b and qd_desired are taken at once. A set
+with ``immediate``, and any set before the law first stepped since start or re-arm (K^0 = 0:
+nothing to jump from), takes the per-joint gains at once and q_desired as below.
+
+Posture moves are ramped: when immediate gains move q_desired, or the first state after
+activation stands, by more than ``POSTURE_JUMP_MAX`` rad on some joint away from it, the law
+keeps holding where it was (or where the arm stands) and q0 walks to the target at
+``POSTURE_RATE`` rad/s per joint (times the tick's period). The law itself would pull the arm there at once, with torques near the caps (u grows
 like alpha eps e^|eps|), which is what a preset button next to a person must not do.
 
 Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage`` and
@@ -54,7 +61,7 @@ from typing import Literal
 
 from bioimp.bus import RejectCounter
 from schemas.codec import Rejected
-from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
+from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
 
 from .law import PAPER_PERIOD_S, BiomimeticLaw, LawOutput
@@ -67,6 +74,9 @@ POSTURE_JUMP_MAX = 0.1
 POSTURE_RATE = 0.25
 """rad/s per joint: how fast q0 walks to a farther posture (5 s for the 1.25 rad elbow move
 between the neutral and the sawing posture)."""
+SNAP = 1e-6
+"""A filtered gain within SNAP x (1 + |target|) of its target, or q0 within SNAP rad of its
+goal, takes it exactly (the filter would only approach it)."""
 PERIOD_MAX_TICKS = 10
 """At most this many periods per step of the law: a longer gap (a robot side that paused
 within ``state_timeout_s``, a restarted one whose seq jumped) integrates no more than 10
@@ -78,9 +88,13 @@ class Change:
     """A gains or limits change on its way from a query thread to the loop."""
 
     value: Gains | SafetyLimits
+    immediate: bool = False
+    """Gains: take them at once instead of through the smoothing filter."""
     applied: bool = False
     state_seq: int | None = None
     """seq of the first state the loop handled with this change in force."""
+    joint_gains: JointGains | None = None
+    """Gains: the law's per-joint gains on that state (where the filter starts)."""
     handled: threading.Event = field(default_factory=threading.Event)
 
 
@@ -136,6 +150,13 @@ class Runner:
         """The torque commanded last: the reference of the rate limit."""
         self._posture_goal: list[float] | None = None
         """Where q0 is walking to (None: q0 is where it should be)."""
+        self._posture_filtered = False
+        """q0 moves through the smoothing filter (else: a plain walk at POSTURE_RATE)."""
+        self._applied: list[list[float]] | None = None
+        """Per-joint gains (alpha, beta, eta, k_min, k_max) on their way to the target's
+        (None: the target's are in force)."""
+        self._law_stepped = False
+        """The law stepped since start or the last re-arm (before that a change is immediate)."""
         self._held: JointState | None = None
         self._baseline_seq: int | None = None
         self._bad_in_row = 0
@@ -217,8 +238,11 @@ class Runner:
     def _step(self, state: JointState) -> list[float] | None:
         period_s = self.period_s * self._ticks
         if self._posture_goal is not None:
-            self._advance_posture(POSTURE_RATE * period_s)
+            self._advance_posture(period_s)
+        if self._applied is not None:
+            self._advance_gains(period_s)
         out = self._law.step(state.position, state.velocity, period_s)
+        self._law_stepped = True
         torque: list[float] = []
         isfinite = math.isfinite
         for tau, cap, rate, last in zip(
@@ -240,33 +264,87 @@ class Runner:
         if self._awaiting:
             for change in self._awaiting:
                 change.state_seq = state.seq
+                if isinstance(change.value, Gains):
+                    change.joint_gains = self.applied_gains()
                 change.handled.set()
             self._awaiting.clear()
         return torque
 
-    def _walk_to(self, target: Sequence[float]) -> None:
-        """Hold q0 as it is now and walk it to ``target``, or take ``target`` at once if near."""
+    def _walk_to(self, target: Sequence[float], filtered: bool = False) -> None:
+        """Hold q0 as it is now and move it to ``target``: through the smoothing filter if
+        ``filtered``, else at once if near and walked if far."""
         current = self._law.q_desired
         assert current is not None
-        if max(abs(t - q) for t, q in zip(target, current, strict=True)) <= POSTURE_JUMP_MAX:
+        far = max(abs(t - q) for t, q in zip(target, current, strict=True)) > POSTURE_JUMP_MAX
+        if not filtered and not far:
             self._law.latch(target)
             self._posture_goal = None
         else:
             self._posture_goal = [float(t) for t in target]
-            log.info("posture: walking q0 to %s at %g rad/s", self._posture_goal, POSTURE_RATE)
+            self._posture_filtered = filtered
+            log.info("posture: moving q0 to %s at <= %g rad/s", self._posture_goal, POSTURE_RATE)
 
-    def _advance_posture(self, step: float) -> None:
-        """Move q0 up to ``step`` rad per joint towards the goal."""
+    def _advance_posture(self, period_s: float) -> None:
+        """Move q0 towards the goal: the filter's share of the way (all of it for a walk),
+        at most POSTURE_RATE x period per joint."""
         goal, current = self._posture_goal, self._law.q_desired
         assert goal is not None and current is not None
-        if all(abs(g - q) <= step for g, q in zip(goal, current, strict=True)):
+        cap = POSTURE_RATE * period_s
+        share = -math.expm1(-period_s / self.gains.smoothing_s) if self._posture_filtered else 1.0
+        moved = []
+        for g, q in zip(goal, current, strict=True):
+            d = share * (g - q)
+            moved.append(q + (cap if d > cap else (-cap if d < -cap else d)))
+        if all(abs(g - q) <= SNAP for g, q in zip(goal, moved, strict=True)):
             self._law.latch(goal)
             self._posture_goal = None
             log.info("posture: q0 reached %s", goal)
         else:
-            self._law.latch(
-                [q + max(-step, min(step, g - q)) for g, q in zip(goal, current, strict=True)]
-            )
+            self._law.latch(moved)
+
+    def _advance_gains(self, period_s: float) -> None:
+        """Move the per-joint gains 1 - exp(-T / smoothing_s) of the way to the target's."""
+        applied, g = self._applied, self.gains
+        assert applied is not None
+        share = -math.expm1(-period_s / g.smoothing_s)
+        settled = True
+        for now, target in zip(applied, (g.alpha, g.beta, g.eta, g.k_min, g.k_max), strict=True):
+            for i, t in enumerate(target):
+                p = now[i] + share * (t - now[i])
+                if abs(t - p) > SNAP * (1.0 + abs(t)):
+                    settled = False
+                now[i] = p
+        if settled:
+            self._applied = None
+            self._law.set_joint_gains(g.alpha, g.beta, g.eta, g.k_min, g.k_max)
+            log.info("gains revision %d: applied values reached the target", g.revision)
+        else:
+            self._law.set_joint_gains(*applied)
+
+    @property
+    def settling(self) -> bool:
+        """The applied gains or q0 are still on their way to the target."""
+        return self._applied is not None or self._posture_goal is not None
+
+    def applied_gains(self) -> JointGains:
+        """The per-joint gains and q0 the law uses now (for status and acks)."""
+        alpha, beta, eta, k_min, k_max = self._law.joint_gains()
+        return JointGains.model_construct(
+            alpha=alpha, beta=beta, eta=eta, k_min=k_min, k_max=k_max, q_desired=self._law.q_desired
+        )
+
+    def target_gains(self) -> JointGains:
+        """The per-joint gains and q0 of the revision in force."""
+        g = self.gains
+        goal = self._posture_goal or g.q_desired or self._law.q_desired
+        return JointGains.model_construct(
+            alpha=list(g.alpha),
+            beta=list(g.beta),
+            eta=list(g.eta),
+            k_min=list(g.k_min),
+            k_max=list(g.k_max),
+            q_desired=None if goal is None else list(goal),
+        )
 
     def _bad(self, reason: str, detail: str) -> None:
         self._rejects.reject(reason, detail)
@@ -311,19 +389,28 @@ class Runner:
         if rearm:
             self._law.reset()
             self._last_effort = [0.0] * N_JOINTS
+            self._law_stepped = False
             log.info("re-armed from K0 = 0, u0 = 0")
         for change in changes:
             if isinstance(change.value, Gains):
-                # Keep holding what the law holds; a new q_desired is walked to. (With no
+                # Keep holding what the law holds; a new q_desired is moved to. (With no
                 # posture held yet, configure takes the gains' q_desired as it is.)
+                value = change.value
+                immediate = change.immediate or not self._law_stepped
                 held = self._law.q_desired
-                self._law.configure(change.value, q_desired=held)
-                target = change.value.q_desired
+                if immediate:
+                    self._applied = None
+                    self._law.configure(value, q_desired=held)
+                else:
+                    applied = [list(v) for v in self._law.joint_gains()]
+                    self._law.configure(value, q_desired=held, joint_gains=applied)
+                    self._applied = applied
+                self.gains = value
+                target = value.q_desired
                 if target is None:
                     self._posture_goal = None  # keep holding the posture as it is
                 elif held is not None:
-                    self._walk_to(target)
-                self.gains = change.value
+                    self._walk_to(target, filtered=not immediate)
             else:
                 self._set_limits(change.value)
             self._awaiting.append(change)
@@ -353,8 +440,10 @@ class Runner:
             )
             self._rejects.reject("revision_conflict", detail)
             return ErrorReply(error="revision_conflict", detail=detail, side="controller")
-        value = gains.model_copy(update={"revision": current + 1, "expected_revision": None})
-        return self._submit(Change(value))
+        value = gains.model_copy(
+            update={"revision": current + 1, "expected_revision": None, "immediate": False}
+        )
+        return self._submit(Change(value, immediate=gains.immediate))
 
     def submit_limits(self, limits: SafetyLimits) -> Change:
         """Queue new limits for the next tick; the revision is the one proposed in them."""

@@ -217,7 +217,10 @@ class Queries:
                 side="controller",
             )
         return Ack(
-            side="controller", revision=change.value.revision, applied_at_state_seq=change.state_seq
+            side="controller",
+            revision=change.value.revision,
+            applied_at_state_seq=change.state_seq,
+            gains_applied=change.joint_gains,
         )
 
     def get_estop(self) -> EStopReport:
@@ -394,5 +397,8 @@ class StatusReporter:
                 gains_revision=runner.gains.revision,
                 limits_revision=runner.limits.revision,
                 last_state_seq=runner.last_state_seq,
+                gains_target=runner.target_gains(),
+                gains_applied=runner.applied_gains(),
+                gains_settling=runner.settling,
             )
         )

@@ -133,6 +133,7 @@ def audit_entry(row: AuditRow) -> AuditEntry:
         after=row.after,
         result=row.result,
         detail=row.detail,
+        applied=row.applied,
     )
 
 
@@ -337,17 +338,22 @@ class Supervisor:
             revision = ack.revision if ack.revision is not None else current.revision + 1
             applied = target.model_copy(update={"revision": revision, "expected_revision": None})
             link.last_write_ns = time.time_ns()
-            self.store.add_gains(link.robot, applied, action)
+            # Stored as the controller keeps them: immediate is a property of this change only.
+            self.store.add_gains(
+                link.robot, applied.model_copy(update={"immediate": False}), action
+            )
             audit_id = self.store.audit(
                 **audit,
                 after=dump(applied),
                 result="applied",
                 detail=f"revision {revision} from state seq {ack.applied_at_state_seq}",
+                applied=dump(ack.gains_applied),
             )
             return GainsApplied(
                 revision=revision,
                 applied_at_state_seq=ack.applied_at_state_seq,
                 gains=applied,
+                gains_applied=ack.gains_applied,
                 audit_id=audit_id,
             )
 

@@ -12,6 +12,7 @@ from schemas.messages import (
     AdaptationState,
     EStopReport,
     Gains,
+    JointGains,
     JointState,
     NonNegative,
     PerJoint,
@@ -103,6 +104,10 @@ class GainsPatch(ApiModel):
         default=None, description="Give `null` explicitly to latch the posture at activation."
     )
     qd_desired: Vec7 | None = None
+    smoothing_s: float | None = Field(default=None, ge=0.05, le=10.0, allow_inf_nan=False)
+    immediate: bool | None = Field(
+        default=None, description="true: no smoothing for this change (experiments)."
+    )
 
     model_config = ConfigDict(
         extra="forbid",
@@ -116,6 +121,11 @@ class GainsApplied(ApiModel):
         description="First JointState seq the controller handled with these gains."
     )
     gains: Gains
+    gains_applied: JointGains | None = Field(
+        default=None,
+        description="The law's per-joint gains on that first state: where the smoothing filter "
+        "starts from on its way to `gains` (time constant `gains.smoothing_s`).",
+    )
     audit_id: int
 
 
@@ -202,6 +212,11 @@ class AuditEntry(ApiModel):
     after: Any = None
     result: str = Field(description="applied, refused, unavailable, rolled_back, restored, ...")
     detail: str = ""
+    applied: Any = Field(
+        default=None,
+        description="Gains writes: the law's per-joint gains when the controller acknowledged "
+        "(`after` is the target they move to).",
+    )
 
 
 class Health(ApiModel):

@@ -43,7 +43,8 @@ CREATE TABLE IF NOT EXISTS audit (
     before TEXT,
     after TEXT,
     result TEXT NOT NULL,
-    detail TEXT NOT NULL DEFAULT ''
+    detail TEXT NOT NULL DEFAULT '',
+    applied TEXT
 );
 CREATE INDEX IF NOT EXISTS gains_by_robot ON gains (robot, id);
 CREATE INDEX IF NOT EXISTS limits_by_robot ON limits (robot, id);
@@ -62,6 +63,7 @@ class AuditRow:
     after: Any
     result: str
     detail: str
+    applied: Any = None
 
 
 class Store:
@@ -73,6 +75,9 @@ class Store:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(SCHEMA)
+        columns = {row[1] for row in self._db.execute("PRAGMA table_info(audit)")}
+        if "applied" not in columns:  # a state dir from before gains were smoothed
+            self._db.execute("ALTER TABLE audit ADD COLUMN applied TEXT")
 
     def close(self) -> None:
         with self._lock:
@@ -122,11 +127,12 @@ class Store:
         after: Any,
         result: str,
         detail: str = "",
+        applied: Any = None,
     ) -> int:
         with self._lock:
             cur = self._db.execute(
-                "INSERT INTO audit (at_ns, who, robot, action, before, after, result, detail) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO audit (at_ns, who, robot, action, before, after, result, detail, "
+                "applied) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     time.time_ns(),
                     who,
@@ -136,6 +142,7 @@ class Store:
                     None if after is None else json.dumps(after),
                     result,
                     detail,
+                    None if applied is None else json.dumps(applied),
                 ),
             )
             return int(cur.lastrowid or 0)
@@ -152,7 +159,10 @@ class Store:
         if before_id is not None:
             where.append("id < ?")
             args.append(before_id)
-        sql = "SELECT id, at_ns, who, robot, action, before, after, result, detail FROM audit"
+        sql = (
+            "SELECT id, at_ns, who, robot, action, before, after, result, detail, applied "
+            "FROM audit"
+        )
         if where:
             sql += " WHERE " + " AND ".join(where)
         sql += " ORDER BY id DESC LIMIT ?"
@@ -169,6 +179,7 @@ class Store:
                 after=None if r[6] is None else json.loads(r[6]),
                 result=r[7],
                 detail=r[8],
+                applied=None if r[9] is None else json.loads(r[9]),
             )
             for r in rows
         ]

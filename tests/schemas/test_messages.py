@@ -17,6 +17,7 @@ from schemas import (
     EStopReport,
     Gains,
     JointCommand,
+    JointGains,
     JointState,
     LimitsReport,
     Perturbation,
@@ -63,6 +64,14 @@ def examples() -> dict[str, BaseModel]:
             q_desired=SEVEN,
         ),
         "Gains": preset("sawing"),
+        "JointGains": JointGains(
+            alpha=[8.0] * 7,
+            beta=[1.0] * 7,
+            eta=[0.5] * 7,
+            k_min=[5.0] * 7,
+            k_max=[200.0] * 7,
+            q_desired=SEVEN,
+        ),
         "SafetyLimits": SafetyLimits(),
         "EStop": EStop(**HEAD, engaged=True, reason="test", source="pytest"),
         "ScenarioState": ScenarioState(

@@ -7,6 +7,7 @@ independent Algorithm 1, in test_service.py.
 
 from __future__ import annotations
 
+import math
 import threading
 
 import pytest
@@ -172,7 +173,7 @@ def test_non_finite_torque_faults_and_rearms() -> None:
 def test_gains_apply_between_ticks_with_the_first_state_that_uses_them() -> None:
     runner = make()
     old = runner.gains
-    new = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE)})
+    new = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE), "immediate": True})
     states = [state(n, T0 + n * MS) for n in range(6)]
     for s in states[:3]:
         runner.update(s, s.stamp_ns)
@@ -253,7 +254,8 @@ def test_a_far_posture_in_new_gains_is_walked_to_not_jumped_to() -> None:
     runner = make()
     for n in range(5):
         runner.update(state(n, T0 + n * MS), T0 + n * MS)
-    sawing = preset("sawing")  # q_desired: the sawing posture, 1.25 rad from neutral on E1
+    # q_desired: the sawing posture, 1.25 rad from neutral on E1; immediate: no filter, the walk
+    sawing = preset("sawing").model_copy(update={"immediate": True})
     change = runner.submit_gains(sawing)
     assert isinstance(change, Change)
     seen = []
@@ -275,7 +277,9 @@ def test_a_far_posture_in_new_gains_is_walked_to_not_jumped_to() -> None:
 def test_a_near_posture_is_taken_at_once_and_activation_far_away_walks_from_the_arm() -> None:
     runner = make()
     runner.update(state(0, T0), T0)
-    near = preset("disturbance").model_copy(update={"q_desired": [q + 0.05 for q in NEUTRAL_POSE]})
+    near = preset("disturbance").model_copy(
+        update={"q_desired": [q + 0.05 for q in NEUTRAL_POSE], "immediate": True}
+    )
     runner.submit_gains(near)
     runner.update(state(1, T0 + MS), T0 + MS)
     assert runner.output is not None and runner.output.q_desired == near.q_desired
@@ -351,3 +355,51 @@ def test_torque_changes_by_at_most_effort_rate_max_per_period_and_caps_apply_at_
     runner.submit_limits(SafetyLimits(revision=2))
     rearmed = runner.update(moving(23), T0 + 23 * MS)
     assert rearmed is not None and max(abs(t) for t in rearmed) <= step + 1e-12  # from 0 again
+
+
+def test_a_gains_change_reaches_its_target_through_the_first_order_filter() -> None:
+    runner = make()
+    for n in range(5):  # the law has stepped: a change is smoothed from now on
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    old = runner.gains
+    near = [q + 0.05 for q in NEUTRAL_POSE]
+    new = old.model_copy(
+        update={"k_min": [50.0] * 7, "beta": [0.0] * 7, "q_desired": near, "smoothing_s": 0.2}
+    )
+    change = runner.submit_gains(new)
+    assert isinstance(change, Change)
+    stiffness, seen = [], []
+    for n in range(5, 5 + 200):  # 0.2 s: one time constant
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+        assert runner.output is not None
+        stiffness.append(runner.output.stiffness[0])
+        seen.append(runner.applied_gains())
+    assert runner.settling and change.joint_gains == seen[0]
+    decay = math.exp(-1.0)  # (1 - share)^n = exp(-n T / smoothing_s)
+    assert seen[-1].k_min == pytest.approx([50.0 - 45.0 * decay] * 7, rel=1e-9)
+    assert seen[-1].beta == pytest.approx([b * decay for b in old.beta], rel=1e-9)
+    assert seen[-1].q_desired == pytest.approx(
+        [q + 0.05 * (1 - decay) for q in NEUTRAL_POSE], rel=1e-9
+    )
+    # K follows the rising bound: no step bigger than the filter's first one (45 * 0.005).
+    steps = [b - a for a, b in zip(stiffness, stiffness[1:], strict=False)]
+    assert max(abs(s) for s in steps) <= 45.0 * -math.expm1(-0.001 / 0.2) + 1e-9
+    target = runner.target_gains()
+    assert target.k_min == [50.0] * 7 and target.q_desired == near
+    for n in range(205, 205 + 4000):  # 20 time constants: within SNAP, then exact
+        runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert not runner.settling
+    applied = runner.applied_gains()
+    assert applied.k_min == [50.0] * 7 and applied.beta == [0.0] * 7 and applied.q_desired == near
+
+
+def test_a_change_before_the_law_first_steps_and_an_immediate_one_take_effect_at_once() -> None:
+    runner = make()
+    stiff = preset("disturbance").model_copy(update={"k_min": [50.0] * 7})
+    runner.submit_gains(stiff)  # K^0 = 0: nothing learned yet, nothing to jump from
+    runner.update(state(0, T0), T0)
+    assert runner.output is not None and runner.output.stiffness == [50.0] * 7
+    assert not runner.settling
+    runner.submit_gains(stiff.model_copy(update={"k_min": [5.0] * 7, "immediate": True}))
+    runner.update(state(1, T0 + MS), T0 + MS)
+    assert runner.applied_gains().k_min == [5.0] * 7 and not runner.gains.immediate

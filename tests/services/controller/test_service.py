@@ -133,12 +133,14 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     step_while(lambda: False, 100)
     # The sawing gains at this run's posture: a farther q_desired is walked to (test_runner).
     sawing_here = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE)})
-    sawing = sawing_here.model_copy(update={"expected_revision": 0})
+    # immediate: the oracle switches gains on one tick (the smoothing filter: test_runner)
+    sawing = sawing_here.model_copy(update={"expected_revision": 0, "immediate": True})
     thread, replies = in_background(lambda: query(session, gains_key, Ack, sawing, timeout=5))
     step_while(thread.is_alive, 20)
     ack = only(replies).value
     assert ack is not None
-    assert ack == Ack(side="controller", revision=1, applied_at_state_seq=ack.applied_at_state_seq)
+    assert (ack.side, ack.revision) == ("controller", 1)
+    assert ack.gains_applied is not None and ack.gains_applied.beta == sawing.beta  # immediate
     switch = ack.applied_at_state_seq
     assert switch is not None and 100 <= switch < n
 
@@ -422,8 +424,10 @@ def test_a_step_in_k_reaches_the_commands_no_faster_than_effort_rate_max(
     ]
     still = [0.0] * 7
     run = [robot_side.step(off, still) for _ in range(30)]
-    # K from ~5 to 300 Nm/rad at once (k_min = k_max = 300): tau = K e steps by ~30 Nm.
-    stiff = preset("disturbance").model_copy(update={"k_min": [300.0] * 7, "k_max": [300.0] * 7})
+    # K from ~5 to 300 Nm/rad at once (k_min = k_max = 300, immediate): tau = K e steps by ~30 Nm.
+    stiff = preset("disturbance").model_copy(
+        update={"k_min": [300.0] * 7, "k_max": [300.0] * 7, "immediate": True}
+    )
     thread, replies = in_background(
         lambda: query(session, keys.gains(ROBOT), Ack, stiff, timeout=5)
     )
@@ -440,3 +444,37 @@ def test_a_step_in_k_reaches_the_commands_no_faster_than_effort_rate_max(
     law = np.array(a.feedforward) + np.array(a.stiffness) * np.array(a.error)
     np.testing.assert_allclose(last_command.effort, np.clip(law, -CAPS, CAPS), atol=1e-9)
     assert a.stiffness == [300.0] * 7 and a.torque == last_command.effort
+
+
+def test_a_gains_set_moves_the_law_to_its_values_through_the_filter(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller(*FAST_STATUS)
+    off = [q - 0.02 for q in NEUTRAL_POSE]
+    still = [0.0] * 7
+    run = [robot_side.step(off, still) for _ in range(20)]
+    stiff = preset("disturbance").model_copy(
+        update={"k_min": [100.0] * 7, "k_max": [200.0] * 7, "smoothing_s": 0.1}
+    )
+    thread, replies = in_background(
+        lambda: query(session, keys.gains(ROBOT), Ack, stiff, timeout=5)
+    )
+    while thread.is_alive() or len(run) < 40:
+        run.append(robot_side.step(off, still))
+    ack = only(replies).value
+    assert ack is not None and ack.gains_applied is not None and ack.applied_at_state_seq
+    share = -math.expm1(-0.001 / 0.1)
+    assert ack.gains_applied.k_min == pytest.approx([5.0 + 95.0 * share] * 7, rel=1e-9)
+    mid = robot_side.wait_status(lambda s: s.gains_settling and s.gains_revision == 1)
+    assert mid.gains_target is not None and mid.gains_target.k_min == [100.0] * 7
+    while True:  # the robot keeps stepping until the controller reports the target reached
+        run.append(robot_side.step(off, still))
+        done = robot_side.statuses[-1]
+        if not done.gains_settling and done.gains_revision == 1:
+            break
+        assert len(run) < 20_000, "the filter settles within ~1.4 s (14 time constants)"
+    assert done.gains_applied == done.gains_target
+    stiffness = [robot_side.wait_adaptation(s.seq).stiffness[0] for s, _ in run]
+    steps = np.abs(np.diff(stiffness))
+    assert steps.max() <= 95.0 * share + 1e-9, "K follows the rising K_min, never jumps"
+    assert stiffness[-1] == 100.0

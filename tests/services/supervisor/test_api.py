@@ -46,6 +46,34 @@ def test_put_gains_sets_the_controller_with_the_acked_revision(api: httpx.Client
     assert same_gains(Gains.model_validate(got.json()), wanted)
 
 
+def test_a_gains_put_is_smoothed_and_audited_with_target_and_applied(
+    api: httpx.Client, bus: Bus
+) -> None:
+    start = preset("sawing").model_copy(update={"k_max": [100.0] * 7, "immediate": True})
+    assert api.put(f"{R}/gains", json=start.model_dump()).status_code == 200
+    wanted = start.model_copy(update={"k_max": [120.0] * 7, "immediate": False, "smoothing_s": 2})
+
+    res = api.put(f"{R}/gains", json=wanted.model_dump())
+
+    assert res.status_code == 200, res.text
+    body = res.json()
+    # The ack comes with the first state handled: one or two 1 ms filter steps of 2 s.
+    assert all(100.0 < k < 100.1 for k in body["gains_applied"]["k_max"]), body["gains_applied"]
+    assert body["gains"]["k_max"] == [120.0] * 7
+    entry = audit_entry(api, body["audit_id"])
+    assert entry["applied"] == body["gains_applied"] and entry["after"]["k_max"] == [120.0] * 7
+    assert same_gains(bus.controller_gains(), wanted)  # the target, at once
+
+    def settling() -> dict | None:
+        status = api.get(f"{R}/status").json()["controller"]
+        ok = status and status["gains_revision"] == body["revision"] and status["gains_settling"]
+        return status if ok else None
+
+    status = wait_until(settling, 10, "a controller status while the gains settle")
+    assert status["gains_target"]["k_max"] == [120.0] * 7
+    assert all(100.0 < k < 120.0 for k in status["gains_applied"]["k_max"])
+
+
 def test_patch_merges_onto_the_controllers_gains(api: httpx.Client, bus: Bus) -> None:
     before = bus.controller_gains()
 
