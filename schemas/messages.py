@@ -323,7 +323,13 @@ class EStopReport(Model):
 
 
 ErrorCode = Literal[
-    "malformed", "validation", "revision_conflict", "estop_latched", "refused", "internal"
+    "malformed",
+    "validation",
+    "revision_conflict",
+    "estop_latched",
+    "refused",
+    "internal",
+    "unstable",
 ]
 
 
@@ -333,3 +339,8 @@ class ErrorReply(Model):
     error: ErrorCode
     detail: str = Field(max_length=4000)
     side: Side | None = None
+    field: str | None = Field(
+        default=None,
+        max_length=64,
+        description="The field the refused rule is about, dotted (eta.6: joint W2's eta).",
+    )

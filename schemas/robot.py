@@ -39,6 +39,13 @@ needs the shoulder to move about half as much as the elbow, and the shoulder sti
 (its beta is 10x the elbow's), so the saw travels ~2 cm and E1 and W1 never pass the ~0.35 rad
 at which their K grows. Bent like this a stroke is mostly elbow and wrist, as in a person's
 sawing, and 85 N pulls give ~11 cm strokes with S1, E1 and W1 all adapting (docs/robot_sim.md)."""
+JOINT_INERTIA_MIN: Final = (0.060, 0.59, 0.018, 0.094, 0.0058, 0.0186, 0.00076)
+"""kg m^2, the smallest inertia each joint's torque can meet: min over postures of
+1 / (M^-1)_ii (the joint moving with the others free) of the bioimp.arm model with its
+gripper, sampled over 20 000 random postures within the joint limits and rounded ~5 % down
+(S0 meets 0.063 with the arm folded, 3.5 at the neutral pose; W2 0.0008 always). Checked
+against the model in tests/bioimp/test_arm.py. The stability guard (schemas.stability) holds
+eta sqrt(K_max) T below 2 I."""
 STIFFNESS_HARD_CAP: Final = 500.0
 """Nm/rad: the largest K_max accepted. At 1 kHz with D = eta*sqrt(K) this stays well inside
 the sampled-data stability margin of the lightest (wrist) links; the paper uses 100-200."""

@@ -23,6 +23,9 @@ class ControllerStatus(Message):
     lifecycle_reason: str = Field(default="", max_length=200, description="Why it is in it.")
     estop_engaged: bool
     clock: Literal["state", "internal"]
+    period_s: float = Field(
+        default=0.001, gt=0.0, description="Nominal control period 1 / --rate, s."
+    )
     scheduler: str = Field(max_length=200, description="What real-time setup the process got.")
     ticks: int = Field(
         ge=0, description="Ticks since start: states handled (state clock) or timer ticks."

@@ -63,6 +63,7 @@ from bioimp.bus import RejectCounter
 from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
+from schemas.stability import damping_refusal
 
 from .law import PAPER_PERIOD_S, BiomimeticLaw, LawOutput
 
@@ -428,7 +429,8 @@ class Runner:
         self._timeout_ns = int(limits.state_timeout_s * 1e9)
 
     def submit_gains(self, gains: Gains) -> Change | ErrorReply:
-        """Queue new gains for the next tick (revision = current + 1), or refuse them.
+        """Queue new gains for the next tick (revision = current + 1), or refuse them: a stale
+        ``expected_revision``, or damping that would be unstable at this period.
 
         Gains sets are served one at a time, so the revision checked here cannot move before
         the loop applies or the caller withdraws the change.
@@ -440,6 +442,16 @@ class Runner:
             )
             self._rejects.reject("revision_conflict", detail)
             return ErrorReply(error="revision_conflict", detail=detail, side="controller")
+        # A smoothed change moves eta and K_max from the values in force: check that path.
+        smoothed = not gains.immediate and self._law_stepped
+        _, _, eta, _, k_max = self._law.joint_gains()
+        refusal = damping_refusal(
+            gains.eta, gains.k_max, self.period_s, (eta, k_max) if smoothed else None
+        )
+        if refusal is not None:
+            field, detail = refusal
+            self._rejects.reject("unstable", detail)
+            return ErrorReply(error="unstable", detail=detail, side="controller", field=field)
         value = gains.model_copy(
             update={"revision": current + 1, "expected_revision": None, "immediate": False}
         )

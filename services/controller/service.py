@@ -39,6 +39,7 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.presets import preset
+from schemas.stability import damping_refusal
 from schemas.status import ControllerStatus
 
 from .runner import Change, Runner
@@ -247,6 +248,10 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
     gains = preset(settings.preset)
     if settings.latch_posture:
         gains.q_desired = None
+    refusal = damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate)
+    if refusal is not None:
+        log.error("preset %s cannot run at %g Hz: %s", settings.preset, settings.rate, refusal[1])
+        return 2
     rejects = RejectCounter("controller")
     runner = Runner(
         gains,
@@ -384,6 +389,7 @@ class StatusReporter:
                 lifecycle_reason=runner.lifecycle_reason[:200],
                 estop_engaged=runner.estop_engaged,
                 clock=self._settings.clock,
+                period_s=runner.period_s,
                 scheduler=loop.scheduler[:200],
                 ticks=ticks,
                 commands=loop.commands_sent,

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ValidationError
 from bioimp import bus
 from schemas import keys
 from schemas.messages import Ack, ErrorReply, EStop, EStopReport, Gains, LimitsReport, SafetyLimits
+from schemas.stability import damping_refusal
 from services.supervisor.fleet import Fleet, Latch, RobotLink
 from services.supervisor.models import (
     ApiError,
@@ -320,6 +321,12 @@ class Supervisor:
                     f"If-Match {if_match} but the controller is at revision {current.revision}",
                     current_revision=current.revision,
                 )
+            unstable = self._unstable(link, target)
+            if unstable is not None:
+                self.store.audit(
+                    **audit, after=dump(target), result="validation", detail=unstable.body.detail
+                )
+                raise unstable
             payload = target.model_copy(
                 update={"revision": current.revision, "expected_revision": expected}
             )
@@ -357,6 +364,25 @@ class Supervisor:
                 audit_id=audit_id,
             )
 
+    def _unstable(self, link: RobotLink, target: Gains) -> Problem | None:
+        """The stability guard at the controller's rate (from its last status; none yet: the
+        controller's own guard still holds), along the way from the gains it applies."""
+        status = link.controller_status
+        if status is None:
+            return None
+        applied = status.gains_applied
+        start = None if target.immediate or applied is None else (applied.eta, applied.k_max)
+        refusal = damping_refusal(target.eta, target.k_max, status.period_s, start)
+        if refusal is None:
+            return None
+        field, detail = refusal
+        return Problem(
+            422,
+            "validation",
+            detail,
+            fields=[FieldError(field=field, message=detail, type="unstable")],
+        )
+
     def _gains_refusal(self, link: RobotLink, error: ErrorReply | None, revision: int) -> Problem:
         if error is None:
             return Problem(
@@ -373,6 +399,9 @@ class Supervisor:
             )
         if error.error == "estop_latched":
             return Problem(409, "estop_latched", error.detail, sides=sides)
+        if error.error == "unstable":
+            field = FieldError(field=error.field or "eta", message=error.detail, type="unstable")
+            return Problem(422, "validation", error.detail, sides=sides, fields=[field])
         if error.error == "validation":
             fields = [
                 FieldError(field=f, message=error.detail, type="controller")

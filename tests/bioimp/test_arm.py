@@ -14,6 +14,7 @@ from bioimp import arm
 from bioimp.arm.kinematics import link_frames
 from schemas.robot import (
     EFFORT_LIMIT,
+    JOINT_INERTIA_MIN,
     NEUTRAL_POSE,
     POSITION_LOWER,
     POSITION_UPPER,
@@ -130,3 +131,19 @@ def test_typed_figures_equal_the_source() -> None:
         assert link.inertial.com == tuple(src_inertial["com_xyz"])
         for key, value in src_inertial["inertia"].items():
             assert getattr(link.inertial, key) == value, (link.name, key)
+
+
+def test_joint_inertia_min_is_a_lower_bound_of_the_model_and_not_a_loose_one(client: int) -> None:
+    """schemas.robot.JOINT_INERTIA_MIN (the stability guard's I) against the model with its
+    gripper: 1 / (M^-1)_ii never below it over random postures, and it is within 10 % of the
+    smallest one seen (a guard on a far lower inertia would refuse usable gains)."""
+    handle = arm.load(client, "gripper")
+    rng = np.random.default_rng(7)
+    lower, upper = np.array(POSITION_LOWER), np.array(POSITION_UPPER)
+    seen = np.full(7, np.inf)
+    for _ in range(3000):
+        q = lower + (upper - lower) * rng.random(7)
+        seen = np.minimum(seen, 1.0 / np.diag(np.linalg.inv(handle.mass_matrix(q))))
+    bound = np.array(JOINT_INERTIA_MIN)
+    assert np.all(bound <= seen), (bound, seen)
+    assert np.all(bound >= 0.9 * seen), (bound, seen)

@@ -30,7 +30,7 @@ from schemas.messages import (
     LimitsReport,
     SafetyLimits,
 )
-from schemas.presets import preset
+from schemas.presets import DEFAULT_ETA, preset
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
 from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
 from tests.support import Proc, wait_until
@@ -478,3 +478,33 @@ def test_a_gains_set_moves_the_law_to_its_values_through_the_filter(
     steps = np.abs(np.diff(stiffness))
     assert steps.max() <= 95.0 * share + 1e-9, "K follows the rising K_min, never jumps"
     assert stiffness[-1] == 100.0
+
+
+def test_gains_with_unstable_damping_are_refused_naming_the_field(
+    start_controller: Callable[..., Proc],
+    procs: Callable[..., Proc],
+    router: str,
+    robot_side: RobotSide,
+    session: zenoh.Session,
+) -> None:
+    start_controller(*FAST_STATUS)
+    for _ in range(5):
+        robot_side.step(list(NEUTRAL_POSE), [0.0] * 7)
+    # W2: eta 0.2 with K_max 200 is D = 2.8 Nm s/rad, D T / I = 3.7 at 1 kHz.
+    ringing = preset("disturbance").model_copy(update={"eta": list(DEFAULT_ETA[:6]) + [0.2]})
+    error = only(query(session, keys.gains(ROBOT), Ack, ringing)).error
+    assert error is not None and (error.error, error.field, error.side) == (
+        "unstable",
+        "eta.6",
+        "controller",
+    )
+    assert "joint w2" in error.detail and "1000 Hz" in error.detail
+    assert only(query(session, keys.gains(ROBOT), Gains)).value == preset("disturbance")
+    status = robot_side.wait_status(lambda s: s.rejected.get("unstable") == 1)
+    assert status.period_s == 0.001 and status.gains_revision == 0
+    # The same preset the paper runs at 1 kHz cannot start at 250 Hz (E0: D T / I = 2.5).
+    slow = procs("controller", "--connect", router, "--robot", "slow", "--rate", "250", name="slow")
+    wait_until(lambda: not slow.alive(), 60, "the 250 Hz controller to refuse")
+    output = slow.output
+    assert slow.stop() == 2
+    assert "preset disturbance cannot run at 250 Hz" in output and "joint e0" in output

@@ -9,7 +9,7 @@ import pytest
 
 from bioimp.arm import DT
 from schemas.messages import SafetyLimits
-from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE
+from schemas.robot import EFFORT_LIMIT, JOINT_INERTIA_MIN, NEUTRAL_POSE
 from services.robot_sim.core import ArmSim
 from services.robot_sim.scenarios import Disturbance, Sawing
 
@@ -267,3 +267,28 @@ def test_the_command_channel_never_changes_faster_than_effort_rate_max(make_sim,
         channel = now
     assert reached.all(), "every joint reached the commanded step (the limit only delays it)"
     assert sim.mode == "safe" and sim.watchdog_trips == 1
+
+
+def test_the_stability_guard_bound_holds_in_the_simulator(make_sim) -> None:
+    """W2 under a sampled damping D: what the guard accepts (D T / I_min just under 2) settles,
+    a D above the simulator's own limit (2 I / T at the real W2 inertia) rings. The joints'
+    own damping is off here: the sim applies it explicitly, which would take part of the
+    margin (docs/controller.md "Stability guard")."""
+
+    def run_w2(damping: float) -> float:
+        sim = make_sim()
+        sim.arm.damping = np.zeros(7)
+        gains = DAMPING.copy()
+        gains[6] = damping
+        sim.arm.reset(Q0, [0.0] * 6 + [0.5])  # W2 spinning at 0.5 rad/s
+        sim.q, sim.qd = sim.arm.state()
+        for _ in range(300):
+            sim.step(STIFFNESS * (Q0 - sim.q) - gains * sim.qd)
+        return float(abs(sim.qd[6]))
+
+    accepted = 0.99 * 2.0 * JOINT_INERTIA_MIN[6] / 0.001
+    inertia = 1.0 / np.linalg.inv(make_sim().arm.mass_matrix(Q0))[6, 6]
+    assert run_w2(accepted) < 1e-3, "the guard's largest D settles within 0.3 s"
+    # Rings instead of settling: up to the limit cycle the robot's 1 Nm/ms torque-rate limit
+    # leaves (an alternating torque of +-0.5 Nm), ~0.25 rad/s.
+    assert run_w2(1.1 * 2.0 * inertia / 0.001) > 0.1, "above 2 I / T it rings"

@@ -74,6 +74,19 @@ def test_a_gains_put_is_smoothed_and_audited_with_target_and_applied(
     assert all(100.0 < k < 120.0 for k in status["gains_applied"]["k_max"])
 
 
+def test_gains_with_unstable_damping_are_422_naming_the_field(api: httpx.Client, bus: Bus) -> None:
+    before = bus.controller_gains()
+
+    res = api.patch(f"{R}/gains", json={"eta": [1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.3]})
+
+    assert res.status_code == 422, res.text
+    body = res.json()
+    assert body["error"] == "validation"
+    assert [(f["field"], f["type"]) for f in body["fields"]] == [("eta.6", "unstable")]
+    assert "joint w2" in body["detail"] and "1000 Hz" in body["detail"]
+    assert bus.controller_gains() == before
+
+
 def test_patch_merges_onto_the_controllers_gains(api: httpx.Client, bus: Bus) -> None:
     before = bus.controller_gains()
 
