@@ -109,6 +109,49 @@ class AdaptationState(Message):
         allow_inf_nan=False,
         description="Period this tick integrated K and u over, s (the paper's is 0.001).",
     )
+    tank_level_j: Finite | None = Field(
+        default=None, description="Energy tank level after this tick, J (null: no tank)."
+    )
+    tank_inflow_j: Finite | None = Field(
+        default=None,
+        description="Into the tank this tick, J: damping dissipation T sum D_prev e_dot^2, "
+        "stiffness released 1/2 sum max(-dK, 0) e^2, feedforward taken T sum max(-u q_dot, 0).",
+    )
+    tank_outflow_j: Finite | None = Field(
+        default=None,
+        description="Out of the tank this tick, J: stiffening 1/2 sum max(dK, 0) e^2, "
+        "feedforward injected T sum max(u q_dot, 0).",
+    )
+
+
+class Tank(Model):
+    """The energy tank (Ferraguti, Secchi, Fantuzzi, ICRA 2013): a passivity monitor.
+
+    It stores the energy the damping dissipates; stiffening (1/2 e^T dK e) and energy the
+    feedforward injects (u . q_dot) are paid from it, so the controller never hands the arm
+    more energy than it took from it plus ``initial_j`` (docs/controller.md "Energy tank")."""
+
+    capacity_j: float = Field(
+        default=20.0, gt=0.0, le=1000.0, allow_inf_nan=False, description="Most it holds, J."
+    )
+    initial_j: float = Field(
+        default=20.0, ge=0.0, allow_inf_nan=False, description="Level at start and re-arm, J."
+    )
+    floor_j: float = Field(
+        default=0.5,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Below this K may not rise and the feedforward may not inject, J.",
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Tank:
+        if not self.floor_j <= self.initial_j <= self.capacity_j:
+            raise ValueError(
+                f"tank: need floor_j <= initial_j <= capacity_j; got {self.floor_j}, "
+                f"{self.initial_j}, {self.capacity_j}"
+            )
+        return self
 
 
 class Gains(Model):
@@ -146,6 +189,10 @@ class Gains(Model):
         allow_inf_nan=False,
         description="Time constant of the first-order filter that moves K bounds, alpha, beta, "
         "eta and q_desired to a set's values, s (q_desired also at most 0.25 rad/s).",
+    )
+    tank: Tank | None = Field(
+        default=None,
+        description="The energy tank (passivity monitor); null: off (the paper's presets).",
     )
     immediate: bool = Field(
         default=False,

@@ -54,6 +54,15 @@ class ControllerStatus(Message):
     gains_settling: bool = Field(
         default=False, description="The applied gains are still moving to the target."
     )
+    tank_level_j: NonNegative | None = Field(
+        default=None, description="Energy tank level, J (null: no tank in the gains)."
+    )
+    tank_depleted: bool = Field(
+        default=False, description="The tank is at its floor: K may not rise, u may not inject."
+    )
+    tank_depletions: int = Field(
+        default=0, ge=0, description="Times the tank reached its floor since start."
+    )
 
 
 class RobotStatus(Message):

@@ -24,6 +24,16 @@ alpha eps / (1 - c), is stepped exactly over T:
 
 At r == 1 the literal (15) and (17) run, so the paper's period is bit-identical to Algorithm 1.
 
+With an energy tank in the gains (``Gains.tank``, off in the presets) the step also keeps the
+tank's account (docs/controller.md "Energy tank"): into it the damping's dissipation
+T sum D_prev e_dot^2 (the damping in force over the period that just ended), stiffness
+released 1/2 sum max(-dK, 0) e^2 and feedforward power taken T sum max(-u q_dot, 0); out of
+it stiffening 1/2 sum max(dK, 0) e^2 and feedforward power injected T sum max(u q_dot, 0).
+When paying would take it below its floor, the rises of K (beyond K_min, which is always
+reached) and the injecting joints' u are scaled by one factor s in [0, 1) so that it ends at
+the floor exactly: K rises only as far as the tank pays, decreases are always taken. The
+tank-off path is the loop above, untouched.
+
 Seven joints are too few for numpy to pay off (each ufunc call costs more than the whole
 scalar loop), so the step is a single pass over plain floats; ``bioimp bench law`` measures it
 against a literal transcription.
@@ -36,7 +46,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
-from schemas.messages import AdaptationState, Gains
+from schemas.messages import AdaptationState, Gains, Tank
 from schemas.robot import N_JOINTS
 
 PAPER_PERIOD_S: Final = 0.001
@@ -61,6 +71,9 @@ class LawOutput:
     torque: list[float]
     q_desired: list[float]
     period_s: float
+    tank_level_j: float | None = None
+    tank_inflow_j: float | None = None
+    tank_outflow_j: float | None = None
 
     def message(
         self, *, seq: int, stamp_ns: int, state_seq: int, torque: list[float]
@@ -80,18 +93,38 @@ class LawOutput:
             torque=torque,
             q_desired=self.q_desired,
             period_s=self.period_s,
+            tank_level_j=self.tank_level_j,
+            tank_inflow_j=self.tank_inflow_j,
+            tank_outflow_j=self.tank_outflow_j,
         )
 
 
 class BiomimeticLaw:
     """Algorithm 1 with swappable gains. Not thread-safe: the runner serialises calls."""
 
-    __slots__ = ("_gains", "_params", "_scalars", "_q0", "_stiffness", "_feedforward")
+    __slots__ = (
+        "_gains",
+        "_params",
+        "_scalars",
+        "_q0",
+        "_stiffness",
+        "_feedforward",
+        "_tank",
+        "_level",
+        "_damping",
+        "limited",
+    )
 
     def __init__(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
         self._stiffness = [0.0] * N_JOINTS
         self._feedforward = [0.0] * N_JOINTS
         self._q0: list[float] | None = None
+        self._tank: Tank | None = None
+        self._level = 0.0
+        self._damping = [0.0] * N_JOINTS
+        """The damping of the last step (the tank's inflow is what it dissipated)."""
+        self.limited = False
+        """The last step's tank could not pay in full: K's rise or u's injection was cut."""
         self.configure(gains, q_desired)
 
     @property
@@ -110,6 +143,17 @@ class BiomimeticLaw:
     @property
     def feedforward(self) -> list[float]:
         return list(self._feedforward)
+
+    @property
+    def tank_level_j(self) -> float | None:
+        """The energy tank's level, J; None without a tank."""
+        return None if self._tank is None else self._level
+
+    @property
+    def tank_depleted(self) -> bool:
+        """The tank is at its floor (or could not pay the last step in full)."""
+        tank = self._tank
+        return tank is not None and (self.limited or self._level <= tank.floor_j)
 
     def configure(
         self,
@@ -133,6 +177,17 @@ class BiomimeticLaw:
         self._scalars = (gains.pi, gains.delta, gains.a, gains.b)
         if target is not None:
             self._q0 = [float(x) for x in target]
+        tank, self._tank = self._tank, gains.tank
+        if gains.tank is not None and tank != gains.tank:
+            # A tank switched on starts full (initial_j); a resized one keeps what fits.
+            self._level = (
+                gains.tank.initial_j
+                if tank is None
+                else min(max(self._level, 0.0), gains.tank.capacity_j)
+            )
+            self._damping = [
+                eta * math.sqrt(k) for eta, k in zip(gains.eta, self._stiffness, strict=True)
+            ]
         if joint_gains is None and any(k != 0.0 for k in self._stiffness):
             self._stiffness = [
                 min(max(k, lo), hi)
@@ -166,6 +221,10 @@ class BiomimeticLaw:
         """Back to K^0 = 0, u^0 = 0; a posture latched from the robot is forgotten."""
         self._stiffness = [0.0] * N_JOINTS
         self._feedforward = [0.0] * N_JOINTS
+        self._damping = [0.0] * N_JOINTS
+        self.limited = False
+        if self._tank is not None:
+            self._level = self._tank.initial_j
         if self._gains.q_desired is None:
             self._q0 = None
 
@@ -180,6 +239,8 @@ class BiomimeticLaw:
         q0 = self._q0
         if q0 is None:
             raise RuntimeError("no desired posture: set gains.q_desired or call latch() first")
+        if self._tank is not None:
+            return self._step_tank(q0, position, velocity, period_s, self._tank)
         pi, delta, a, b = self._scalars
         r = period_s / PAPER_PERIOD_S
         paper = r == 1.0
@@ -240,4 +301,141 @@ class BiomimeticLaw:
             torque=torque,
             q_desired=list(q0),
             period_s=period_s,
+        )
+
+    def _step_tank(
+        self,
+        q0: list[float],
+        position: Sequence[float],
+        velocity: Sequence[float],
+        period_s: float,
+        tank: Tank,
+    ) -> LawOutput:
+        """``step`` with the energy tank: the same law per joint (pass 1), then the tank's
+        account and, if it cannot pay, the cut of K's rises and u's injection (pass 2)."""
+        pi, delta, a, b = self._scalars
+        r = period_s / PAPER_PERIOD_S
+        paper = r == 1.0
+        exp, expm1, log1p, sqrt = math.exp, math.expm1, math.log1p, math.sqrt
+        error: list[float] = []
+        error_rate: list[float] = []
+        sliding: list[float] = []
+        gamma_out: list[float] = []
+        feedforward: list[float] = []
+        stiffness: list[float] = []
+        inflow = 0.0  # passive: always counted
+        forced = 0.0  # stiffening up to K_min: always paid
+        active = 0.0  # stiffening beyond K_min and feedforward injection: paid if it can
+        for (qd0, alpha, beta, k_min, k_max, _eta), q0_i, q, qd, u, k_old, d_old in zip(
+            self._params,
+            q0,
+            position,
+            velocity,
+            self._feedforward,
+            self._stiffness,
+            self._damping,
+            strict=True,
+        ):
+            e = q0_i - q
+            e_dot = qd0 - qd
+            eps = pi * (e + delta * e_dot)
+            abs_eps = eps if eps >= 0.0 else -eps
+            gamma = a / (1.0 + b * abs_eps)
+            if paper:
+                u = u + alpha * eps - exp(-abs_eps) * u
+                k = k_old + beta * abs_eps - gamma
+            else:
+                x = exp(-abs_eps)
+                if x == 1.0:
+                    u = alpha * eps
+                elif x == 0.0:
+                    u = u + r * alpha * eps
+                else:
+                    rl = r * log1p(-x)
+                    u = exp(rl) * u - alpha * eps * expm1(rl) / x
+                k = k_old + r * (beta * abs_eps - gamma)
+            k = k_max if k > k_max else (k_min if k < k_min else k)
+            half_ee = 0.5 * e * e
+            inflow += d_old * e_dot * e_dot * period_s
+            if k < k_old:
+                inflow += (k_old - k) * half_ee
+            elif k_old < k_min:
+                forced += (k_min - k_old) * half_ee
+                active += (k - k_min) * half_ee
+            else:
+                active += (k - k_old) * half_ee
+            power = u * qd * period_s
+            if power > 0.0:
+                active += power
+            else:
+                inflow -= power
+            error.append(e)
+            error_rate.append(e_dot)
+            sliding.append(eps)
+            gamma_out.append(gamma)
+            feedforward.append(u)
+            stiffness.append(k)
+        available = self._level + inflow - forced - tank.floor_j
+        self.limited = active > available
+        if self.limited:  # pay what the tank holds above its floor, cut the rest
+            share = available / active if available > 0.0 else 0.0
+            for i, (k_min, k_old) in enumerate(
+                zip((p[3] for p in self._params), self._stiffness, strict=True)
+            ):
+                k = stiffness[i]
+                base = k_old if k_old > k_min else k_min
+                if k > base:
+                    stiffness[i] = base + share * (k - base)
+                if feedforward[i] * velocity[i] > 0.0:
+                    feedforward[i] *= share
+        # The account from the final values, as anyone can redo it from the published ones.
+        damping: list[float] = []
+        torque: list[float] = []
+        inflow = outflow = 0.0
+        for p, e, e_dot, u, k, k_old, d_old, qd in zip(
+            self._params,
+            error,
+            error_rate,
+            feedforward,
+            stiffness,
+            self._stiffness,
+            self._damping,
+            velocity,
+            strict=True,
+        ):
+            d = p[5] * sqrt(k)
+            damping.append(d)
+            torque.append(u + k * e + d * e_dot)
+            half_ee = 0.5 * e * e
+            inflow += d_old * e_dot * e_dot * period_s
+            if k > k_old:
+                outflow += (k - k_old) * half_ee
+            else:
+                inflow += (k_old - k) * half_ee
+            power = u * qd * period_s
+            if power > 0.0:
+                outflow += power
+            else:
+                inflow -= power
+        level = self._level + inflow - outflow
+        self._level = (
+            tank.capacity_j if level > tank.capacity_j else (0.0 if level < 0.0 else level)
+        )
+        self._feedforward = feedforward
+        self._stiffness = stiffness
+        self._damping = damping
+        return LawOutput(
+            error=error,
+            error_rate=error_rate,
+            sliding_error=sliding,
+            gamma=gamma_out,
+            feedforward=list(feedforward),
+            stiffness=list(stiffness),
+            damping=damping,
+            torque=torque,
+            q_desired=list(q0),
+            period_s=period_s,
+            tank_level_j=self._level,
+            tank_inflow_j=inflow,
+            tank_outflow_j=outflow,
         )

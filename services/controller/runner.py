@@ -158,6 +158,10 @@ class Runner:
         (None: the target's are in force)."""
         self._law_stepped = False
         """The law stepped since start or the last re-arm (before that a change is immediate)."""
+        self.tank_depleted = False
+        """The energy tank is at its floor (gains with a tank only)."""
+        self.tank_depletions = 0
+        """Times the tank reached its floor since start."""
         self._held: JointState | None = None
         self._baseline_seq: int | None = None
         self._bad_in_row = 0
@@ -244,6 +248,11 @@ class Runner:
             self._advance_gains(period_s)
         out = self._law.step(state.position, state.velocity, period_s)
         self._law_stepped = True
+        if self._law.tank_depleted != self.tank_depleted:  # a transition: rare, logged
+            self.tank_depleted = not self.tank_depleted
+            if self.tank_depleted:
+                self.tank_depletions += 1
+                log.warning("energy tank at its floor: K may not rise, u may not inject")
         torque: list[float] = []
         isfinite = math.isfinite
         for tau, cap, rate, last in zip(
@@ -321,6 +330,11 @@ class Runner:
             log.info("gains revision %d: applied values reached the target", g.revision)
         else:
             self._law.set_joint_gains(*applied)
+
+    @property
+    def tank_level_j(self) -> float | None:
+        """The energy tank's level, J (None: the gains have no tank)."""
+        return self._law.tank_level_j
 
     @property
     def settling(self) -> bool:

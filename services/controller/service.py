@@ -406,5 +406,8 @@ class StatusReporter:
                 gains_target=runner.target_gains(),
                 gains_applied=runner.applied_gains(),
                 gains_settling=runner.settling,
+                tank_level_j=runner.tank_level_j,
+                tank_depleted=runner.tank_depleted,
+                tank_depletions=runner.tank_depletions,
             )
         )

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from bench.law import ReferenceLaw, recorded_inputs
 from schemas import preset
+from schemas.messages import Tank
 from schemas.robot import NEUTRAL_POSE
 from services.controller.law import BiomimeticLaw
 
@@ -275,3 +276,102 @@ def test_the_exact_step_at_its_limits() -> None:
     law = BiomimeticLaw(preset("disturbance").model_copy(update={"delta": 0.0}))
     out = law.step(offset(0, 600.0), [0.0] * 7, 0.002)
     assert out.feedforward[0] == pytest.approx(2.0 * 8.0 * 1.3 * 600.0, rel=1e-12)
+
+
+# --- the energy tank -------------------------------------------------------------------------
+
+
+def recompute_tank(
+    outputs: list, velocities: list[list[float]], initial: float, tank: Tank
+) -> list[float]:
+    """The tank's level after each tick, from the published e, e_dot, K, D, u and q_dot alone
+    (docs/controller.md "Energy tank"), written out independently of the law."""
+    levels, level = [], initial
+    k_prev, d_prev = [0.0] * 7, [0.0] * 7
+    for out, qd in zip(outputs, velocities, strict=True):
+        t = out.period_s
+        inflow = outflow = 0.0
+        for j in range(7):
+            e, e_dot, k = out.error[j], out.error_rate[j], out.stiffness[j]
+            inflow += d_prev[j] * e_dot**2 * t
+            delta_k = k - k_prev[j]
+            if delta_k > 0:
+                outflow += 0.5 * delta_k * e**2
+            else:
+                inflow -= 0.5 * delta_k * e**2
+            power = out.feedforward[j] * qd[j] * t
+            if power > 0:
+                outflow += power
+            else:
+                inflow -= power
+        level = min(max(level + inflow - outflow, 0.0), tank.capacity_j)
+        levels.append(level)
+        k_prev, d_prev = out.stiffness, out.damping
+    return levels
+
+
+@pytest.mark.parametrize("period_s", [0.001, 0.002])
+def test_the_tank_level_is_what_anyone_recomputes_from_the_published_values(
+    period_s: float,
+) -> None:
+    tank = Tank(capacity_j=5.0, initial_j=2.0, floor_j=0.2)
+    law = BiomimeticLaw(preset("sawing").model_copy(update={"tank": tank}), NEUTRAL_POSE)
+    inputs = recorded_inputs(4000)
+    outputs = [law.step(q, qd, period_s) for q, qd in inputs]
+    levels = recompute_tank(outputs, [qd for _, qd in inputs], 2.0, tank)
+    for out, level in zip(outputs, levels, strict=True):
+        assert out.tank_level_j == pytest.approx(level, rel=1e-9, abs=1e-12)
+    assert min(levels) >= tank.floor_j - 1e-9, "only K_min's own rise may go below the floor"
+    assert any(o.tank_outflow_j for o in outputs) and any(o.tank_inflow_j for o in outputs)
+
+
+def test_with_the_tank_the_law_never_gives_the_arm_more_energy_than_the_tank_held() -> None:
+    """A pumping partner: it moves every joint 0.3 rad at 0.5 Hz, so the law stiffens and
+    learns u in phase with the motion. Without a tank the law then does net positive work on
+    the arm (it pumps energy into it); with one its cumulative work sum tau . q_dot T stays
+    below the tank's initial energy (passivity: the rest it paid came from what its damping
+    took from the arm)."""
+    gains = preset("disturbance")
+    gains = gains.model_copy(update={"eta": [e * 0.1 for e in gains.eta]})
+    tank = Tank(capacity_j=1.0, initial_j=1.0, floor_j=0.1)
+    work: dict[bool, list[float]] = {}
+    for with_tank in (False, True):
+        law = BiomimeticLaw(gains.model_copy(update={"tank": tank if with_tank else None}))
+        total, trace = 0.0, []
+        w = 2.0 * math.pi * 0.5
+        for n in range(10_000):
+            t = n * 0.001
+            q = [q0 - 0.3 * math.sin(w * t) for q0 in NEUTRAL_POSE]
+            qd = [-0.3 * w * math.cos(w * t)] * 7
+            out = law.step(q, qd)
+            total += sum(tau * v for tau, v in zip(out.torque, qd, strict=True)) * 0.001
+            trace.append(total)
+        work[with_tank] = trace
+    assert max(work[False]) > 20.0 * tank.initial_j, "without the tank the law pumps"
+    assert max(work[True]) <= tank.initial_j + 0.05, "with it the law stays passive"
+
+
+def test_at_the_floor_k_may_not_rise_u_may_not_inject_and_k_may_always_fall() -> None:
+    tank = Tank(capacity_j=0.5, initial_j=0.5, floor_j=0.1)
+    gains = preset("disturbance").model_copy(update={"tank": tank})
+    law, free = BiomimeticLaw(gains), BiomimeticLaw(preset("disturbance"))
+    for _ in range(300):  # S1 held 0.3 rad off: K would climb to K_max
+        out = law.step(offset(1, 0.3), [0.0] * 7)
+        unlimited = free.step(offset(1, 0.3), [0.0] * 7)
+    assert law.tank_depleted and law.limited
+    assert out.tank_level_j == pytest.approx(tank.floor_j, abs=1e-12)
+    held = out.stiffness[1]
+    assert 5.0 < held < 20.0 < unlimited.stiffness[1]  # ~116 without a tank
+    # The first tick's K^0 = 0 -> K_min = 5 costs 1/2 5 0.3^2 = 0.225 J (always paid); what is
+    # left above the floor, 0.175 J, pays 1/2 dK e^2 beyond K_min: dK = 3.9 Nm/rad at most.
+    assert held == pytest.approx(5.0 + 2 * (0.5 - 0.225 - tank.floor_j) / 0.3**2, rel=1e-9)
+    # S1 moving towards q0, where u pushes it (u q_dot > 0): u may inject only what the tank
+    # took in this tick (the damping's dissipation), so the level stays at the floor.
+    moving = velocity(1, 0.5)
+    out = law.step(offset(1, 0.3), moving)
+    assert out.tank_level_j == pytest.approx(tank.floor_j, abs=1e-12)
+    assert out.tank_outflow_j == pytest.approx(out.tank_inflow_j, rel=1e-9)
+    assert out.feedforward[1] < 0.5 * free.step(offset(1, 0.3), moving).feedforward[1]
+    for _ in range(2000):  # back at q0: K falls by a per tick, freely
+        out = law.step(list(Q0), [0.0] * 7)
+    assert out.stiffness[1] == 5.0 and not law.limited

@@ -29,6 +29,7 @@ from schemas.messages import (
     JointState,
     LimitsReport,
     SafetyLimits,
+    Tank,
 )
 from schemas.presets import DEFAULT_ETA, preset
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
@@ -508,3 +509,60 @@ def test_gains_with_unstable_damping_are_refused_naming_the_field(
     output = slow.output
     assert slow.stop() == 2
     assert "preset disturbance cannot run at 250 Hz" in output and "joint e0" in output
+
+
+def test_the_published_tank_level_is_what_an_independent_recomputation_gives(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller(*FAST_STATUS)
+    tank = Tank(capacity_j=3.0, initial_j=1.0, floor_j=0.1)
+    with_tank = preset("disturbance").model_copy(update={"tank": tank, "immediate": True})
+    run = [robot_side.step(*trajectory(n)) for n in range(5)]  # the tank comes in mid-run
+    thread, replies = in_background(
+        lambda: query(session, keys.gains(ROBOT), Ack, with_tank, timeout=5)
+    )
+    while thread.is_alive() or len(run) < 10:
+        run.append(robot_side.step(*trajectory(len(run))))
+    ack = only(replies).value
+    assert ack is not None and ack.applied_at_state_seq is not None
+    for _ in range(1500):
+        run.append(robot_side.step(*trajectory(len(run))))
+    first = ack.applied_at_state_seq
+    states = [s for s, _ in run if s.seq >= first]
+    published = [robot_side.wait_adaptation(s.seq) for s in states]
+    # From the published e, e_dot, K, D, u and the states' q_dot alone; the tank started at
+    # initial_j on the first tick with it (the K and D before it: that tick's predecessor).
+    before = robot_side.wait_adaptation(first - 1)
+    level, k_prev, d_prev = tank.initial_j, before.stiffness, before.damping
+    worst = 0.0
+    for state, a in zip(states, published, strict=True):
+        assert a.tank_level_j is not None and a.tank_inflow_j is not None
+        t = a.period_s
+        inflow = outflow = 0.0
+        for j in range(7):
+            inflow += d_prev[j] * a.error_rate[j] ** 2 * t
+            delta_k = a.stiffness[j] - k_prev[j]
+            if delta_k > 0:
+                outflow += 0.5 * delta_k * a.error[j] ** 2
+            else:
+                inflow -= 0.5 * delta_k * a.error[j] ** 2
+            power = a.feedforward[j] * state.velocity[j] * t
+            outflow, inflow = (outflow + power, inflow) if power > 0 else (outflow, inflow - power)
+        level = min(max(level + inflow - outflow, 0.0), tank.capacity_j)
+        worst = max(worst, abs(a.tank_level_j - level) / max(level, 1e-12))
+        k_prev, d_prev = a.stiffness, a.damping
+    assert worst <= 1e-9, worst
+    status = robot_side.wait_status(lambda s: s.tank_level_j is not None)
+    assert status.tank_level_j is not None and 0.0 <= status.tank_level_j <= tank.capacity_j
+    # A tank far too small: the arm held still 0.1 rad off q0 (no dissipation refills it)
+    # while K climbs, so it reaches its floor: a status condition, counted.
+    tiny = with_tank.model_copy(
+        update={"tank": Tank(capacity_j=0.02, initial_j=0.02, floor_j=0.01)}
+    )
+    thread, replies = in_background(lambda: query(session, keys.gains(ROBOT), Ack, tiny))
+    off = [q - 0.1 for q in NEUTRAL_POSE]
+    while thread.is_alive() or len(run) < 1600:
+        run.append(robot_side.step(off, [0.0] * 7))
+    depleted = robot_side.wait_status(lambda s: s.tank_depleted, what="the tank at its floor")
+    assert depleted.gains_revision == 2 and depleted.tank_depletions >= 1
+    assert depleted.tank_level_j == pytest.approx(0.01, abs=1e-9)
