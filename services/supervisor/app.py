@@ -157,6 +157,7 @@ async def _status_loop(supervisor: Supervisor) -> None:
         await asyncio.sleep(STATUS_PERIOD_S)
         try:
             supervisor.check_revisions()
+            supervisor.check_tanks()
             requests = sum(supervisor.metrics.requests.values())
             audit_entries = supervisor.store.audit_count()
             for robot, link in list(supervisor.fleet.links.items()):

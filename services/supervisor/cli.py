@@ -30,6 +30,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="require a token for reads from loopback too (remote reads always need one)",
     )
+    group.add_argument(
+        "--estop-on-tank-depleted",
+        action="store_true",
+        default=None,
+        help="engage the e-stop when a controller's energy tank reaches its floor (gains with "
+        "a tank only; a depletion is always audited)",
+    )
     add_service_arguments(parser)
 
 

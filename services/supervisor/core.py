@@ -165,6 +165,8 @@ class Supervisor:
         self.started_ns = time.time_ns()
         self.url = f"http://{settings.host}:{settings.port}"
         self._dirty: dict[str, asyncio.Event] = {}
+        self._depletions: dict[str, int] = {}
+        """Per robot: the controller's tank_depletions at the last look."""
         self._workers: list[asyncio.Task[None]] = []
         self.fleet = Fleet(session, loop, self.rejects, self._on_service_change)
         self.link(settings.robot, create=True)
@@ -207,6 +209,34 @@ class Supervisor:
                 stale |= limits is not None and side.limits_revision != limits.revision
             if stale and not link.write_lock.locked():
                 self._dirty[robot].set()
+
+    def check_tanks(self) -> None:
+        """Called each second: a controller whose energy tank reached its floor since the last
+        look (its status counts depletions) is audited, and e-stopped if so configured."""
+        for robot, link in self.fleet.links.items():
+            status = link.controller_status
+            if status is None:
+                continue
+            seen = self._depletions.get(robot)
+            self._depletions[robot] = status.tank_depletions
+            if seen is None or status.tank_depletions <= seen:
+                continue  # first look, none new, or a restarted controller counting afresh
+            detail = (
+                f"energy tank at its floor {status.tank_depletions - seen} time(s); level "
+                f"{status.tank_level_j} J, gains revision {status.gains_revision}"
+            )
+            log.warning("%s: %s", robot, detail)
+            self.store.audit(
+                who=SELF,
+                robot=robot,
+                action="tank.depleted",
+                before={"tank_depletions": seen},
+                after={"tank_depletions": status.tank_depletions, "level_j": status.tank_level_j},
+                result="depleted",
+                detail=detail,
+            )
+            if self.settings.estop_on_tank_depleted and not link.latch().engaged:
+                self.engage_estop(link, who=SELF, reason=f"energy tank depleted ({robot})")
 
     async def _reconcile_worker(self, link: RobotLink, dirty: asyncio.Event) -> None:
         attempt = 0

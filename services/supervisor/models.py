@@ -17,6 +17,7 @@ from schemas.messages import (
     NonNegative,
     PerJoint,
     SafetyLimits,
+    Tank,
     Vec7,
 )
 from schemas.presets import preset
@@ -105,6 +106,9 @@ class GainsPatch(ApiModel):
     )
     qd_desired: Vec7 | None = None
     smoothing_s: float | None = Field(default=None, ge=0.05, le=10.0, allow_inf_nan=False)
+    tank: Tank | None = Field(
+        default=None, description="The energy tank; give `null` explicitly to switch it off."
+    )
     immediate: bool | None = Field(
         default=None, description="true: no smoothing for this change (experiments)."
     )

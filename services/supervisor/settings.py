@@ -51,6 +51,10 @@ class SupervisorSettings(ServiceSettings):
     stream_max_hz: float = Field(
         default=50.0, gt=0.0, le=50.0, description="Upper bound of the telemetry stream rate."
     )
+    estop_on_tank_depleted: bool = Field(
+        default=False,
+        description="Engage the e-stop when a controller reports its energy tank depleted.",
+    )
 
     @field_validator("tokens")
     @classmethod

@@ -18,6 +18,7 @@ const COLORS = {};
 const state = {
   robot: null,
   revision: null,
+  gains: null,
   samples: 0,
   frames: 0,
   last: null,
@@ -175,6 +176,12 @@ function updateReadouts() {
     r.k.textContent = fmt(ad.stiffness[j], 1);
     r.u.textContent = fmt(ad.feedforward[j], 2);
   }
+  const tank = $("tank");
+  const level = ad.tank_level_j;
+  tank.dataset.level = level === null || level === undefined ? "" : String(level);
+  tank.textContent = tank.dataset.level === "" ? "energy tank: off" :
+    `energy tank: ${fmt(level, 3)} J (in ${fmt(ad.tank_inflow_j * 1000, 3)} / out ` +
+    `${fmt(ad.tank_outflow_j * 1000, 3)} mJ per tick)`;
 }
 
 function sizeCanvas(canvas) {
@@ -346,7 +353,11 @@ function renderFigures(status) {
   const r = status.robot_side;
   if (c) {
     parts.push(`controller ${c.lifecycle} · ${Math.round(c.tick_rate_hz)} Hz · ` +
-      `latency p99 ${Math.round(c.latency.p99_us)} µs · gains r${c.gains_revision}`);
+      `latency p99 ${Math.round(c.latency.p99_us)} µs · gains r${c.gains_revision}` +
+      (c.gains_settling ? " (settling)" : "") +
+      (c.tank_depleted ? " · ENERGY TANK DEPLETED" : "") +
+      (c.tank_depletions ? ` · tank depletions ${c.tank_depletions}` : ""));
+    $("tank").dataset.depleted = String(Boolean(c.tank_depleted));
   }
   if (r) {
     let rt = `robot ${r.backend} ${r.mode}`;
@@ -449,7 +460,8 @@ function numberOrRaw(text) {
 }
 
 function readGains() {
-  const out = {};
+  // What the form does not show (smoothing, the energy tank) is kept as loaded.
+  const out = state.gains ? { smoothing_s: state.gains.smoothing_s, tank: state.gains.tank } : {};
   for (const [name] of SCALARS) {
     out[name] = numberOrRaw(document.querySelector(`input[data-field="${name}"]`).value);
   }
@@ -488,6 +500,7 @@ async function loadGains() {
   const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/gains`);
   if (!res.ok) return;
   state.revision = res.data.revision;
+  state.gains = res.data;
   $("gains-rev").textContent = `revision ${res.data.revision}`;
   fillGains(res.data);
 }
@@ -495,6 +508,7 @@ async function loadGains() {
 function reportGainsWrite(res, what) {
   if (res.ok) {
     state.revision = res.data.revision;
+    state.gains = res.data.gains;
     $("gains-rev").textContent = `revision ${res.data.revision}`;
     fillGains(res.data.gains);
     const seq = res.data.applied_at_state_seq;

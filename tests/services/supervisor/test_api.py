@@ -319,7 +319,7 @@ def test_audit_records_every_accepted_write(api: httpx.Client, bus: Bus) -> None
     current = bus.controller_gains()
     writes = [
         ("gains.put", api.put(f"{R}/gains", json=preset("sawing").model_dump())),
-        ("gains.patch", api.patch(f"{R}/gains", json={"eta": 0.4})),
+        ("gains.patch", api.patch(f"{R}/gains", json={"eta": 0.1})),  # stable on W2 too
         ("gains.preset.disturbance", api.post(f"{R}/gains/preset/disturbance")),
         ("limits.put", api.put(f"{R}/limits", json={"effort_max": [45] * 4 + [14] * 3})),
         ("estop.engage", api.post(f"{R}/estop", json={"reason": "audit test"})),

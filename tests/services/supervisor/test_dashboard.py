@@ -8,8 +8,11 @@ from pathlib import Path
 
 import pytest
 
+from bioimp import bus as zbus
+from schemas import keys
+from schemas.messages import Ack, Gains, Tank
 from schemas.presets import preset
-from tests.services.supervisor.conftest import Bus, Stack, same_gains
+from tests.services.supervisor.conftest import ROBOT, Bus, Stack, same_gains
 from tests.support import wait_until
 
 CHROMIUM = "/usr/bin/chromium"
@@ -133,3 +136,33 @@ def test_estop_button_engages_the_estop(page: object, bus: Bus) -> None:
         60,
         "the page to show the e-stop",
     )
+
+
+def test_the_energy_tank_level_is_shown_and_kept_by_an_apply(page: object, bus: Bus) -> None:
+    tank = page.locator("#tank")  # type: ignore[attr-defined]
+    wait_until(lambda: tank.inner_text() == "energy tank: off", 60, "the tank shown off")
+    with_tank = preset("sawing").model_copy(update={"tank": Tank(), "immediate": True})
+    zbus_set(bus, with_tank)
+    page.locator("#gains-reload").click()  # type: ignore[attr-defined]
+    wait_until(lambda: tank.get_attribute("data-level") not in ("", None), 60, "a tank level")
+    level = float(tank.get_attribute("data-level") or "nan")
+    assert 0.0 <= level <= Tank().capacity_j and "J" in tank.inner_text()
+    # The form does not show the tank; applying it must not switch the tank off.
+    page.locator("#gains-apply").click()  # type: ignore[attr-defined]
+    wait_until(
+        lambda: (
+            bus.controller_gains().revision > 0
+            and page.locator("#gains-rev").inner_text()  # type: ignore[attr-defined]
+            == f"revision {bus.controller_gains().revision}"
+        ),
+        60,
+        "the apply acknowledged",
+    )
+    assert bus.controller_gains().tank == Tank()
+    zbus_set(bus, preset("sawing"))
+
+
+def zbus_set(bus: Bus, gains: Gains) -> None:
+    """Set gains at the controller directly (the supervisor reconciles to them)."""
+    replies = zbus.query(bus.session, keys.gains(ROBOT), Ack, gains, timeout=3.0)
+    assert replies and replies[0].value is not None, replies
