@@ -1,9 +1,9 @@
 """Cost of one control tick: the project's law against a literal transcription of Algorithm 1.
 
-Both run in this process on the same recorded inputs (seven joints, the sawing preset, a
+All run in this process on the same recorded inputs (seven joints, the sawing preset, a
 posture error that wanders like a held arm's), timed tick by tick and interleaved: every
-pair of ticks is the project's law and the reference, in an order that alternates so neither
-always runs with a warm cache. The garbage collector is off while timing, as in the
+tick runs the project's law, the law with the energy tank (``Gains.tank``, its own path) and
+the reference, in an order that rotates so none always runs with a warm cache. The garbage collector is off while timing, as in the
 controller (``bioimp.realtime.acquire_realtime`` freezes it). Both return the same nine
 vectors, and the benchmark checks they agree.
 """
@@ -16,7 +16,7 @@ import time
 from typing import Any
 
 from bench.report import ratio, tails_us
-from schemas.messages import Gains
+from schemas.messages import Gains, Tank
 from schemas.presets import preset
 from schemas.robot import N_JOINTS, NEUTRAL_POSE
 from services.controller.law import BiomimeticLaw
@@ -102,15 +102,18 @@ def max_disagreement(ticks: int = 2000) -> float:
 def measure(ticks: int) -> dict[str, Any]:
     gains = preset("sawing")
     law = BiomimeticLaw(gains, NEUTRAL_POSE)
+    # A tank that never empties on these inputs would leave its cut untimed: this one does
+    # (the recorded wander drains a small tank within a second), so both passes are timed.
+    tanked = BiomimeticLaw(gains.model_copy(update={"tank": Tank(capacity_j=1.0, initial_j=1.0)}))
+    tanked.latch(NEUTRAL_POSE)
     ref = ReferenceLaw(gains, list(NEUTRAL_POSE))
     inputs = recorded_inputs(min(ticks, 20_000))
-    law_step, ref_step = law.step, ref.step
+    steps = (law.step, tanked.step, ref.step)
     clock = time.perf_counter_ns
-    ours = [0] * ticks
-    theirs = [0] * ticks
-    for q, qd in inputs[:2000]:  # warm both up: caches, branch predictors, CPU frequency
-        law_step(q, qd)
-        ref_step(q, qd)
+    timings = ([0] * ticks, [0] * ticks, [0] * ticks)
+    for q, qd in inputs[:2000]:  # warm all up: caches, branch predictors, CPU frequency
+        for step in steps:
+            step(q, qd)
     gc.collect()
     gc_was_enabled = gc.isenabled()
     gc.disable()
@@ -118,33 +121,29 @@ def measure(ticks: int) -> dict[str, Any]:
         n_inputs = len(inputs)
         for t in range(ticks):
             q, qd = inputs[t % n_inputs]
-            if t & 1:
+            first = t % 3
+            for k in (first, (first + 1) % 3, (first + 2) % 3):
                 t0 = clock()
-                law_step(q, qd)
-                t1 = clock()
-                ref_step(q, qd)
-                t2 = clock()
-                ours[t], theirs[t] = t1 - t0, t2 - t1
-            else:
-                t0 = clock()
-                ref_step(q, qd)
-                t1 = clock()
-                law_step(q, qd)
-                t2 = clock()
-                theirs[t], ours[t] = t1 - t0, t2 - t1
+                steps[k](q, qd)
+                timings[k][t] = clock() - t0
     finally:
         if gc_was_enabled:
             gc.enable()
     clock_cost = min(-clock() + clock() for _ in range(1000))
-    law_tails = tails_us(ours)
-    ref_tails = tails_us(theirs)
+    law_tails = tails_us(timings[0])
+    tank_tails = tails_us(timings[1])
+    ref_tails = tails_us(timings[2])
     return {
         "ticks": ticks,
         "joints": N_JOINTS,
         "law": law_tails,
+        "tank": tank_tails,
         "reference": ref_tails,
         "ratio_p50": ratio(law_tails["p50_us"], ref_tails["p50_us"]),
         "ratio_p99": ratio(law_tails["p99_us"], ref_tails["p99_us"]),
+        "tank_ratio_p50": ratio(tank_tails["p50_us"], ref_tails["p50_us"]),
+        "tank_ratio_p99": ratio(tank_tails["p99_us"], ref_tails["p99_us"]),
+        "tank_limited": tanked.limited,
         "target_ratio": TARGET_RATIO,
         "aim_ratio": AIM_RATIO,
         "clock_overhead_ns": clock_cost,
@@ -153,13 +152,17 @@ def measure(ticks: int) -> dict[str, Any]:
 
 
 def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
-    law, ref = result["law"], result["reference"]
+    law, ref, tank = result["law"], result["reference"], result["tank"]
     return [
         ("law.step p50 us", law["p50_us"], f"{result['ticks']} ticks, 7 joints"),
         ("law.step p99 us", law["p99_us"], ""),
+        ("law + tank p50 us", tank["p50_us"], "Gains.tank set: the tank's own path"),
+        ("law + tank p99 us", tank["p99_us"], ""),
         ("reference p50 us", ref["p50_us"], "literal Algorithm 1, same process"),
         ("reference p99 us", ref["p99_us"], ""),
         ("ratio p50", result["ratio_p50"], f"target <= {TARGET_RATIO}x, aim {AIM_RATIO}x"),
         ("ratio p99", result["ratio_p99"], ""),
+        ("law + tank ratio p50", result["tank_ratio_p50"], f"target <= {TARGET_RATIO}x"),
+        ("law + tank ratio p99", result["tank_ratio_p99"], ""),
         ("max disagreement", result["max_disagreement"], "every output, 2000 ticks"),
     ]

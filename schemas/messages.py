@@ -132,10 +132,10 @@ class Tank(Model):
     more energy than it took from it plus ``initial_j`` (docs/controller.md "Energy tank")."""
 
     capacity_j: float = Field(
-        default=20.0, gt=0.0, le=1000.0, allow_inf_nan=False, description="Most it holds, J."
+        default=50.0, gt=0.0, le=1000.0, allow_inf_nan=False, description="Most it holds, J."
     )
     initial_j: float = Field(
-        default=20.0, ge=0.0, allow_inf_nan=False, description="Level at start and re-arm, J."
+        default=50.0, ge=0.0, allow_inf_nan=False, description="Level at start and re-arm, J."
     )
     floor_j: float = Field(
         default=0.5,

@@ -71,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "paper's); the law keeps its continuous-time behaviour at any rate",
     )
     parser.add_argument(
+        "--tank",
+        action="store_true",
+        help="run the law with the energy tank (passivity monitor) at its default size: "
+        '50 J, floor 0.5 J (docs/controller.md "Energy tank")',
+    )
+    parser.add_argument(
         "--ablation",
         action="store_true",
         help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
@@ -84,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse, run_experiment
     from bioimp.experiments.launcher import StackError
     from bioimp.process import setup_logging, stop_on_signals
-    from schemas.messages import Gains
+    from schemas.messages import Gains, Tank
+    from schemas.presets import preset
 
     setup_logging("info", "experiment")
     gains = None
@@ -94,6 +101,9 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValidationError) as exc:
             print(f"bioimp experiment: cannot use --gains {args.gains}: {exc}", file=sys.stderr)
             return 2
+    if args.tank:
+        base = gains if gains is not None else preset(args.preset or args.experiment)
+        gains = base.model_copy(update={"tank": Tank()})
     duration = args.duration if args.duration is not None else DEFAULT_DURATION_S[args.experiment]
     if duration <= 0:
         print("bioimp experiment: --duration must be > 0", file=sys.stderr)
@@ -121,7 +131,11 @@ def run(args: argparse.Namespace) -> int:
             gains=gains,
             ablation=args.ablation,
             stop=stop,
-            label=None if args.gains is None else f"gains from {args.gains.name}",
+            label=", ".join(
+                ([f"gains from {args.gains.name}"] if args.gains is not None else [])
+                + (["energy tank"] if args.tank else [])
+            )
+            or None,
             rate_hz=args.rate,
         )
     except KeyboardInterrupt:

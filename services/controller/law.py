@@ -311,8 +311,9 @@ class BiomimeticLaw:
         period_s: float,
         tank: Tank,
     ) -> LawOutput:
-        """``step`` with the energy tank: the same law per joint (pass 1), then the tank's
-        account and, if it cannot pay, the cut of K's rises and u's injection (pass 2)."""
+        """``step`` with the energy tank: the same law per joint with the tank's account in
+        the same pass; only if the tank cannot pay, a second pass cuts K's rises and u's
+        injection and redoes D, tau and the account from the final values."""
         pi, delta, a, b = self._scalars
         r = period_s / PAPER_PERIOD_S
         paper = r == 1.0
@@ -323,10 +324,12 @@ class BiomimeticLaw:
         gamma_out: list[float] = []
         feedforward: list[float] = []
         stiffness: list[float] = []
-        inflow = 0.0  # passive: always counted
+        damping: list[float] = []
+        torque: list[float] = []
+        inflow = 0.0  # passive: dissipation, released stiffness, feedforward power taken
         forced = 0.0  # stiffening up to K_min: always paid
         active = 0.0  # stiffening beyond K_min and feedforward injection: paid if it can
-        for (qd0, alpha, beta, k_min, k_max, _eta), q0_i, q, qd, u, k_old, d_old in zip(
+        for (qd0, alpha, beta, k_min, k_max, eta), q0_i, q, qd, u, k_old, d_old in zip(
             self._params,
             q0,
             position,
@@ -357,7 +360,7 @@ class BiomimeticLaw:
             k = k_max if k > k_max else (k_min if k < k_min else k)
             half_ee = 0.5 * e * e
             inflow += d_old * e_dot * e_dot * period_s
-            if k < k_old:
+            if k <= k_old:
                 inflow += (k_old - k) * half_ee
             elif k_old < k_min:
                 forced += (k_min - k_old) * half_ee
@@ -369,54 +372,22 @@ class BiomimeticLaw:
                 active += power
             else:
                 inflow -= power
+            d = eta * sqrt(k)
             error.append(e)
             error_rate.append(e_dot)
             sliding.append(eps)
             gamma_out.append(gamma)
             feedforward.append(u)
             stiffness.append(k)
-        available = self._level + inflow - forced - tank.floor_j
-        self.limited = active > available
-        if self.limited:  # pay what the tank holds above its floor, cut the rest
-            share = available / active if available > 0.0 else 0.0
-            for i, (k_min, k_old) in enumerate(
-                zip((p[3] for p in self._params), self._stiffness, strict=True)
-            ):
-                k = stiffness[i]
-                base = k_old if k_old > k_min else k_min
-                if k > base:
-                    stiffness[i] = base + share * (k - base)
-                if feedforward[i] * velocity[i] > 0.0:
-                    feedforward[i] *= share
-        # The account from the final values, as anyone can redo it from the published ones.
-        damping: list[float] = []
-        torque: list[float] = []
-        inflow = outflow = 0.0
-        for p, e, e_dot, u, k, k_old, d_old, qd in zip(
-            self._params,
-            error,
-            error_rate,
-            feedforward,
-            stiffness,
-            self._stiffness,
-            self._damping,
-            velocity,
-            strict=True,
-        ):
-            d = p[5] * sqrt(k)
             damping.append(d)
             torque.append(u + k * e + d * e_dot)
-            half_ee = 0.5 * e * e
-            inflow += d_old * e_dot * e_dot * period_s
-            if k > k_old:
-                outflow += (k - k_old) * half_ee
-            else:
-                inflow += (k_old - k) * half_ee
-            power = u * qd * period_s
-            if power > 0.0:
-                outflow += power
-            else:
-                inflow -= power
+        outflow = forced + active
+        self.limited = active > self._level + inflow - forced - tank.floor_j
+        if self.limited:
+            outflow = self._cut(
+                tank, error, error_rate, feedforward, stiffness, damping, torque, velocity,
+                period_s, inflow, forced, active,
+            )  # fmt: skip
         level = self._level + inflow - outflow
         self._level = (
             tank.capacity_j if level > tank.capacity_j else (0.0 if level < 0.0 else level)
@@ -439,3 +410,40 @@ class BiomimeticLaw:
             tank_inflow_j=inflow,
             tank_outflow_j=outflow,
         )
+
+    def _cut(
+        self,
+        tank: Tank,
+        error: list[float],
+        error_rate: list[float],
+        feedforward: list[float],
+        stiffness: list[float],
+        damping: list[float],
+        torque: list[float],
+        velocity: Sequence[float],
+        period_s: float,
+        inflow: float,
+        forced: float,
+        active: float,
+    ) -> float:
+        """The tank cannot pay ``active`` in full: scale the rises of K beyond max(K_old,
+        K_min) and the injecting joints' u by the share it can pay (in place), redo D and tau;
+        returns the outflow. (The passive inflow is unchanged by the cut.)"""
+        available = self._level + inflow - forced - tank.floor_j
+        share = available / active if available > 0.0 else 0.0
+        outflow = 0.0
+        for i, (p, k_old) in enumerate(zip(self._params, self._stiffness, strict=True)):
+            k, u, e = stiffness[i], feedforward[i], error[i]
+            base = k_old if k_old > p[3] else p[3]
+            if k > base:
+                k = stiffness[i] = base + share * (k - base)
+            if u * velocity[i] > 0.0:
+                u = feedforward[i] = u * share
+            if k > k_old:
+                outflow += (k - k_old) * 0.5 * e * e
+            power = u * velocity[i] * period_s
+            if power > 0.0:
+                outflow += power
+            d = damping[i] = p[5] * math.sqrt(k)
+            torque[i] = u + k * e + d * error_rate[i]
+        return outflow
