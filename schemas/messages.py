@@ -23,6 +23,9 @@ from schemas.robot import (
     VELOCITY_LIMIT,
 )
 
+SMOOTHING_S = 0.5
+"""s, the default time constant of a gains change: 95 % of the way in 1.5 s, a K bound moved
+from 5 to 200 Nm/rad changes by at most ~0.4 Nm/rad per 1 ms tick."""
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(allow_inf_nan=False, ge=0.0)]
 
@@ -106,6 +109,49 @@ class AdaptationState(Message):
         allow_inf_nan=False,
         description="Period this tick integrated K and u over, s (the paper's is 0.001).",
     )
+    tank_level_j: Finite | None = Field(
+        default=None, description="Energy tank level after this tick, J (null: no tank)."
+    )
+    tank_inflow_j: Finite | None = Field(
+        default=None,
+        description="Into the tank this tick, J: damping dissipation T sum D_prev e_dot^2, "
+        "stiffness released 1/2 sum max(-dK, 0) e^2, feedforward taken T sum max(-u q_dot, 0).",
+    )
+    tank_outflow_j: Finite | None = Field(
+        default=None,
+        description="Out of the tank this tick, J: stiffening 1/2 sum max(dK, 0) e^2, "
+        "feedforward injected T sum max(u q_dot, 0).",
+    )
+
+
+class Tank(Model):
+    """The energy tank (Ferraguti, Secchi, Fantuzzi, ICRA 2013): a passivity monitor.
+
+    It stores the energy the damping dissipates; stiffening (1/2 e^T dK e) and energy the
+    feedforward injects (u . q_dot) are paid from it, so the controller never hands the arm
+    more energy than it took from it plus ``initial_j`` (docs/controller.md "Energy tank")."""
+
+    capacity_j: float = Field(
+        default=50.0, gt=0.0, le=1000.0, allow_inf_nan=False, description="Most it holds, J."
+    )
+    initial_j: float = Field(
+        default=50.0, ge=0.0, allow_inf_nan=False, description="Level at start and re-arm, J."
+    )
+    floor_j: float = Field(
+        default=0.5,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Below this K may not rise and the feedforward may not inject, J.",
+    )
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Tank:
+        if not self.floor_j <= self.initial_j <= self.capacity_j:
+            raise ValueError(
+                f"tank: need floor_j <= initial_j <= capacity_j; got {self.floor_j}, "
+                f"{self.initial_j}, {self.capacity_j}"
+            )
+        return self
 
 
 class Gains(Model):
@@ -136,6 +182,23 @@ class Gains(Model):
         ge=0,
         description="On a set: refuse unless the current revision equals this (optimistic lock).",
     )
+    smoothing_s: float = Field(
+        default=SMOOTHING_S,
+        ge=0.05,
+        le=10.0,
+        allow_inf_nan=False,
+        description="Time constant of the first-order filter that moves K bounds, alpha, beta, "
+        "eta and q_desired to a set's values, s (q_desired also at most 0.25 rad/s).",
+    )
+    tank: Tank | None = Field(
+        default=None,
+        description="The energy tank (passivity monitor); null: off (the paper's presets).",
+    )
+    immediate: bool = Field(
+        default=False,
+        description="On a set: take K bounds, alpha, beta, eta at once, q_desired at once within "
+        "0.1 rad (else walked at 0.25 rad/s): for experiments. Never stored.",
+    )
 
     @model_validator(mode="after")
     def _check_ranges(self) -> Gains:
@@ -154,6 +217,18 @@ class Gains(Model):
                         f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad"
                     )
         return self
+
+
+class JointGains(Model):
+    """The law's per-joint gains in force on a tick: a set's values are reached through the
+    smoothing filter (``Gains.smoothing_s``), so for a while they lie between old and new."""
+
+    alpha: NonNegVec7 = Field(description="Feedforward learning rate alpha, Nm/rad per 1 ms.")
+    beta: NonNegVec7 = Field(description="Stiffness learning rate beta, Nm/rad^2 per 1 ms.")
+    eta: NonNegVec7 = Field(description="Damping ratio eta, sqrt(kg m^2).")
+    k_min: NonNegVec7 = Field(description="Lower stiffness bound, Nm/rad.")
+    k_max: NonNegVec7 = Field(description="Upper stiffness bound, Nm/rad.")
+    q_desired: Vec7 | None = Field(description="Posture q0, rad (null: none latched yet).")
 
 
 class SafetyLimits(Model):
@@ -272,6 +347,10 @@ class Ack(Model):
     applied_at_state_seq: int | None = Field(
         default=None, ge=0, description="First JointState seq handled with the change in force."
     )
+    gains_applied: JointGains | None = Field(
+        default=None,
+        description="Gains set: the law's gains on that first state (the start of the filter).",
+    )
 
 
 class LimitsReport(Model):
@@ -290,7 +369,14 @@ class EStopReport(Model):
     source: str = Field(default="", max_length=64)
 
 
-ErrorCode = Literal["malformed", "validation", "revision_conflict", "refused", "internal"]
+ErrorCode = Literal[
+    "malformed",
+    "validation",
+    "revision_conflict",
+    "refused",
+    "internal",
+    "unstable",
+]
 
 
 class ErrorReply(Model):
@@ -299,3 +385,8 @@ class ErrorReply(Model):
     error: ErrorCode
     detail: str = Field(max_length=4000)
     side: Side | None = None
+    field: str | None = Field(
+        default=None,
+        max_length=64,
+        description="The field the refused rule is about, dotted (eta.6: joint W2's eta).",
+    )

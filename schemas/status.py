@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.messages import Message, Model, NonNegative
+from schemas.messages import JointGains, Message, Model, NonNegative
 
 LATE_TICK_US = 100
 """Internal clock: a tick that starts later than this after its deadline counts as late."""
@@ -30,6 +30,9 @@ class ControllerStatus(Message):
     lifecycle_reason: str = Field(default="", max_length=200, description="Why it is in it.")
     estop_engaged: bool
     clock: Literal["state", "internal"]
+    period_s: float = Field(
+        default=0.001, gt=0.0, description="Nominal control period 1 / --rate, s."
+    )
     scheduler: str = Field(max_length=200, description="What real-time setup the process got.")
     ticks: int = Field(
         ge=0, description="Ticks since start: states handled (state clock) or timer ticks."
@@ -55,6 +58,24 @@ class ControllerStatus(Message):
     gains_revision: int = Field(ge=0)
     limits_revision: int = Field(ge=0)
     last_state_seq: int | None = Field(default=None, ge=0)
+    gains_target: JointGains | None = Field(
+        default=None, description="The per-joint gains of the revision in force (the target)."
+    )
+    gains_applied: JointGains | None = Field(
+        default=None, description="The per-joint gains the law uses now, on their way there."
+    )
+    gains_settling: bool = Field(
+        default=False, description="The applied gains are still moving to the target."
+    )
+    tank_level_j: NonNegative | None = Field(
+        default=None, description="Energy tank level, J (null: no tank in the gains)."
+    )
+    tank_depleted: bool = Field(
+        default=False, description="The tank is at its floor: K may not rise, u may not inject."
+    )
+    tank_depletions: int = Field(
+        default=0, ge=0, description="Times the tank reached its floor since start."
+    )
 
 
 class RobotStatus(Message):

@@ -42,6 +42,7 @@ class ExperimentSettings(CommandSettings):
     gains: Path | None = Field(default=None, description="A Gains JSON file to set first.")
     analyse: Path | None = Field(default=None, description="Re-analyse this earlier run.")
     ablation: bool = Field(default=False, description="Also run fixed K_min and fixed K_max.")
+    tank: bool = Field(default=False, description="Run the law with the energy tank.")
     rate: float = Field(
         default=1000.0, ge=50.0, le=5000.0, description="Control rate of sim and controller, Hz."
     )
@@ -90,6 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "paper's); the law keeps its continuous-time behaviour at any rate",
     )
     parser.add_argument(
+        "--tank",
+        action="store_true",
+        default=None,
+        help="run the law with the energy tank (passivity monitor) at its default size: "
+        '50 J, floor 0.5 J (docs/controller.md "Energy tank")',
+    )
+    parser.add_argument(
         "--ablation",
         action="store_true",
         default=None,
@@ -104,7 +112,8 @@ def run(parsed: argparse.Namespace) -> int:
     from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse, run_experiment
     from bioimp.experiments.launcher import StackError
     from bioimp.process import setup_logging, stop_on_signals
-    from schemas.messages import Gains
+    from schemas.messages import Gains, Tank
+    from schemas.presets import preset
 
     settings = settings_from_args(ExperimentSettings, parsed)
     keep_env_to_self(ExperimentSettings)
@@ -117,6 +126,9 @@ def run(parsed: argparse.Namespace) -> int:
         except (OSError, ValidationError) as exc:
             print(f"bioimp experiment: cannot use --gains {settings.gains}: {exc}", file=sys.stderr)
             return 2
+    if settings.tank:
+        base = gains if gains is not None else preset(settings.preset or experiment)
+        gains = base.model_copy(update={"tank": Tank()})
     duration = (
         settings.duration if settings.duration is not None else DEFAULT_DURATION_S[experiment]
     )
@@ -140,7 +152,11 @@ def run(parsed: argparse.Namespace) -> int:
             gains=gains,
             ablation=settings.ablation,
             stop=stop,
-            label=None if settings.gains is None else f"gains from {settings.gains.name}",
+            label=", ".join(
+                ([f"gains from {settings.gains.name}"] if settings.gains is not None else [])
+                + (["energy tank"] if settings.tank else [])
+            )
+            or None,
             rate_hz=settings.rate,
         )
     except KeyboardInterrupt:

@@ -24,6 +24,16 @@ alpha eps / (1 - c), is stepped exactly over T:
 
 At r == 1 the literal (15) and (17) run, so the paper's period is bit-identical to Algorithm 1.
 
+With an energy tank in the gains (``Gains.tank``, off in the presets) the step also keeps the
+tank's account (docs/controller.md "Energy tank"): into it the damping's dissipation
+T sum D_prev e_dot^2 (the damping in force over the period that just ended), stiffness
+released 1/2 sum max(-dK, 0) e^2 and feedforward power taken T sum max(-u q_dot, 0); out of
+it stiffening 1/2 sum max(dK, 0) e^2 and feedforward power injected T sum max(u q_dot, 0).
+When paying would take it below its floor, the rises of K (beyond K_min, which is always
+reached) and the injecting joints' u are scaled by one factor s in [0, 1) so that it ends at
+the floor exactly: K rises only as far as the tank pays, decreases are always taken. The
+tank-off path is the loop above, untouched.
+
 Seven joints are too few for numpy to pay off (each ufunc call costs more than the whole
 scalar loop), so the step is a single pass over plain floats; ``bioimp bench law`` measures it
 against a literal transcription.
@@ -36,7 +46,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
-from schemas.messages import AdaptationState, Gains
+from schemas.messages import AdaptationState, Gains, Tank
 from schemas.robot import N_JOINTS
 
 PAPER_PERIOD_S: Final = 0.001
@@ -61,6 +71,9 @@ class LawOutput:
     torque: list[float]
     q_desired: list[float]
     period_s: float
+    tank_level_j: float | None = None
+    tank_inflow_j: float | None = None
+    tank_outflow_j: float | None = None
 
     def message(
         self, *, seq: int, stamp_ns: int, state_seq: int, torque: list[float]
@@ -80,18 +93,38 @@ class LawOutput:
             torque=torque,
             q_desired=self.q_desired,
             period_s=self.period_s,
+            tank_level_j=self.tank_level_j,
+            tank_inflow_j=self.tank_inflow_j,
+            tank_outflow_j=self.tank_outflow_j,
         )
 
 
 class BiomimeticLaw:
     """Algorithm 1 with swappable gains. Not thread-safe: the runner serialises calls."""
 
-    __slots__ = ("_gains", "_params", "_scalars", "_q0", "_stiffness", "_feedforward")
+    __slots__ = (
+        "_gains",
+        "_params",
+        "_scalars",
+        "_q0",
+        "_stiffness",
+        "_feedforward",
+        "_tank",
+        "_level",
+        "_damping",
+        "limited",
+    )
 
     def __init__(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
         self._stiffness = [0.0] * N_JOINTS
         self._feedforward = [0.0] * N_JOINTS
         self._q0: list[float] | None = None
+        self._tank: Tank | None = None
+        self._level = 0.0
+        self._damping = [0.0] * N_JOINTS
+        """The damping of the last step (the tank's inflow is what it dissipated)."""
+        self.limited = False
+        """The last step's tank could not pay in full: K's rise or u's injection was cut."""
         self.configure(gains, q_desired)
 
     @property
@@ -111,33 +144,74 @@ class BiomimeticLaw:
     def feedforward(self) -> list[float]:
         return list(self._feedforward)
 
-    def configure(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
+    @property
+    def tank_level_j(self) -> float | None:
+        """The energy tank's level, J; None without a tank."""
+        return None if self._tank is None else self._level
+
+    @property
+    def tank_depleted(self) -> bool:
+        """The tank is at its floor (or could not pay the last step in full)."""
+        tank = self._tank
+        return tank is not None and (self.limited or self._level <= tank.floor_j)
+
+    def configure(
+        self,
+        gains: Gains,
+        q_desired: Sequence[float] | None = None,
+        joint_gains: Sequence[Sequence[float]] | None = None,
+    ) -> None:
         """Swap gains between two steps, keeping K and u (K clamped into the new range).
 
         ``q_desired`` overrides ``gains.q_desired``; if both are None the posture latched
-        earlier (or at the next ``latch``) is kept.
+        earlier (or at the next ``latch``) is kept. ``joint_gains`` (alpha, beta, eta, k_min,
+        k_max) replaces the gains' own per-joint values (where the runner's smoothing filter
+        starts from); K then stays as it is until the next step clamps it.
         """
         target = q_desired if q_desired is not None else gains.q_desired
         self._gains = gains
-        self._params = tuple(
-            zip(
-                gains.qd_desired,
-                gains.alpha,
-                gains.beta,
-                gains.k_min,
-                gains.k_max,
-                gains.eta,
-                strict=True,
-            )
-        )
+        if joint_gains is None:
+            self.set_joint_gains(gains.alpha, gains.beta, gains.eta, gains.k_min, gains.k_max)
+        else:
+            self.set_joint_gains(*joint_gains)
         self._scalars = (gains.pi, gains.delta, gains.a, gains.b)
         if target is not None:
             self._q0 = [float(x) for x in target]
-        if any(k != 0.0 for k in self._stiffness):
+        tank, self._tank = self._tank, gains.tank
+        if gains.tank is not None and tank != gains.tank:
+            # A tank switched on starts full (initial_j); a resized one keeps what fits.
+            self._level = (
+                gains.tank.initial_j
+                if tank is None
+                else min(max(self._level, 0.0), gains.tank.capacity_j)
+            )
+            self._damping = [
+                eta * math.sqrt(k) for eta, k in zip(gains.eta, self._stiffness, strict=True)
+            ]
+        if joint_gains is None and any(k != 0.0 for k in self._stiffness):
             self._stiffness = [
                 min(max(k, lo), hi)
                 for k, lo, hi in zip(self._stiffness, gains.k_min, gains.k_max, strict=True)
             ]
+
+    def set_joint_gains(
+        self,
+        alpha: Sequence[float],
+        beta: Sequence[float],
+        eta: Sequence[float],
+        k_min: Sequence[float],
+        k_max: Sequence[float],
+    ) -> None:
+        """Replace the per-joint gains alone, between two steps (the runner's smoothing filter
+        moves them a little each tick). K is clamped into [k_min, k_max] at the next step."""
+        self._params = tuple(
+            zip(self._gains.qd_desired, alpha, beta, k_min, k_max, eta, strict=True)
+        )
+
+    def joint_gains(self) -> tuple[list[float], list[float], list[float], list[float], list[float]]:
+        """The per-joint gains in force: (alpha, beta, eta, k_min, k_max)."""
+        _, alpha, beta, k_min, k_max, eta = (list(v) for v in zip(*self._params, strict=True))
+        return alpha, beta, eta, k_min, k_max
 
     def latch(self, posture: Sequence[float]) -> None:
         """Hold ``posture`` as q0 (used when the gains leave q_desired unset)."""
@@ -147,6 +221,10 @@ class BiomimeticLaw:
         """Back to K^0 = 0, u^0 = 0; a posture latched from the robot is forgotten."""
         self._stiffness = [0.0] * N_JOINTS
         self._feedforward = [0.0] * N_JOINTS
+        self._damping = [0.0] * N_JOINTS
+        self.limited = False
+        if self._tank is not None:
+            self._level = self._tank.initial_j
         if self._gains.q_desired is None:
             self._q0 = None
 
@@ -161,6 +239,8 @@ class BiomimeticLaw:
         q0 = self._q0
         if q0 is None:
             raise RuntimeError("no desired posture: set gains.q_desired or call latch() first")
+        if self._tank is not None:
+            return self._step_tank(q0, position, velocity, period_s, self._tank)
         pi, delta, a, b = self._scalars
         r = period_s / PAPER_PERIOD_S
         paper = r == 1.0
@@ -222,3 +302,148 @@ class BiomimeticLaw:
             q_desired=list(q0),
             period_s=period_s,
         )
+
+    def _step_tank(
+        self,
+        q0: list[float],
+        position: Sequence[float],
+        velocity: Sequence[float],
+        period_s: float,
+        tank: Tank,
+    ) -> LawOutput:
+        """``step`` with the energy tank: the same law per joint with the tank's account in
+        the same pass; only if the tank cannot pay, a second pass cuts K's rises and u's
+        injection and redoes D, tau and the account from the final values."""
+        pi, delta, a, b = self._scalars
+        r = period_s / PAPER_PERIOD_S
+        paper = r == 1.0
+        exp, expm1, log1p, sqrt = math.exp, math.expm1, math.log1p, math.sqrt
+        error: list[float] = []
+        error_rate: list[float] = []
+        sliding: list[float] = []
+        gamma_out: list[float] = []
+        feedforward: list[float] = []
+        stiffness: list[float] = []
+        damping: list[float] = []
+        torque: list[float] = []
+        inflow = 0.0  # passive: dissipation, released stiffness, feedforward power taken
+        forced = 0.0  # stiffening up to K_min: always paid
+        active = 0.0  # stiffening beyond K_min and feedforward injection: paid if it can
+        for (qd0, alpha, beta, k_min, k_max, eta), q0_i, q, qd, u, k_old, d_old in zip(
+            self._params,
+            q0,
+            position,
+            velocity,
+            self._feedforward,
+            self._stiffness,
+            self._damping,
+            strict=True,
+        ):
+            e = q0_i - q
+            e_dot = qd0 - qd
+            eps = pi * (e + delta * e_dot)
+            abs_eps = eps if eps >= 0.0 else -eps
+            gamma = a / (1.0 + b * abs_eps)
+            if paper:
+                u = u + alpha * eps - exp(-abs_eps) * u
+                k = k_old + beta * abs_eps - gamma
+            else:
+                x = exp(-abs_eps)
+                if x == 1.0:
+                    u = alpha * eps
+                elif x == 0.0:
+                    u = u + r * alpha * eps
+                else:
+                    rl = r * log1p(-x)
+                    u = exp(rl) * u - alpha * eps * expm1(rl) / x
+                k = k_old + r * (beta * abs_eps - gamma)
+            k = k_max if k > k_max else (k_min if k < k_min else k)
+            half_ee = 0.5 * e * e
+            inflow += d_old * e_dot * e_dot * period_s
+            if k <= k_old:
+                inflow += (k_old - k) * half_ee
+            elif k_old < k_min:
+                forced += (k_min - k_old) * half_ee
+                active += (k - k_min) * half_ee
+            else:
+                active += (k - k_old) * half_ee
+            power = u * qd * period_s
+            if power > 0.0:
+                active += power
+            else:
+                inflow -= power
+            d = eta * sqrt(k)
+            error.append(e)
+            error_rate.append(e_dot)
+            sliding.append(eps)
+            gamma_out.append(gamma)
+            feedforward.append(u)
+            stiffness.append(k)
+            damping.append(d)
+            torque.append(u + k * e + d * e_dot)
+        outflow = forced + active
+        self.limited = active > self._level + inflow - forced - tank.floor_j
+        if self.limited:
+            outflow = self._cut(
+                tank, error, error_rate, feedforward, stiffness, damping, torque, velocity,
+                period_s, inflow, forced, active,
+            )  # fmt: skip
+        level = self._level + inflow - outflow
+        self._level = (
+            tank.capacity_j if level > tank.capacity_j else (0.0 if level < 0.0 else level)
+        )
+        self._feedforward = feedforward
+        self._stiffness = stiffness
+        self._damping = damping
+        return LawOutput(
+            error=error,
+            error_rate=error_rate,
+            sliding_error=sliding,
+            gamma=gamma_out,
+            feedforward=list(feedforward),
+            stiffness=list(stiffness),
+            damping=damping,
+            torque=torque,
+            q_desired=list(q0),
+            period_s=period_s,
+            tank_level_j=self._level,
+            tank_inflow_j=inflow,
+            tank_outflow_j=outflow,
+        )
+
+    def _cut(
+        self,
+        tank: Tank,
+        error: list[float],
+        error_rate: list[float],
+        feedforward: list[float],
+        stiffness: list[float],
+        damping: list[float],
+        torque: list[float],
+        velocity: Sequence[float],
+        period_s: float,
+        inflow: float,
+        forced: float,
+        active: float,
+    ) -> float:
+        """The tank cannot pay ``active`` in full: scale the rises of K beyond max(K_old,
+        K_min) and the injecting joints' u by the share it can pay (in place), redo D and tau;
+        returns the outflow. (The passive inflow is unchanged by the cut.)"""
+        available = self._level + inflow - forced - tank.floor_j
+        share = available / active if available > 0.0 else 0.0
+        outflow = 0.0
+        for i, (p, k_old) in enumerate(zip(self._params, self._stiffness, strict=True)):
+            k, u, e = stiffness[i], feedforward[i], error[i]
+            base = k_old if k_old > p[3] else p[3]
+            if k > base:
+                k = stiffness[i] = base + share * (k - base)
+            if u * velocity[i] > 0.0:
+                u = feedforward[i] = u * share
+            if k > k_old:
+                outflow += (k - k_old) * 0.5 * e * e
+            power = u * velocity[i] * period_s
+            if power > 0.0:
+                outflow += power
+            d = damping[i] = p[5] * math.sqrt(k)
+            torque[i] = u + k * e + d * error_rate[i]
+        return outflow

@@ -41,6 +41,7 @@ from schemas.messages import (
     SafetyLimits,
 )
 from schemas.presets import preset
+from schemas.stability import damping_refusal
 from schemas.status import LATE_TICK_US, ControllerStatus
 
 from .runner import Change, Runner
@@ -236,7 +237,10 @@ class Queries:
                 side="controller",
             )
         return Ack(
-            side="controller", revision=change.value.revision, applied_at_state_seq=change.state_seq
+            side="controller",
+            revision=change.value.revision,
+            applied_at_state_seq=change.state_seq,
+            gains_applied=change.joint_gains,
         )
 
     def get_estop(self) -> EStopReport:
@@ -263,6 +267,10 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
     gains = preset(settings.preset)
     if settings.latch_posture:
         gains.q_desired = None
+    refusal = damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate)
+    if refusal is not None:
+        log.error("preset %s cannot run at %g Hz: %s", settings.preset, settings.rate, refusal[1])
+        return 2
     rejects = RejectCounter("controller")
     runner = Runner(
         gains,
@@ -404,6 +412,7 @@ class StatusReporter:
                 lifecycle_reason=runner.lifecycle_reason[:200],
                 estop_engaged=runner.estop_engaged,
                 clock=self._settings.clock,
+                period_s=runner.period_s,
                 scheduler=loop.scheduler[:200],
                 ticks=ticks,
                 commands=loop.commands_sent,
@@ -418,5 +427,11 @@ class StatusReporter:
                 gains_revision=runner.gains.revision,
                 limits_revision=runner.limits.revision,
                 last_state_seq=runner.last_state_seq,
+                gains_target=runner.target_gains(),
+                gains_applied=runner.applied_gains(),
+                gains_settling=runner.settling,
+                tank_level_j=runner.tank_level_j,
+                tank_depleted=runner.tank_depleted,
+                tank_depletions=runner.tank_depletions,
             )
         )

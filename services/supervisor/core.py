@@ -23,6 +23,7 @@ from pydantic import BaseModel, ValidationError
 from bioimp import bus
 from schemas import keys
 from schemas.messages import Ack, ErrorReply, EStop, EStopReport, Gains, LimitsReport, SafetyLimits
+from schemas.stability import damping_refusal
 from services.supervisor.fleet import Fleet, Latch, RobotLink
 from services.supervisor.models import (
     ApiError,
@@ -133,6 +134,7 @@ def audit_entry(row: AuditRow) -> AuditEntry:
         after=row.after,
         result=row.result,
         detail=row.detail,
+        applied=row.applied,
     )
 
 
@@ -164,6 +166,8 @@ class Supervisor:
         self.url = f"http://{settings.host}:{settings.port}"
         self._loop = loop
         self._dirty: dict[str, asyncio.Event] = {}
+        self._depletions: dict[str, int] = {}
+        """Per robot: the controller's tank_depletions at the last look."""
         self._workers: list[asyncio.Task[None]] = []
         self.fleet = Fleet(session, loop, self.rejects, self._on_service_change, self._on_new_link)
         self.link(settings.robot, create=True)
@@ -211,6 +215,34 @@ class Supervisor:
                 stale |= limits is not None and side.limits_revision != limits.revision
             if stale and not link.write_lock.locked():
                 self._dirty[robot].set()
+
+    def check_tanks(self) -> None:
+        """Called each second: a controller whose energy tank reached its floor since the last
+        look (its status counts depletions) is audited, and e-stopped if so configured."""
+        for robot, link in self.fleet.links.items():
+            status = link.controller_status
+            if status is None:
+                continue
+            seen = self._depletions.get(robot)
+            self._depletions[robot] = status.tank_depletions
+            if seen is None or status.tank_depletions <= seen:
+                continue  # first look, none new, or a restarted controller counting afresh
+            detail = (
+                f"energy tank at its floor {status.tank_depletions - seen} time(s); level "
+                f"{status.tank_level_j} J, gains revision {status.gains_revision}"
+            )
+            log.warning("%s: %s", robot, detail)
+            self.store.audit(
+                who=SELF,
+                robot=robot,
+                action="tank.depleted",
+                before={"tank_depletions": seen},
+                after={"tank_depletions": status.tank_depletions, "level_j": status.tank_level_j},
+                result="depleted",
+                detail=detail,
+            )
+            if self.settings.estop_on_tank_depleted and not link.latch().engaged:
+                self.engage_estop(link, who=SELF, reason=f"energy tank depleted ({robot})")
 
     async def _reconcile_worker(self, link: RobotLink, dirty: asyncio.Event) -> None:
         attempt = 0
@@ -325,6 +357,12 @@ class Supervisor:
                     f"If-Match {if_match} but the controller is at revision {current.revision}",
                     current_revision=current.revision,
                 )
+            unstable = self._unstable(link, target)
+            if unstable is not None:
+                self.store.audit(
+                    **audit, after=dump(target), result="validation", detail=unstable.body.detail
+                )
+                raise unstable
             payload = target.model_copy(
                 update={"revision": current.revision, "expected_revision": expected}
             )
@@ -343,19 +381,43 @@ class Supervisor:
             revision = ack.revision if ack.revision is not None else current.revision + 1
             applied = target.model_copy(update={"revision": revision, "expected_revision": None})
             link.last_write_ns = time.time_ns()
-            self.store.add_gains(link.robot, applied, action)
+            # Stored as the controller keeps them: immediate is a property of this change only.
+            self.store.add_gains(
+                link.robot, applied.model_copy(update={"immediate": False}), action
+            )
             audit_id = self.store.audit(
                 **audit,
                 after=dump(applied),
                 result="applied",
                 detail=f"revision {revision} from state seq {ack.applied_at_state_seq}",
+                applied=dump(ack.gains_applied),
             )
             return GainsApplied(
                 revision=revision,
                 applied_at_state_seq=ack.applied_at_state_seq,
                 gains=applied,
+                gains_applied=ack.gains_applied,
                 audit_id=audit_id,
             )
+
+    def _unstable(self, link: RobotLink, target: Gains) -> Problem | None:
+        """The stability guard at the controller's rate (from its last status; none yet: the
+        controller's own guard still holds), along the way from the gains it applies."""
+        status = link.controller_status
+        if status is None:
+            return None
+        applied = status.gains_applied
+        start = None if target.immediate or applied is None else (applied.eta, applied.k_max)
+        refusal = damping_refusal(target.eta, target.k_max, status.period_s, start)
+        if refusal is None:
+            return None
+        field, detail = refusal
+        return Problem(
+            422,
+            "validation",
+            detail,
+            fields=[FieldError(field=field, message=detail, type="unstable")],
+        )
 
     def _gains_refusal(self, link: RobotLink, error: ErrorReply | None, revision: int) -> Problem:
         if error is None:
@@ -371,6 +433,9 @@ class Supervisor:
             return Problem(
                 409, "revision_conflict", error.detail, sides=sides, current_revision=revision
             )
+        if error.error == "unstable":
+            field = FieldError(field=error.field or "eta", message=error.detail, type="unstable")
+            return Problem(422, "validation", error.detail, sides=sides, fields=[field])
         if error.error == "validation":
             fields = [
                 FieldError(field=f, message=error.detail, type="controller")

@@ -27,8 +27,9 @@ from schemas.messages import (
     JointState,
     LimitsReport,
     SafetyLimits,
+    Tank,
 )
-from schemas.presets import preset
+from schemas.presets import DEFAULT_ETA, preset
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
 from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
 from tests.support import Proc, wait_until
@@ -131,12 +132,14 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     step_while(lambda: False, 100)
     # The sawing gains at this run's posture: a farther q_desired is walked to (test_runner).
     sawing_here = preset("sawing").model_copy(update={"q_desired": list(NEUTRAL_POSE)})
-    sawing = sawing_here.model_copy(update={"expected_revision": 0})
+    # immediate: the oracle switches gains on one tick (the smoothing filter: test_runner)
+    sawing = sawing_here.model_copy(update={"expected_revision": 0, "immediate": True})
     thread, replies = in_background(lambda: query(session, gains_key, Ack, sawing, timeout=5))
     step_while(thread.is_alive, 20)
     ack = only(replies).value
     assert ack is not None
-    assert ack == Ack(side="controller", revision=1, applied_at_state_seq=ack.applied_at_state_seq)
+    assert (ack.side, ack.revision) == ("controller", 1)
+    assert ack.gains_applied is not None and ack.gains_applied.beta == sawing.beta  # immediate
     switch = ack.applied_at_state_seq
     assert switch is not None and 100 <= switch < n
 
@@ -420,8 +423,10 @@ def test_a_step_in_k_reaches_the_commands_no_faster_than_effort_rate_max(
     ]
     still = [0.0] * 7
     run = [robot_side.step(off, still) for _ in range(30)]
-    # K from ~5 to 300 Nm/rad at once (k_min = k_max = 300): tau = K e steps by ~30 Nm.
-    stiff = preset("disturbance").model_copy(update={"k_min": [300.0] * 7, "k_max": [300.0] * 7})
+    # K from ~5 to 300 Nm/rad at once (k_min = k_max = 300, immediate): tau = K e steps by ~30 Nm.
+    stiff = preset("disturbance").model_copy(
+        update={"k_min": [300.0] * 7, "k_max": [300.0] * 7, "immediate": True}
+    )
     thread, replies = in_background(
         lambda: query(session, keys.gains(ROBOT), Ack, stiff, timeout=5)
     )
@@ -438,3 +443,124 @@ def test_a_step_in_k_reaches_the_commands_no_faster_than_effort_rate_max(
     law = np.array(a.feedforward) + np.array(a.stiffness) * np.array(a.error)
     np.testing.assert_allclose(last_command.effort, np.clip(law, -CAPS, CAPS), atol=1e-9)
     assert a.stiffness == [300.0] * 7 and a.torque == last_command.effort
+
+
+def test_a_gains_set_moves_the_law_to_its_values_through_the_filter(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller(*FAST_STATUS)
+    off = [q - 0.02 for q in NEUTRAL_POSE]
+    still = [0.0] * 7
+    run = [robot_side.step(off, still) for _ in range(20)]
+    stiff = preset("disturbance").model_copy(
+        update={"k_min": [100.0] * 7, "k_max": [200.0] * 7, "smoothing_s": 0.1}
+    )
+    thread, replies = in_background(
+        lambda: query(session, keys.gains(ROBOT), Ack, stiff, timeout=5)
+    )
+    while thread.is_alive() or len(run) < 40:
+        run.append(robot_side.step(off, still))
+    ack = only(replies).value
+    assert ack is not None and ack.gains_applied is not None and ack.applied_at_state_seq
+    share = -math.expm1(-0.001 / 0.1)
+    assert ack.gains_applied.k_min == pytest.approx([5.0 + 95.0 * share] * 7, rel=1e-9)
+    mid = robot_side.wait_status(lambda s: s.gains_settling and s.gains_revision == 1)
+    assert mid.gains_target is not None and mid.gains_target.k_min == [100.0] * 7
+    while True:  # the robot keeps stepping until the controller reports the target reached
+        run.append(robot_side.step(off, still))
+        done = robot_side.statuses[-1]
+        if not done.gains_settling and done.gains_revision == 1:
+            break
+        assert len(run) < 20_000, "the filter settles within ~1.4 s (14 time constants)"
+    assert done.gains_applied == done.gains_target
+    stiffness = [robot_side.wait_adaptation(s.seq).stiffness[0] for s, _ in run]
+    steps = np.abs(np.diff(stiffness))
+    assert steps.max() <= 95.0 * share + 1e-9, "K follows the rising K_min, never jumps"
+    assert stiffness[-1] == 100.0
+
+
+def test_gains_with_unstable_damping_are_refused_naming_the_field(
+    start_controller: Callable[..., Proc],
+    procs: Callable[..., Proc],
+    router: str,
+    robot_side: RobotSide,
+    session: zenoh.Session,
+) -> None:
+    start_controller(*FAST_STATUS)
+    for _ in range(5):
+        robot_side.step(list(NEUTRAL_POSE), [0.0] * 7)
+    # W2: eta 0.2 with K_max 200 is D = 2.8 Nm s/rad, D T / I = 3.7 at 1 kHz.
+    ringing = preset("disturbance").model_copy(update={"eta": list(DEFAULT_ETA[:6]) + [0.2]})
+    error = only(query(session, keys.gains(ROBOT), Ack, ringing)).error
+    assert error is not None and (error.error, error.field, error.side) == (
+        "unstable",
+        "eta.6",
+        "controller",
+    )
+    assert "joint w2" in error.detail and "1000 Hz" in error.detail
+    assert only(query(session, keys.gains(ROBOT), Gains)).value == preset("disturbance")
+    status = robot_side.wait_status(lambda s: s.rejected.get("unstable") == 1)
+    assert status.period_s == 0.001 and status.gains_revision == 0
+    # The same preset the paper runs at 1 kHz cannot start at 250 Hz (E0: D T / I = 2.5).
+    slow = procs("controller", "--connect", router, "--robot", "slow", "--rate", "250", name="slow")
+    wait_until(lambda: not slow.alive(), 60, "the 250 Hz controller to refuse")
+    output = slow.output
+    assert slow.stop() == 2
+    assert "preset disturbance cannot run at 250 Hz" in output and "joint e0" in output
+
+
+def test_the_published_tank_level_is_what_an_independent_recomputation_gives(
+    start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
+) -> None:
+    start_controller(*FAST_STATUS)
+    tank = Tank(capacity_j=3.0, initial_j=1.0, floor_j=0.1)
+    with_tank = preset("disturbance").model_copy(update={"tank": tank, "immediate": True})
+    run = [robot_side.step(*trajectory(n)) for n in range(5)]  # the tank comes in mid-run
+    thread, replies = in_background(
+        lambda: query(session, keys.gains(ROBOT), Ack, with_tank, timeout=5)
+    )
+    while thread.is_alive() or len(run) < 10:
+        run.append(robot_side.step(*trajectory(len(run))))
+    ack = only(replies).value
+    assert ack is not None and ack.applied_at_state_seq is not None
+    for _ in range(1500):
+        run.append(robot_side.step(*trajectory(len(run))))
+    first = ack.applied_at_state_seq
+    states = [s for s, _ in run if s.seq >= first]
+    published = [robot_side.wait_adaptation(s.seq) for s in states]
+    # From the published e, e_dot, K, D, u and the states' q_dot alone; the tank started at
+    # initial_j on the first tick with it (the K and D before it: that tick's predecessor).
+    before = robot_side.wait_adaptation(first - 1)
+    level, k_prev, d_prev = tank.initial_j, before.stiffness, before.damping
+    worst = 0.0
+    for state, a in zip(states, published, strict=True):
+        assert a.tank_level_j is not None and a.tank_inflow_j is not None
+        t = a.period_s
+        inflow = outflow = 0.0
+        for j in range(7):
+            inflow += d_prev[j] * a.error_rate[j] ** 2 * t
+            delta_k = a.stiffness[j] - k_prev[j]
+            if delta_k > 0:
+                outflow += 0.5 * delta_k * a.error[j] ** 2
+            else:
+                inflow -= 0.5 * delta_k * a.error[j] ** 2
+            power = a.feedforward[j] * state.velocity[j] * t
+            outflow, inflow = (outflow + power, inflow) if power > 0 else (outflow, inflow - power)
+        level = min(max(level + inflow - outflow, 0.0), tank.capacity_j)
+        worst = max(worst, abs(a.tank_level_j - level) / max(level, 1e-12))
+        k_prev, d_prev = a.stiffness, a.damping
+    assert worst <= 1e-9, worst
+    status = robot_side.wait_status(lambda s: s.tank_level_j is not None)
+    assert status.tank_level_j is not None and 0.0 <= status.tank_level_j <= tank.capacity_j
+    # A tank far too small: the arm held still 0.1 rad off q0 (no dissipation refills it)
+    # while K climbs, so it reaches its floor: a status condition, counted.
+    tiny = with_tank.model_copy(
+        update={"tank": Tank(capacity_j=0.02, initial_j=0.02, floor_j=0.01)}
+    )
+    thread, replies = in_background(lambda: query(session, keys.gains(ROBOT), Ack, tiny))
+    off = [q - 0.1 for q in NEUTRAL_POSE]
+    while thread.is_alive() or len(run) < 1600:
+        run.append(robot_side.step(off, [0.0] * 7))
+    depleted = robot_side.wait_status(lambda s: s.tank_depleted, what="the tank at its floor")
+    assert depleted.gains_revision == 2 and depleted.tank_depletions >= 1
+    assert depleted.tank_level_j == pytest.approx(0.01, abs=1e-9)
