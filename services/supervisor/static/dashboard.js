@@ -21,6 +21,7 @@ const state = {
   samples: 0,
   frames: 0,
   last: null,
+  shown: null, // the frame the readouts show (they update at READOUT_HZ, frames come faster)
   services: {},
   estopEngaged: null,
   streamOpen: false,
@@ -164,6 +165,7 @@ function onFrame(frame) {
 function updateReadouts() {
   const frame = state.last;
   if (!frame) return;
+  state.shown = frame;
   const js = frame.joint_state;
   const ad = frame.adaptation;
   for (let j = 0; j < JOINTS.length; j++) {

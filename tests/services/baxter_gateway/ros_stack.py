@@ -143,6 +143,8 @@ class Stack:
     controller: Proc | None
     session: zenoh.Session
     watch: Watch
+    first_state: JointState | None = None
+    """The first JointState seen once the gateway was up, before any test moved the arm."""
 
     @property
     def events(self) -> Events:
@@ -200,6 +202,7 @@ def start_stack(
             "the gateway to report Baxter enabled",
         )
         assert gateway.alive(), gateway.output[-3000:]
+        stack.first_state = wait_until(lambda: stack.watch.state, STARTUP_S, "a JointState")
     except BaseException:
         stop_stack([], stack)
         raise

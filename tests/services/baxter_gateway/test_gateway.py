@@ -116,7 +116,8 @@ def command_for_newest_state(
 
 
 def test_joint_state_is_the_arm_by_name_in_s0_w2_order(stack: Stack) -> None:
-    state = wait_until(lambda: stack.watch.state, 10, "a JointState from the gateway")
+    state = stack.first_state  # the emulator's start pose, whatever the tests did since
+    assert state is not None
     assert state.name == LEFT
     assert state.position == pytest.approx(START_POSE, abs=2e-3)
     assert state.velocity == pytest.approx([0.0] * 7, abs=0.05)

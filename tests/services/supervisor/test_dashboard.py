@@ -72,9 +72,13 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
     for joint in range(7):
         canvas = page.locator(f'canvas[data-joint="{joint}"]')  # type: ignore[attr-defined]
         wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 60, "plot")
-    shown = float(page.locator('.joint >> nth=1 >> [data-role="q"]').inner_text())  # type: ignore[attr-defined]
-    live = page.evaluate("window.bioimpDashboard.last.joint_state.position[1]")  # type: ignore[attr-defined]
-    assert abs(shown - live) < 0.05
+    # The readout and the frame it shows, read at one instant (the page's JS is single-threaded):
+    # it shows that frame's position to 3 decimals, however fast the arm moves.
+    shown, position = page.evaluate(  # type: ignore[attr-defined]
+        """() => [document.querySelectorAll('.joint')[1].querySelector('[data-role="q"]')
+                   .textContent, window.bioimpDashboard.shown.joint_state.position[1]]"""
+    )
+    assert abs(float(shown) - position) <= 0.0005 + 1e-9, (shown, position)
     wait_until(
         lambda: (
             page.locator('.pill[data-service="controller"]').get_attribute("data-alive")  # type: ignore[attr-defined]
