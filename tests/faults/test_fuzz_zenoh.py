@@ -60,9 +60,16 @@ class Env:
             lambda m, _s: self.scenario.append(m),
             observer.rejects,
         )
-        self.gains_before = observer.controller_gains(QUERY_S)
+        # What "nothing changed" is compared against: never a reply that did not come.
+        self.gains_before = wait_until(
+            lambda: observer.controller_gains(QUERY_S), 60, "the controller's gains"
+        )
         self.close = self._sub.undeclare
-        self.limits_before = observer.limits(QUERY_S)
+        self.limits_before = wait_until(
+            lambda: (lim := observer.limits(QUERY_S)).keys() >= {"controller", "robot"} and lim,
+            60,
+            "the limits of both sides",
+        )
 
     def statuses_after(
         self, wall_ns: int
@@ -319,6 +326,8 @@ def test_fuzzed_gains_and_limits_sets(env: Env, corpora: Corpora, key: str) -> N
     except AssertionError:
         grown = counted.last  # type: ignore[attr-defined]
         raise AssertionError(f"{key}: {COUNT} sets refused, counters grew only {grown}") from None
+    for name, grew in grown.items():
+        assert total(grew, reasons) == COUNT, f"{name} counted {grew} for {COUNT} bad {key} sets"
     figures = assert_safe(env, mono, key)
     print(
         f"\n{key}: {COUNT} sets in {elapsed:.2f} s; replies {dict(replies)}; counted {grown}; {figures}"
