@@ -51,6 +51,15 @@ class Env:
         self.stack = stack
         self.observer = observer
         self.fuzzer = fuzzer
+        # What "nothing changed" is compared against: never a reply that did not come.
+        self.gains_before = wait_until(
+            lambda: observer.controller_gains(QUERY_S), 60, "the controller's gains"
+        )
+        self.limits_before = wait_until(
+            lambda: (lim := observer.limits(QUERY_S)).keys() >= {"controller", "robot"} and lim,
+            60,
+            "the limits of both sides",
+        )
         self.gravity = Gravity("saw")
         self.scenario: list[ScenarioState] = []
         self._sub = bus.subscribe(
@@ -60,16 +69,7 @@ class Env:
             lambda m, _s: self.scenario.append(m),
             observer.rejects,
         )
-        # What "nothing changed" is compared against: never a reply that did not come.
-        self.gains_before = wait_until(
-            lambda: observer.controller_gains(QUERY_S), 60, "the controller's gains"
-        )
         self.close = self._sub.undeclare
-        self.limits_before = wait_until(
-            lambda: (lim := observer.limits(QUERY_S)).keys() >= {"controller", "robot"} and lim,
-            60,
-            "the limits of both sides",
-        )
 
     def statuses_after(
         self, wall_ns: int
