@@ -31,7 +31,8 @@ gravity against heavy joint damping (motors off, like Baxter's arms going limp).
 
 Test hooks: every state change is printed as one JSON line on stdout ({"event": ...});
 SIGUSR1 applies the --perturb-* wrench for --perturb-duration; SIGUSR2 presses the emulated
-e-stop button, a second SIGUSR2 releases it.
+e-stop button, a second SIGUSR2 releases it; --trace-torque prints every TORQUE_MODE command
+as it arrives (the torques a robot side applied, for the gateway's rate-limit test).
 """
 
 from __future__ import annotations
@@ -156,6 +157,7 @@ class Emulator:
         self.perturb_signals = self.perturbs_handled = 0
         self.button_signals = self.buttons_handled = 0
         self.steps = 0
+        self.trace_torque: bool = args.trace_torque
 
     # --- ROS callbacks (rospy threads) ---------------------------------------------------
 
@@ -171,6 +173,9 @@ class Emulator:
                             JointCommand.TORQUE_MODE):  # fmt: skip
             emit("rejected_command", why=f"mode {msg.mode} is not emulated")
             return
+        if self.trace_torque and msg.mode == JointCommand.TORQUE_MODE:
+            given = dict(zip(msg.names, msg.command, strict=True))
+            emit("torque_command", t_ns=time.monotonic_ns(), torque=[given.get(n) for n in ARM])
         with self.inputs.lock:
             self.inputs.command_mode = msg.mode
             self.inputs.command = dict(zip(msg.names, msg.command, strict=True))
@@ -542,6 +547,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=2.0,
         metavar="S",
         help="how long it pushes, s (default 2)",
+    )
+    parser.add_argument(
+        "--trace-torque",
+        action="store_true",
+        help="print every TORQUE_MODE command as a torque_command event (t_ns: arrival, "
+        "monotonic; torque: S0..W2, null for a joint not in it)",
     )
     parser.add_argument(
         "--log-level", choices=["debug", "info", "warning", "error"], default="info"

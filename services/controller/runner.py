@@ -408,6 +408,9 @@ class Runner:
                 change.applied = True
         if rearm:
             self._law.reset()
+            if self._applied is not None:  # a re-arm is a fresh start: the gains' own values
+                self._law.configure(self.gains, q_desired=self._law.q_desired)
+                self._applied = None
             self._last_effort = [0.0] * N_JOINTS
             self._law_stepped = False
             log.info("re-armed from K0 = 0, u0 = 0")

@@ -79,7 +79,7 @@ def stack(
             ros_python,
             ros_master,
             tmp_path_factory.mktemp("gateway"),
-            emulator_args=("--start-pose", ",".join(map(str, START_POSE))),
+            emulator_args=("--start-pose", ",".join(map(str, START_POSE)), "--trace-torque"),
         )
         set_limits(running)
         yield running
@@ -170,6 +170,37 @@ def test_command_reaches_the_emulator_as_torque_mode_saturated(stack: Stack) -> 
     )
     assert status.commands_forwarded and status.commands_forwarded >= 1
     assert status.limit_ticks.get("effort", 0) >= 1
+
+
+def test_a_torque_step_reaches_the_emulator_no_faster_than_effort_rate_max(stack: Stack) -> None:
+    """A step from rest to 8 Nm is forwarded as a ramp: the first torque is what the rate
+    allows over one state period (1 / state_rate_hint = 10 ms), and every later one at most
+    the rate x the time since the first (plus 20 ms for the two processes' scheduling)."""
+    rate_nm_s = 20.0
+    set_limits(stack, effort_rate_max=[rate_nm_s] * 7)
+    wait_until(lambda: stack.watch.next_status().mode == "safe", 10, "the gateway not commanding")
+    mark = stack.events.count()
+    commands = Publisher(stack.session, keys.joint_command(ROBOT), JointCommand, CONTROL)
+    step = [8.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    def ramped() -> list[dict[str, object]]:
+        command_for_newest_state(stack, commands, step)
+        seen = stack.events.matching("torque_command", mark)
+        return seen if seen and seen[-1]["torque"][0] >= 2.0 else []  # type: ignore[index]
+
+    try:
+        seen = wait_until(ramped, 10, "the forwarded S0 torque to ramp to 2 Nm")
+    finally:
+        commands.undeclare()
+        set_limits(stack)
+    first_ns, first = seen[0]["t_ns"], seen[0]["torque"]
+    assert first[0] == pytest.approx(rate_nm_s * 0.01, abs=1e-9)  # type: ignore[index]
+    for event in seen:
+        since_s = (event["t_ns"] - first_ns) / 1e9  # type: ignore[operator]
+        assert event["torque"][0] <= first[0] + rate_nm_s * (since_s + 0.02)  # type: ignore[index]
+        assert event["torque"][1:] == [0.0] * 6  # type: ignore[index]
+    assert len(seen) >= 10  # a ramp, not one step
+    assert stack.watch.next_status().limit_ticks.get("rate", 0) >= 1
 
 
 def test_bad_commands_are_counted_and_never_reach_the_robot(stack: Stack) -> None:
