@@ -313,7 +313,9 @@ class BiomimeticLaw:
     ) -> LawOutput:
         """``step`` with the energy tank: the same law per joint with the tank's account in
         the same pass; only if the tank cannot pay, a second pass cuts K's rises and u's
-        injection and redoes D, tau and the account from the final values."""
+        injection and redoes D, tau and the account from the final values. A copy of step's
+        loop rather than a flag in it: without a tank, step stays exactly Algorithm 1's
+        operations (bit-identical to the oracle) and pays nothing for the tank."""
         pi, delta, a, b = self._scalars
         r = period_s / PAPER_PERIOD_S
         paper = r == 1.0
