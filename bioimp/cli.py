@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gateway": ("services.baxter_gateway.cli", "bridge a real Baxter over ROS 1 to the contract"),
     "record": ("services.recorder.cli", "record bioimp/** into an MCAP file"),
     "up": ("bioimp.up", "start the whole local stack (router, sim, controller, supervisor)"),
+    "certs": ("bioimp.secure", "a CA, certificates per identity, mutual-TLS + ACL configs"),
     "health": ("bioimp.health", "check that services are alive (liveliness through the router)"),
     "experiment": ("bioimp.experiments.cli", "reproduce the paper's experiments, with a report"),
     "bench": ("bench.cli", "benchmarks: law, transport, loop, lockstep"),

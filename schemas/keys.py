@@ -64,7 +64,14 @@ def limits(robot: str) -> str:
 
 
 def estop(robot: str) -> str:
+    """Engage (put ``EStop(engaged=true)``) and read (a query without payload); never reset."""
     return _key(robot, "estop")
+
+
+def estop_reset(robot: str) -> str:
+    """Reset: a query with ``EStop(engaged=false)``, acked by each side. A key of its own so the
+    router's access-control list can let anyone engage but only the supervisor reset."""
+    return _key(robot, "estop", "reset")
 
 
 def scenario(robot: str) -> str:

@@ -31,7 +31,7 @@ import zenoh
 
 from bioimp import bus
 from bioimp.bus import CONTROL, SAFETY, STATUS, Publisher, RejectCounter
-from bioimp.estop import latched_at_startup
+from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
 from bioimp.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
 from schemas.messages import (
@@ -311,13 +311,9 @@ class Gateway:
         expected rate if longer (a slower robot must not trip it between two states)."""
         return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint)
 
-    def on_estop(self, message: EStop, _sample: object = None) -> None:
-        if message.engaged:
-            self.engage(message.reason, message.source)
-        else:
-            result = self.reset()
-            if isinstance(result, ErrorReply):
-                log.error("e-stop reset refused: %s", result.detail)
+    def on_estop(self, message: EStop) -> None:
+        """A published e-stop: it only ever engages (resets are queries, set_estop)."""
+        self.engage(message.reason, message.source)
 
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
@@ -471,12 +467,10 @@ def main(settings: GatewaySettings, stop: threading.Event) -> int:
         stop_serving = [
             bus.serve(session, keys.limits(robot), SafetyLimits, gateway.get_limits,
                       gateway.set_limits, gateway.rejects, side="robot"),
-            bus.serve(session, keys.estop(robot), EStop, gateway.get_estop, gateway.set_estop,
-                      gateway.rejects, side="robot"),
+            *serve_estop(session, robot, gateway.get_estop, gateway.set_estop, gateway.rejects,
+                         "robot"),
         ]  # fmt: skip
-        subscribers = [
-            bus.subscribe(session, keys.estop(robot), EStop, gateway.on_estop, gateway.rejects),
-        ]
+        subscribers = [subscribe_engage(session, robot, gateway.on_estop, gateway.rejects)]
         status = threading.Thread(
             target=_status_loop, args=(gateway, session, stop), name="status", daemon=True
         )

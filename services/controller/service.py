@@ -23,7 +23,7 @@ import zenoh
 
 from bioimp import bus
 from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCounter
-from bioimp.estop import latched_at_startup
+from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import Window
 from schemas import keys
@@ -253,7 +253,7 @@ class Queries:
         self.on_estop(estop)
         return Ack(side="controller")
 
-    def on_estop(self, estop: EStop, _sample: zenoh.Sample | None = None) -> None:
+    def on_estop(self, estop: EStop) -> None:
         if estop.engaged:
             if not self._runner.estop_engaged:
                 log.warning("e-stop engaged by %s: %s", estop.source, estop.reason)
@@ -321,7 +321,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)
         state_sub = session.declare_subscriber(keys.joint_state(robot), on_state)
-        estop_sub = bus.subscribe(session, keys.estop(robot), EStop, queries.on_estop, rejects)
+        estop_sub = subscribe_engage(session, robot, queries.on_estop, rejects)
         stop_serving = [
             bus.serve(
                 session,
@@ -341,14 +341,8 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
                 rejects,
                 "controller",
             ),
-            bus.serve(
-                session,
-                keys.estop(robot),
-                EStop,
-                queries.get_estop,
-                queries.set_estop,
-                rejects,
-                "controller",
+            *serve_estop(
+                session, robot, queries.get_estop, queries.set_estop, rejects, "controller"
             ),
         ]
         token = bus.declare_token(session, keys.health(robot, "controller"))

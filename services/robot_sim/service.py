@@ -18,7 +18,7 @@ import numpy as np
 import zenoh
 
 from bioimp import bus
-from bioimp.estop import latched_at_startup
+from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
 from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
 from bioimp.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
@@ -156,9 +156,7 @@ class RobotSide:
             sim.engage_estop(latched.reason, latched.source)
         self._undeclare = [
             session.declare_subscriber(keys.joint_command(robot), self._on_command).undeclare,
-            bus.subscribe(
-                session, keys.estop(robot), EStop, lambda m, _s: self._on_estop(m), self.rejects
-            ).undeclare,
+            subscribe_engage(session, robot, self._on_estop, self.rejects).undeclare,
             bus.subscribe(
                 session,
                 keys.perturb(robot),
@@ -175,15 +173,7 @@ class RobotSide:
                 self.rejects,
                 "robot",
             ),
-            bus.serve(
-                session,
-                keys.estop(robot),
-                EStop,
-                self._get_estop,
-                self._set_estop,
-                self.rejects,
-                "robot",
-            ),
+            *serve_estop(session, robot, self._get_estop, self._set_estop, self.rejects, "robot"),
         ]
         self.token = bus.declare_token(session, keys.health(robot, "robot"))
 

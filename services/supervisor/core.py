@@ -591,7 +591,7 @@ class Supervisor:
             source=f"supervisor:{who}"[:64],
         )
         acks, refusals = self._acks(
-            "estop_reset", await self._query(keys.estop(link.robot), Ack, msg)
+            "estop_reset", await self._query(keys.estop_reset(link.robot), Ack, msg)
         )
         audit: dict[str, Any] = {
             "who": who,

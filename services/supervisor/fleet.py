@@ -20,6 +20,7 @@ import zenoh
 from pydantic import BaseModel
 
 from bioimp import bus
+from bioimp.estop import engage_only, subscribe_engage
 from schemas import keys
 from schemas.codec import Rejected, decode
 from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState
@@ -112,7 +113,7 @@ class RobotLink:
                 lambda m, _s: setattr(self, "robot_status", m),
                 rejects,
             ),
-            bus.subscribe(session, keys.estop(robot), EStop, self._on_estop_sample, rejects),
+            subscribe_engage(session, robot, self._on_estop_sample, rejects),
         ):
             self._undeclare.append(sub.undeclare)
         self.estop_publisher = bus.Publisher(session, keys.estop(robot), EStop, bus.SAFETY)
@@ -127,7 +128,7 @@ class RobotLink:
                 keys.estop(robot),
                 EStop,
                 self._estop_report,
-                self._on_estop_set,
+                engage_only("supervisor", self._on_estop_set),
                 rejects,
                 side="supervisor",
             )
@@ -153,11 +154,11 @@ class RobotLink:
                 since = was.since_ns if engaged and was.engaged else time.time_ns()
                 self._latch = Latch(engaged, reason, source, since)
 
-    def _on_estop_sample(self, msg: EStop, _sample: zenoh.Sample) -> None:
-        self.set_latch(msg.engaged, msg.reason, msg.source)
+    def _on_estop_sample(self, msg: EStop) -> None:
+        self.set_latch(True, msg.reason, msg.source)
 
     def _on_estop_set(self, msg: EStop) -> Ack:
-        self.set_latch(msg.engaged, msg.reason, msg.source)
+        self.set_latch(True, msg.reason, msg.source)
         return Ack(side="supervisor")
 
     def _estop_report(self) -> EStopReport:

@@ -229,7 +229,7 @@ def estop_report(stack: Stack) -> EStopReport:
 
 def reset(stack: Stack) -> list[QueryReply[Ack]]:
     release = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, reason="test reset")
-    return query(stack.session, keys.estop(ROBOT), Ack, payload=release, timeout=5)
+    return query(stack.session, keys.estop_reset(ROBOT), Ack, payload=release, timeout=5)
 
 
 def reset_and_wait_enabled(stack: Stack, mark: int) -> None:

@@ -309,7 +309,17 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
         clear = EStop(
             seq=0, stamp_ns=time.time_ns(), engaged=False, reason="clear", source="pytest"
         )
-        acks = {r.value.side for r in query(session, estop_key, Ack, clear) if r.value}
+        # Anyone may write the estop key (the router lets every identity engage), so a
+        # reset there is refused, published or asked: only estop/reset resets.
+        robot_side.estops.put(clear.model_copy(update={"seq": robot_side.estops.next_seq()}))
+        robot_side.wait_status(
+            lambda s: s.rejected.get("reset_by_put") == 1 and s.estop_engaged,
+            what="a published reset counted and ignored",
+        )
+        refused = [r.error for r in query(session, estop_key, Ack, clear) if r.error]
+        assert [(e.side, e.error) for e in refused] == [("controller", "refused")], refused
+        assert controller_report() is not None and controller_report().engaged  # type: ignore[union-attr]
+        acks = {r.value.side for r in query(session, keys.estop_reset(ROBOT), Ack, clear) if r.value}
         assert "controller" in acks
         assert controller_report() == EStopReport(
             side="controller", engaged=False, reason="clear", source="pytest"

@@ -303,7 +303,7 @@ def test_realtime_watchdog_estop_limits_and_perturbation(
     watch.wait(lambda s: True, "one more status")
     watch.wait(lambda s: s.mode == "estop", "still latched while commands keep coming")
     reset = EStop(seq=1, stamp_ns=time.time_ns(), engaged=False, source="pytest")
-    (ack,) = bus.query(session, keys.estop(ROBOT), Ack, reset, timeout=QUERY_S)
+    (ack,) = bus.query(session, keys.estop_reset(ROBOT), Ack, reset, timeout=QUERY_S)
     assert ack.value == Ack(side="robot")
     watch.wait(lambda s: s.mode == "torque" and not s.estop_engaged, "torque after reset")
 
@@ -355,8 +355,8 @@ def test_a_sim_started_under_an_engaged_estop_holds_and_applies_no_command(
 
         # Released, the same commands move the arm at once: they would have while latched.
         reset = EStop(seq=0, stamp_ns=time.time_ns(), engaged=False, source="pytest")
-        acks = bus.query(session, keys.estop(ROBOT), Ack, reset, timeout=QUERY_S)
-        assert {a.value.side for a in acks if a.value} == {"robot", "supervisor"}
+        acks = bus.query(session, keys.estop_reset(ROBOT), Ack, reset, timeout=QUERY_S)
+        assert {a.value.side for a in acks if a.value} == {"robot"}
         wait_until(
             lambda: np.abs(np.array(controller.states[-1].position) - Q0).max() > 0.05,
             30,

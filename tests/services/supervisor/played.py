@@ -45,6 +45,7 @@ class PlayedSide:
         self._undeclare: list[Callable[[], None]] = [
             session.declare_queryable(keys.limits(robot), self._on_limits).undeclare,
             session.declare_queryable(keys.estop(robot), self._on_estop).undeclare,
+            session.declare_queryable(keys.estop_reset(robot), self._on_estop).undeclare,
             bus.subscribe(
                 session, keys.estop(robot), EStop, self._on_sample, bus.RejectCounter("played")
             ).undeclare,
