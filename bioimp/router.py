@@ -10,6 +10,7 @@ import argparse
 import logging
 import threading
 
+import zenoh
 from pydantic import Field
 
 from bioimp.bus import listen_endpoints, make_config, open_session
@@ -51,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(settings: RouterSettings, stop: threading.Event) -> int:
+    # Zenoh's own log (stdout) only when asked for, e.g. the ACL's refusals: RUST_LOG=info,
+    # zenoh::net::routing::interceptor::access_control=debug (bioimp.secure.ROUTER_RUST_LOG).
+    zenoh.try_init_log_from_env()
     endpoints = ", ".join(listen_endpoints(make_config(settings, mode="router"), "router"))
     if settings.realtime:
         log.info("scheduler: %s", prioritise_io())

@@ -1,290 +1,354 @@
-"""Zenoh across machines: the example mutual-TLS + ACL router (deploy/tls-acl) lets in only who it should.
+"""The bus's access-control list, cell by cell: docs/deploy.md's table against a real router.
 
-A real ``bioimp router --zenoh-config`` runs the example config with freshly generated test
-certificates (in the test's tmp dir). Sessions present one certificate each; the ACL matches
-their common name. Only ``supervisor`` may query gains/limits, only ``controller`` may publish
-joint commands; a node with another common name, no certificate or a foreign CA gets nothing.
+``bioimp certs`` makes a CA, a certificate per identity (and one more, common name
+``intruder``, from the same CA) and the router's config (mutual TLS + ``bioimp.secure.acl()``);
+a real ``bioimp router --zenoh-config`` runs it. The test reads the table in docs/deploy.md and,
+for every row, has every identity try the row's message over its own mutual-TLS session:
+each ✓ must get through and each ✗ must not. Identities write under a robot id of their own
+(``acl-<identity>``), so whoever receives a message knows who sent it. The *no certificate*
+column (and a certificate from another CA) is the connection test: no session at all.
 """
 
 from __future__ import annotations
 
-import importlib.util
-import time
+import json
+import re
+import threading
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 import zenoh
 
-from bioimp.bus import CONTROL, Publisher, RejectCounter, open_session, query, serve, subscribe
+from bioimp.bus import open_session
+from bioimp.secure import CONFIG, IDENTITIES, ROUTER, ROUTER_RUST_LOG, make_bundle
 from bioimp.settings import ServiceSettings
-from schemas import keys
-from schemas.messages import Ack, EStop, Gains, JointCommand, SafetyLimits
-from schemas.presets import preset
 from tests.support import REPO, Proc, on_free_port, wait_until
 
-DEPLOY = REPO / "deploy" / "tls-acl"
-ROBOT = "baxter-left"
-EXAMPLE_CERT_DIR = "/etc/bioimp/tls"
+DOC = REPO / "docs" / "deploy.md"
+INTRUDER = "intruder"
+COLUMNS = {**{name: name for name in IDENTITIES}, "another CN": INTRUDER}
+NO_CERT = "no certificate"
+REFUSED_WAIT_S = 2.0
+"""How long a refused declaration is given to show up anyway, after the allowed ones have."""
 
 
-def load_make_certs() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("make_certs", DEPLOY / "make_certs.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+@dataclass(frozen=True)
+class Row:
+    what: str
+    key: str
+    message: str
+    allowed: frozenset[str]  # identities (and INTRUDER) with ✓
+    no_cert: bool
 
 
-def render(example: str, out: Path, cert_dir: Path, identity: str | None = None) -> Path:
-    """The example config with its certificate paths pointing at the test's certificates."""
-    text = (DEPLOY / example).read_text().replace(EXAMPLE_CERT_DIR, str(cert_dir))
-    if identity is not None:
-        text = text.replace("/controller.", f"/{identity}.")
-    out.write_text(text)
-    return out
+def acl_table() -> list[Row]:
+    """The rows of docs/deploy.md's access-control table."""
+    lines = DOC.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| what | key | message |"))
+    header = [c.strip() for c in lines[start].strip("|").split("|")]
+    assert header[3:] == [*COLUMNS, NO_CERT], f"the table's columns changed: {header}"
+    rows = []
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        marks = dict(zip(header[3:], cells[3:], strict=True))
+        assert set(marks.values()) <= {"✓", "✗"}, line
+        rows.append(
+            Row(
+                what=cells[0],
+                key=cells[1].strip("`"),
+                message=cells[2],
+                allowed=frozenset(COLUMNS[c] for c in COLUMNS if marks[c] == "✓"),
+                no_cert=marks[NO_CERT] == "✓",
+            )
+        )
+    return rows
+
+
+ROWS = acl_table()
 
 
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    make_certs = load_make_certs()
     root = tmp_path_factory.mktemp("tls")
-    ours = root / "ours"
-    make_certs.make_certs(
-        ours, [*make_certs.SERVICE_IDENTITIES, "intruder"], hosts=["localhost"], ips=["127.0.0.1"]
-    )
-    # Same common name as the real supervisor, signed by a CA the router does not trust.
-    foreign = root / "foreign"
-    make_certs.make_certs(foreign, ["supervisor"])
+    ours, foreign = root / "ours", root / "foreign"
+    # INTRUDER: our CA, a common name the ACL does not know (a mis-issued certificate).
+    make_bundle(ours, (*IDENTITIES, INTRUDER), hosts=["localhost"], ips=["127.0.0.1"])
+    make_bundle(foreign, ("supervisor",))
     return {"ours": ours, "foreign": foreign, "root": root}
 
 
 @pytest.fixture(scope="module")
-def tls_router(pki: dict[str, Path]) -> Iterator[str]:
-    """One router for the module: its ACL is stateless, each test opens its own sessions."""
-    config = render("router.json5", pki["root"] / "router.json5", pki["ours"])
+def tls_router(pki: dict[str, Path]) -> Iterator[tuple[str, Proc]]:
+    """One router for the module: its ACL is stateless; sessions write under their own ids."""
+    config = pki["ours"] / ROUTER / CONFIG
     started: list[Proc] = []
 
     def start(port: int) -> str:
         endpoint = f"tls/127.0.0.1:{port}"
         args = ["router", "--zenoh-config", str(config), "--listen", endpoint]
-        started.append(Proc(args, pki["root"], "tls-router"))
+        env = {"RUST_LOG": ROUTER_RUST_LOG}
+        started.append(Proc(args, pki["root"], "tls-router", env=env))
         started[-1].wait_output("router ready")
         return endpoint
 
     try:
-        yield on_free_port(start)
+        endpoint = on_free_port(start)
+        yield endpoint, started[-1]
     finally:
         for proc in started:
             proc.stop()
 
 
-@pytest.fixture
-def identity_session(
-    tls_router: str, pki: dict[str, Path], tmp_path: Path
-) -> Iterator[Callable[..., zenoh.Session]]:
-    opened: list[zenoh.Session] = []
+def open_as(endpoint: str, pki: dict[str, Path], name: str) -> zenoh.Session:
+    settings = ServiceSettings(connect=[endpoint], zenoh_config=pki["ours"] / name / CONFIG)
+    return open_session(settings, wait_s=10)
 
-    def open_as(identity: str, cert_dir: Path | None = None) -> zenoh.Session:
-        config = render(
-            "service.json5", tmp_path / f"{identity}.json5", cert_dir or pki["ours"], identity
-        )
-        settings = ServiceSettings(connect=[tls_router], zenoh_config=config)
-        session = open_session(settings, wait_s=3)
-        opened.append(session)
-        return session
 
-    yield open_as
-    for session in opened:
+@pytest.fixture(scope="module")
+def sessions(
+    tls_router: tuple[str, Proc], pki: dict[str, Path]
+) -> Iterator[tuple[dict[str, zenoh.Session], dict[str, zenoh.Session]]]:
+    """(tryers, ends): every identity's session that tries the cell, and a second session per
+    identity for the other end of the probe. Two, because a session delivers its own puts,
+    queries and tokens to itself without the router: no ACL sees those."""
+    endpoint, _router = tls_router
+    tryers = {name: open_as(endpoint, pki, name) for name in COLUMNS.values()}
+    ends = {name: open_as(endpoint, pki, name) for name in IDENTITIES}
+    yield tryers, ends
+    for session in (*tryers.values(), *ends.values()):
         session.close()
 
 
-def test_example_configs_are_valid_zenoh_configs(pki: dict[str, Path], tmp_path: Path) -> None:
-    for example in ("router.json5", "service.json5"):
-        config = zenoh.Config.from_file(str(render(example, tmp_path / example, pki["ours"])))
-        assert config.get_json("transport/link/tls/enable_mtls") == "true", example
-    router = zenoh.Config.from_file(str(render("router.json5", tmp_path / "r.json5", pki["ours"])))
-    assert router.get_json("access_control/enabled") == "true"
-    assert router.get_json("access_control/default_permission") == '"deny"'
+Sessions = tuple[dict[str, zenoh.Session], dict[str, zenoh.Session]]
 
 
-def test_private_keys_are_written_private(pki: dict[str, Path]) -> None:
-    modes = {p.name: p.stat().st_mode & 0o777 for p in pki["ours"].glob("*.key")}
-    assert modes and all(mode == 0o600 for mode in modes.values()), f"key file modes: {modes}"
-    assert not (pki["ours"] / "ca.key").exists(), "the CA key is kept only on request"
+def key_of(identity: str, suffix: str) -> str:
+    return f"bioimp/acl-{identity}/{suffix}"
 
 
-def gains_server(session: zenoh.Session) -> tuple[list[Gains], Callable[[], None]]:
-    applied: list[Gains] = []
-
-    def on_set(gains: Gains) -> Ack:
-        applied.append(gains)
-        return Ack(side="controller", revision=len(applied))
-
-    stop = serve(
-        session,
-        keys.gains(ROBOT),
-        Gains,
-        lambda: preset("sawing"),
-        on_set,
-        RejectCounter("gains"),
-        side="controller",
-    )
-    return applied, stop
+def sender(key: str) -> str:
+    return key.split("/")[1].removeprefix("acl-")
 
 
-def test_only_the_supervisor_can_set_gains(identity_session: Callable[..., zenoh.Session]) -> None:
-    controller = identity_session("controller")
-    applied, stop_serving = gains_server(controller)
-    try:
-        proposal = preset("sawing").model_copy(update={"a": 0.01})
-        for intruder in ("intruder", "robot", "recorder"):
-            replies = query(identity_session(intruder), keys.gains(ROBOT), Ack, proposal, 0.5)
-            assert replies == [], f"{intruder} got {len(replies)} replies to a gains set"
-        # The queryable serves queries in order: had any refused set reached it, it would have
-        # been applied before this one.
-        supervisor = identity_session("supervisor")
-        replies = wait_until(
-            lambda: query(supervisor, keys.gains(ROBOT), Ack, proposal, 1.0),
-            10,
-            "the supervisor's gains set to be acknowledged",
-        )
-        assert replies[0].value == Ack(side="controller", revision=1), replies
-        assert len(applied) == 1, f"{len(applied)} gains sets reached the controller, expected 1"
-        current = query(supervisor, keys.gains(ROBOT), Gains, None, 1.0)
-        assert current and current[0].value is not None, f"supervisor get failed: {current}"
-    finally:
-        stop_serving()
+def first_allowed(message: str, key: str) -> str:
+    """An identity the table lets send ``message`` on ``key`` (the other end of a probe)."""
+    row = next(r for r in ROWS if r.message == message and r.key == key)
+    return sorted(row.allowed)[0]
 
 
-def test_only_the_supervisor_can_set_limits(identity_session: Callable[..., zenoh.Session]) -> None:
-    robot = identity_session("robot")
-    applied: list[SafetyLimits] = []
-    stop_serving = serve(
-        robot,
-        keys.limits(ROBOT),
-        SafetyLimits,
-        lambda: SafetyLimits(),
-        lambda limits: (applied.append(limits), Ack(side="robot", revision=limits.revision))[1],
-        RejectCounter("limits"),
-        side="robot",
+class Seen:
+    def __init__(self) -> None:
+        self.senders: set[str] = set()
+        self.lock = threading.Lock()
+
+    def add(self, key: str) -> None:
+        self.add_name(sender(key))
+
+    def add_name(self, name: str) -> None:
+        with self.lock:
+            self.senders.add(name)
+
+    def get(self) -> set[str]:
+        with self.lock:
+            return set(self.senders)
+
+
+def probe_put(row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]) -> set[str]:
+    seen = Seen()
+    sub = ends["recorder"].declare_subscriber(
+        f"bioimp/*/{row.key}", lambda s: seen.add(str(s.key_expr))
     )
     try:
-        proposal = SafetyLimits(revision=7, command_timeout_s=0.5)
-        for intruder in ("intruder", "controller"):
-            replies = query(identity_session(intruder), keys.limits(ROBOT), Ack, proposal, 0.5)
-            assert replies == [], f"{intruder} got {len(replies)} replies to a limits set"
-        supervisor = identity_session("supervisor")
-        replies = wait_until(
-            lambda: query(supervisor, keys.limits(ROBOT), Ack, proposal, 1.0),
-            10,
-            "the supervisor's limits set to be acknowledged",
-        )
-        assert replies[0].value == Ack(side="robot", revision=7), replies
-        assert len(applied) == 1, f"{len(applied)} limits sets reached the robot, expected 1"
+
+        def one_round() -> bool:
+            for name, session in tryers.items():
+                session.put(key_of(name, row.key), name.encode())
+            return row.allowed <= seen.get()
+
+        wait_until(one_round, 20, f"{sorted(row.allowed)} to get through ({row.what})")
+        for _ in range(20):  # more refused puts, each round followed by allowed ones
+            one_round()
+        wait_until(one_round, 10, "the last round")
+        if not row.allowed:  # no allowed put to wait for: give a refused one time to arrive
+            threading.Event().wait(REFUSED_WAIT_S)
+        return seen.get()
     finally:
-        stop_serving()
+        sub.undeclare()
 
 
-def test_only_the_controller_can_publish_joint_commands(
-    identity_session: Callable[..., zenoh.Session],
-) -> None:
-    received: list[JointCommand] = []
-    subscriber = subscribe(
-        identity_session("robot"),
-        keys.joint_command(ROBOT),
-        JointCommand,
-        lambda command, _sample: received.append(command),
-        RejectCounter("command"),
+def probe_token(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
+    tokens = [s.liveliness().declare_token(key_of(n, row.key)) for n, s in tryers.items()]
+
+    def alive() -> set[str]:
+        replies = ends["operator"].liveliness().get(f"bioimp/*/{row.key}", timeout=2.0)
+        return {sender(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+
+    try:
+        wait_until(lambda: row.allowed <= alive(), 20, f"{sorted(row.allowed)} tokens")
+        threading.Event().wait(REFUSED_WAIT_S)  # give a refused token the chance to appear
+        return alive()
+    finally:
+        for token in tokens:
+            token.undeclare()
+
+
+def probe_query(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
+    seen = Seen()
+
+    def on_query(query: zenoh.Query) -> None:
+        seen.add(str(query.key_expr))
+        query.reply(query.key_expr, b"ok")
+
+    server = ends[first_allowed("declare_queryable", row.key)]
+    queryable = server.declare_queryable(f"bioimp/*/{row.key}", on_query)
+    try:
+
+        def answered(name: str) -> bool:
+            replies = tryers[name].get(key_of(name, row.key), timeout=2.0)
+            return any(r.ok is not None for r in replies)
+
+        assert row.allowed, "a query row needs someone allowed, to know the server is up"
+        probe = sorted(row.allowed)[0]
+        wait_until(lambda: answered(probe), 20, f"the {row.key} queryable to be reachable")
+        got = {name for name in tryers if answered(name)}
+        assert seen.get() == got, f"the server saw {seen.get()}, answered were {got}"
+        return got
+    finally:
+        queryable.undeclare()
+
+
+def probe_queryable(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
+    def replier(name: str) -> Callable[[zenoh.Query], None]:
+        return lambda query: query.reply(key_of(name, row.key), name.encode())
+
+    queryables = [s.declare_queryable(key_of(n, row.key), replier(n)) for n, s in tryers.items()]
+    asker = ends[first_allowed("query", row.key)]
+
+    def served() -> set[str]:
+        replies = asker.get(f"bioimp/*/{row.key}", timeout=2.0)
+        return {sender(str(r.ok.key_expr)) for r in replies if r.ok is not None}
+
+    try:
+        wait_until(lambda: row.allowed <= served(), 20, f"{sorted(row.allowed)} queryables")
+        threading.Event().wait(REFUSED_WAIT_S)
+        return served()
+    finally:
+        for queryable in queryables:
+            queryable.undeclare()
+
+
+def probe_subscribe(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
+    received = Seen()
+
+    def receiver(name: str) -> Callable[[zenoh.Sample], None]:
+        return lambda _sample: received.add_name(name)
+
+    subs = [s.declare_subscriber(f"bioimp/{row.key}", receiver(n)) for n, s in tryers.items()]
+    publisher = ends[first_allowed("put", "joint_state")]
+    try:
+
+        def delivered() -> bool:
+            publisher.put(key_of("robot", "joint_state"), b"state")
+            return row.allowed <= received.get()
+
+        wait_until(delivered, 20, f"{sorted(row.allowed)} to receive")
+        for _ in range(20):
+            delivered()
+        wait_until(delivered, 10, "the last sample")
+        return received.get()
+    finally:
+        for sub in subs:
+            sub.undeclare()
+
+
+def probe_liveliness_query(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
+    token = ends["controller"].liveliness().declare_token(
+        key_of("controller", "health/controller")
     )
-    # A recorder subscribes too: it receives commands though it may not send them.
-    recorded: list[JointCommand] = []
-    recorder_sub = subscribe(
-        identity_session("recorder"),
-        keys.joint_command(ROBOT),
-        JointCommand,
-        lambda command, _sample: recorded.append(command),
-        RejectCounter("recorder"),
-    )
-    publishers = {
-        name: Publisher(identity_session(name), keys.joint_command(ROBOT), JointCommand, CONTROL)
-        for name in ("intruder", "robot", "supervisor", "controller")
+    try:
+
+        def sees(name: str) -> bool:
+            replies = tryers[name].liveliness().get(f"bioimp/{row.key}", timeout=2.0)
+            return any(r.ok is not None for r in replies)
+
+        wait_until(lambda: sees("controller"), 20, "the token to be seen")
+        return {name for name in tryers if sees(name)}
+    finally:
+        token.undeclare()
+
+
+Probe = Callable[[Row, dict[str, zenoh.Session], dict[str, zenoh.Session]], set[str]]
+PROBES: dict[str, Probe] = {
+    "put": probe_put,
+    "liveliness_token": probe_token,
+    "query": probe_query,
+    "declare_queryable": probe_queryable,
+    "declare_subscriber": probe_subscribe,
+    "liveliness_query": probe_liveliness_query,
+}
+
+
+def test_the_table_covers_every_identity_and_message_kind() -> None:
+    assert len(ROWS) >= 25, ROWS
+    assert {r.message for r in ROWS} == set(PROBES)
+    assert not any(r.no_cert for r in ROWS), "nothing is allowed without a certificate"
+    assert not any(INTRUDER in r.allowed for r in ROWS), "an unknown common name gets nothing"
+
+
+@pytest.mark.parametrize("row", ROWS, ids=[f"{r.message}:{r.key}" for r in ROWS])
+def test_every_cell_of_the_acl_table(row: Row, sessions: Sessions) -> None:
+    got = PROBES[row.message](row, *sessions)
+    wrong = {
+        column: ("got through" if COLUMNS[column] in got else "was refused")
+        for column in COLUMNS
+        if (COLUMNS[column] in got) != (COLUMNS[column] in row.allowed)
     }
-    marker = {"intruder": 11.0, "robot": 12.0, "supervisor": 13.0, "controller": 1.0}
-    rounds = 50
-    try:
-        # Interleaved, so every refused put was sent before the controller's last one.
-        for i in range(rounds):
-            for name, publisher in publishers.items():
-                publisher.put(
-                    JointCommand(
-                        seq=publisher.next_seq(),
-                        stamp_ns=time.time_ns(),
-                        state_seq=i,
-                        effort=[marker[name]] * 7,
-                    )
-                )
-        wait_until(
-            lambda: (
-                sum(c.effort[0] == 1.0 for c in received) >= rounds * 0.9
-                and len(recorded) >= rounds * 0.9
-            ),
-            10,
-            "the controller's commands to reach the robot side and the recorder",
-        )
-        senders = sorted({c.effort[0] for c in received} - {1.0})
-        assert senders == [], f"commands from unauthorised sessions arrived (markers {senders})"
-        from_controller = sum(c.effort[0] == 1.0 for c in received)
-        assert from_controller <= rounds
-    finally:
-        subscriber.undeclare()
-        recorder_sub.undeclare()
+    assert not wrong, f"{row.what} ({row.message} on {row.key}): {wrong}"
 
 
-def test_any_service_identity_can_engage_the_estop(
-    identity_session: Callable[..., zenoh.Session],
-) -> None:
-    engaged: list[EStop] = []
-    subscribe(
-        identity_session("robot"),
-        keys.estop(ROBOT),
-        EStop,
-        lambda estop, _sample: engaged.append(estop),
-        RejectCounter("estop"),
-    )
-    publisher = Publisher(identity_session("recorder"), keys.estop(ROBOT), EStop, CONTROL)
-
-    def send() -> bool:
-        publisher.put(EStop(seq=publisher.next_seq(), stamp_ns=time.time_ns(), engaged=True))
-        return bool(engaged)
-
-    wait_until(send, 10, "an e-stop from the recorder's identity to reach the robot side")
+def test_refusals_are_in_the_routers_log(tls_router: tuple[str, Proc], sessions: Sessions) -> None:
+    _endpoint, router = tls_router
+    tryers, _ends = sessions
+    tryers["recorder"].put(key_of("recorder", "joint_command"), b"forged")
+    wait_until(
+        lambda: re.search(r"unauthorized to Put \(ingress\) on bioimp/acl-recorder/joint_command",
+                          router.output()),
+        10,
+        "the router to log the refused put",
+    )  # fmt: skip
+    assert "did not match any configured ACL subject" in router.output()
 
 
 @pytest.mark.parametrize("how", ["no certificate", "foreign CA"])
 def test_sessions_without_a_trusted_certificate_cannot_connect(
-    tls_router: str, pki: dict[str, Path], tmp_path: Path, how: str
+    tls_router: tuple[str, Proc], pki: dict[str, Path], tmp_path: Path, how: str
 ) -> None:
-    config = render("service.json5", tmp_path / "c.json5", pki["foreign"], "supervisor")
+    endpoint, _router = tls_router
+    config = json.loads((pki["foreign"] / "supervisor" / CONFIG).read_text())
+    tls = config["transport"]["link"]["tls"]
+    tls["root_ca_certificate"] = str(pki["ours"] / "supervisor" / "ca.pem")  # trusts the router
     if how == "no certificate":
-        text = config.read_text()
-        text = text.replace(str(pki["foreign"]) + "/ca.pem", str(pki["ours"]) + "/ca.pem")
-        text = "\n".join(
-            line for line in text.splitlines() if "connect_" not in line and "mtls" not in line
-        )
-        config.write_text(text)
-    else:
-        # Trust the router (our CA) but present a supervisor certificate from another CA.
-        config.write_text(
-            config.read_text().replace(
-                str(pki["foreign"]) + "/ca.pem", str(pki["ours"]) + "/ca.pem"
-            )
-        )
-    settings = ServiceSettings(connect=[tls_router], zenoh_config=config)
+        for field in ("connect_certificate", "connect_private_key", "enable_mtls"):
+            del tls[field]
+    path = tmp_path / "client.json5"
+    path.write_text(json.dumps(config))
     with pytest.raises(ConnectionError):
-        open_session(settings, wait_s=0.5).close()
+        open_session(ServiceSettings(connect=[endpoint], zenoh_config=path), wait_s=0.5).close()
     # The same endpoint with a trusted supervisor certificate connects: the refusal above is
     # the certificate's, not the router's or the endpoint's.
-    trusted = render("service.json5", tmp_path / "ok.json5", pki["ours"], "supervisor")
-    open_session(ServiceSettings(connect=[tls_router], zenoh_config=trusted), wait_s=3).close()
+    trusted = pki["ours"] / "supervisor" / CONFIG
+    open_session(ServiceSettings(connect=[endpoint], zenoh_config=trusted), wait_s=3).close()
