@@ -4,10 +4,17 @@
 #   docker compose up --build                          # router, sim, controller, supervisor, recorder
 #   COMPOSE_PROFILES=gateway docker compose up --build # the Baxter gateway instead of the sim
 #
+# Secure by default: the one-shot `certs` service makes a private CA and one certificate per
+# identity (bioimp certs), each into a volume of its own; the router runs mutual TLS with the
+# access-control list of docs/deploy.md, and each service mounts only its own volume (its own
+# key) and connects over tls/. On a closed lab bench only, plain TCP is an explicit opt-out:
+#   docker compose -f compose.yaml -f compose.plain.yaml up --build
+#
 # The robot side is chosen by profile (.env enables `sim` by default); with the gateway the
 # controller runs on its internal clock (gateway-controller), as with `bioimp up`. Every service connects
 # to the router by name; across machines only --connect changes (docs/deploy.md). The
-# service command lines below are the ones tests/deploy runs (with only the endpoints changed).
+# service command lines below are the ones tests/deploy runs (with only the endpoints and the
+# certificate directory changed).
 #
 # Placement: `bioimp up` puts the real-time pair (robot side + controller) on one CPU over a
 # direct peer link. Here the pair still talks through the router container, and pinning the
@@ -38,14 +45,43 @@ x-bioimp: &bioimp
     start_interval: 1s
 
 services:
+  # One-shot: a CA and a certificate per identity, each into its own volume; kept on later
+  # starts (--if-missing). The CA's key is not kept: nothing else can be signed by it.
+  certs:
+    image: bioimp:0.1.0
+    build:
+      context: .
+      dockerfile: Dockerfile
+    user: "0:0" # writes the volumes, then gives the services' to the image's user (10001)
+    restart: "no"
+    command:
+      [
+        "certs", "--out", "/tls", "--host", "router", "--host", "localhost",
+        "--identity", "controller", "--identity", "robot", "--identity", "supervisor",
+        "--identity", "recorder", "--mounted-at", "/etc/bioimp/tls", "--owner", "10001",
+        "--if-missing",
+      ]
+    volumes:
+      - tls-router:/tls/router
+      - tls-controller:/tls/controller
+      - tls-robot:/tls/robot
+      - tls-supervisor:/tls/supervisor
+      - tls-recorder:/tls/recorder
+
   router:
     image: eclipse/zenoh:1.10.2 # the zenohd matching eclipse-zenoh in the image (Dockerfile)
     restart: unless-stopped
     # REST (the healthcheck's probe) on the container's loopback only: on the network it
     # would let any neighbour put samples on any key.
-    command: ["-c", "/etc/zenoh/router.json5", "--rest-http-port", "127.0.0.1:8000"]
+    command: ["-c", "/etc/bioimp/tls/zenoh.json5", "--rest-http-port", "127.0.0.1:8000"]
+    environment:
+      # Every message the access-control list refuses is logged (bioimp.secure.ROUTER_RUST_LOG).
+      RUST_LOG: info,zenoh::net::routing::interceptor::access_control=debug,zenoh_link_tls=debug
     volumes:
-      - ./deploy/router.json5:/etc/zenoh/router.json5:ro
+      - tls-router:/etc/bioimp/tls:ro
+    depends_on:
+      certs:
+        condition: service_completed_successfully
     ports:
       - "${BIOIMP_ZENOH_BIND:-127.0.0.1}:7447:7447"
     healthcheck:
@@ -56,7 +92,13 @@ services:
   controller: &controller
     <<: *bioimp
     profiles: [sim]
-    command: ["controller", "--preset", "sawing", "--connect", "tcp/router:7447"]
+    command:
+      [
+        "controller", "--preset", "sawing",
+        "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+      ]
+    volumes:
+      - tls-controller:/etc/bioimp/tls:ro
     # Real-time scheduling: SCHED_FIFO within rtprio and mlockall within memlock. Where the
     # host refuses (e.g. no RT budget for containers), the controller falls back and its
     # status says which scheduler it got.
@@ -68,13 +110,22 @@ services:
         hard: -1
     healthcheck:
       <<: *health
-      test: ["CMD", "bioimp", "health", "controller", "--connect", "tcp/router:7447"]
+      test:
+        [
+          "CMD", "bioimp", "health", "controller",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+        ]
 
   sim:
     <<: *bioimp
     profiles: [sim]
     command:
-      ["sim", "--clock", "realtime", "--scenario", "sawing", "--connect", "tcp/router:7447"]
+      [
+        "sim", "--clock", "realtime", "--scenario", "sawing",
+        "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+      ]
+    volumes:
+      - tls-robot:/etc/bioimp/tls:ro
     # Started after the controller and so stopped before it: the robot side is the last
     # process up and the first one down.
     depends_on:
@@ -87,7 +138,11 @@ services:
       rtprio: 99
     healthcheck:
       <<: *health
-      test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
+      test:
+        [
+          "CMD", "bioimp", "health", "robot",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+        ]
 
   # With Baxter the controller ticks on its own 1 kHz clock: the robot publishes its state at
   # about 100 Hz, and the law's increments are per 1 ms tick.
@@ -95,12 +150,17 @@ services:
     <<: *controller
     profiles: [gateway]
     command:
-      ["controller", "--preset", "sawing", "--clock", "internal", "--connect", "tcp/router:7447"]
+      [
+        "controller", "--preset", "sawing", "--clock", "internal",
+        "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+      ]
 
   gateway:
     <<: *bioimp
     profiles: [gateway]
-    command: ["gateway", "--connect", "tcp/router:7447"]
+    command: ["gateway", "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447"]
+    volumes:
+      - tls-robot:/etc/bioimp/tls:ro
     environment:
       BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
       # Passed through from your shell: Baxter's master (http://<serial>.local:11311) and
@@ -118,7 +178,11 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *health
-      test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
+      test:
+        [
+          "CMD", "bioimp", "health", "robot",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+        ]
 
   supervisor:
     <<: *bioimp
@@ -128,7 +192,7 @@ services:
         "--host", "0.0.0.0",
         "--port", "8000",
         "--state-dir", "/var/lib/bioimp",
-        "--connect", "tcp/router:7447",
+        "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
       ]
     environment:
       BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
@@ -138,13 +202,14 @@ services:
       - "${BIOIMP_DASHBOARD_BIND:-127.0.0.1}:${BIOIMP_DASHBOARD_PORT:-8000}:8000"
     volumes:
       - state:/var/lib/bioimp
+      - tls-supervisor:/etc/bioimp/tls:ro
     healthcheck:
       <<: *health
       test:
         [
           "CMD", "bioimp", "health", "supervisor",
           "--http", "http://127.0.0.1:8000/api/v1/healthz",
-          "--connect", "tcp/router:7447",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
         ]
 
   recorder:
@@ -152,13 +217,23 @@ services:
     # A file per start: a restarted recorder must not overwrite what was recorded before.
     entrypoint: ["sh", "-c"]
     command:
-      - exec bioimp record --out "/recordings/bioimp-$$(date -u +%Y%m%dT%H%M%SZ).mcap" --connect tcp/router:7447
+      - exec bioimp record --out "/recordings/bioimp-$$(date -u +%Y%m%dT%H%M%SZ).mcap" --zenoh-config /etc/bioimp/tls/zenoh.json5 --connect tls/router:7447
     volumes:
       - recordings:/recordings
+      - tls-recorder:/etc/bioimp/tls:ro
     healthcheck:
       <<: *health
-      test: ["CMD", "bioimp", "health", "recorder", "--connect", "tcp/router:7447"]
+      test:
+        [
+          "CMD", "bioimp", "health", "recorder",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+        ]
 
 volumes:
   state:
   recordings:
+  tls-router:
+  tls-controller:
+  tls-robot:
+  tls-supervisor:
+  tls-recorder:

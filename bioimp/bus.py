@@ -8,6 +8,7 @@ loop without stalling Zenoh's receive path.
 from __future__ import annotations
 
 import contextlib
+import ipaddress
 import json
 import logging
 import queue
@@ -74,6 +75,22 @@ def listen_endpoints(config: zenoh.Config, mode: str) -> list[str]:
     return [str(e) for e in endpoints]
 
 
+def plain_beyond_loopback(endpoints: list[str]) -> list[str]:
+    """The ``tcp/`` endpoints that are not on loopback: the bus is open to whoever reaches them."""
+    plain = []
+    for endpoint in endpoints:
+        if not endpoint.startswith("tcp/"):
+            continue
+        host = endpoint.removeprefix("tcp/").rsplit(":", 1)[0].strip("[]")
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = host == "localhost"
+        if not loopback:
+            plain.append(endpoint)
+    return plain
+
+
 def open_session(
     settings: ServiceSettings,
     *,
@@ -83,6 +100,12 @@ def open_session(
     extra: Mapping[str, str] | None = None,
 ) -> zenoh.Session:
     """Open a session, waiting up to ``wait_s`` for the router to come up. Use with ``with``."""
+    if plain := plain_beyond_loopback([*settings.connect, *settings.listen]):
+        log.warning(
+            "plain TCP to %s: anyone who can reach it can command the robot; use tls/ "
+            "(bioimp certs, docs/deploy.md) on any network you do not fully control",
+            ", ".join(plain),
+        )
     deadline = time.monotonic() + wait_s
     delay = 0.1
     warned = False

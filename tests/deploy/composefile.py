@@ -1,8 +1,10 @@
 """Read compose.yaml and the Dockerfile the way Docker would, for tests that run what they say.
 
 Only what these files use is implemented: YAML merge keys (PyYAML), ``${VAR}``, ``${VAR:-x}``
-and ``${VAR:?message}`` interpolation, ``$$`` escapes, profiles, and the Dockerfile's
-instructions with line continuations.
+and ``${VAR:?message}`` interpolation, ``$$`` escapes, profiles, an override file (``-f
+compose.yaml -f compose.plain.yaml``: its ``command`` replaces, its ``healthcheck`` merges, its
+volumes replace those with the same container path), and the Dockerfile's instructions with
+line continuations.
 """
 
 from __future__ import annotations
@@ -18,8 +20,12 @@ import yaml
 from tests.support import REPO
 
 COMPOSE = REPO / "compose.yaml"
+PLAIN = REPO / "compose.plain.yaml"
 DOCKERFILE = REPO / "Dockerfile"
-ROUTER_BY_NAME = "tcp/router:7447"
+ROUTER_BY_NAME = "tls/router:7447"
+PLAIN_ROUTER_BY_NAME = "tcp/router:7447"
+TLS_DIR = "/etc/bioimp/tls"
+"""Where each service's volume of certificates (its own only) is mounted."""
 _VARIABLE = re.compile(
     r"\$\$|\$\{(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?:(?P<op>:?[-?])(?P<arg>[^}]*))?\}"
 )
@@ -55,8 +61,28 @@ def _interpolate_all(node: Any, env: Mapping[str, str]) -> Any:
     return node
 
 
-def load(env: Mapping[str, str]) -> dict[str, Any]:
+def _target(volume: str) -> str:
+    return volume.split(":")[1]
+
+
+def _merge(base: dict[str, Any], override: Mapping[str, Any]) -> None:
+    for name, changes in override.get("services", {}).items():
+        service = base["services"][name]
+        for key, value in changes.items():
+            if key == "healthcheck":
+                service[key] = {**service.get(key, {}), **value}
+            elif key == "volumes":
+                replaced = {_target(v) for v in value}
+                kept = [v for v in service.get(key, []) if _target(v) not in replaced]
+                service[key] = kept + list(value)
+            else:
+                service[key] = value
+
+
+def load(env: Mapping[str, str], *overrides: Path) -> dict[str, Any]:
     document = yaml.safe_load(COMPOSE.read_text())
+    for path in overrides:
+        _merge(document, yaml.safe_load(path.read_text()))
     return dict(_interpolate_all(document, env))
 
 
@@ -99,10 +125,17 @@ def healthcheck_argv(service: Mapping[str, Any]) -> list[str]:
     return test[2:]
 
 
-def with_router(argv: list[str], endpoint: str) -> list[str]:
+def with_router(argv: list[str], endpoint: str, by_name: str = ROUTER_BY_NAME) -> list[str]:
     """The same command line pointed at another router: the only change across hosts."""
-    assert ROUTER_BY_NAME in argv, f"{argv} does not connect to {ROUTER_BY_NAME}"
-    return [endpoint if word == ROUTER_BY_NAME else word for word in argv]
+    assert by_name in argv, f"{argv} does not connect to {by_name}"
+    return [endpoint if word == by_name else word for word in argv]
+
+
+def with_tls_dir(argv: list[str], directory: Path) -> list[str]:
+    """The same command line reading its certificate directory from ``directory`` (where a
+    host keeps what compose mounts at TLS_DIR)."""
+    assert any(w.startswith(f"{TLS_DIR}/") for w in argv), f"{argv} uses no {TLS_DIR}"
+    return [f"{directory}/{w[len(TLS_DIR) + 1:]}" if w.startswith(f"{TLS_DIR}/") else w for w in argv]
 
 
 def dockerfile_instructions(path: Path = DOCKERFILE) -> list[tuple[str, str]]:

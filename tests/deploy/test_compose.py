@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import json
+import os
 import re
 import shlex
 import shutil
@@ -20,9 +21,13 @@ from pathlib import Path
 import pytest
 
 from bioimp.cli import build_parser
+from bioimp.secure import ACL_LOG, CONFIG, ROUTER
 from tests.deploy.composefile import (
     COMPOSE,
+    PLAIN,
+    PLAIN_ROUTER_BY_NAME,
     ROUTER_BY_NAME,
+    TLS_DIR,
     MissingVariable,
     active_services,
     bioimp_argv,
@@ -43,7 +48,9 @@ BIOIMP_SERVICES = {
     "supervisor": "supervisor",
     "recorder": "recorder",
 }
-"""Compose service -> the liveliness name its healthcheck must ask for."""
+"""Compose service -> the liveliness name its healthcheck must ask for: also its identity
+(the common name of the certificate it mounts)."""
+ZENOH_CONFIG = f"{TLS_DIR}/{CONFIG}"
 
 
 def check_jsonschema(path: Path) -> subprocess.CompletedProcess[str]:
@@ -77,27 +84,94 @@ def test_router_is_the_official_image_pinned_to_the_zenoh_version_of_the_service
     assert importlib.metadata.version("eclipse-zenoh") == match.group(1), (
         "the tests run another zenoh-python than the image and its router"
     )
-    assert router["volumes"] == ["./deploy/router.json5:/etc/zenoh/router.json5:ro"]
-    assert "/etc/zenoh/router.json5" in router["command"]
+    assert router["volumes"] == [f"tls-router:{TLS_DIR}:ro"]
+    assert router["command"][:2] == ["-c", ZENOH_CONFIG]
     assert router["healthcheck"]["test"][0] == "CMD"
+    assert ACL_LOG in router["environment"]["RUST_LOG"].split(","), "refusals must be logged"
+    assert router["depends_on"] == {"certs": {"condition": "service_completed_successfully"}}
 
 
 def test_every_bioimp_service_connects_to_the_router_by_name_and_is_supervised() -> None:
     services = load(ENV)["services"]
-    assert set(services) == {"router", *BIOIMP_SERVICES}
+    assert set(services) == {"certs", "router", *BIOIMP_SERVICES}
     for name, health_name in BIOIMP_SERVICES.items():
         service = services[name]
         argv = bioimp_argv(service)
         assert argv[argv.index("--connect") + 1] == ROUTER_BY_NAME, name
+        assert argv[argv.index("--zenoh-config") + 1] == ZENOH_CONFIG, name
         assert service["image"].startswith("bioimp:"), name
         assert service["restart"] == "unless-stopped", name
         assert service["depends_on"]["router"] == {"condition": "service_healthy"}, name
         check = healthcheck_argv(service)
         assert check[:2] == ["health", health_name], name
         assert check[check.index("--connect") + 1] == ROUTER_BY_NAME, name
+        assert check[check.index("--zenoh-config") + 1] == ZENOH_CONFIG, name
     for robot_side, controller in (("sim", "controller"), ("gateway", "gateway-controller")):
         # The robot side is the last up, and so the first down.
         assert services[robot_side]["depends_on"][controller] == {"condition": "service_healthy"}
+
+
+def test_each_service_mounts_only_its_own_certificate_volume() -> None:
+    document = load(ENV)
+    for name, identity in BIOIMP_SERVICES.items():
+        mounts = [v for v in document["services"][name]["volumes"] if v.startswith("tls-")]
+        assert mounts == [f"tls-{identity}:{TLS_DIR}:ro"], name
+    certs = document["services"]["certs"]
+    assert certs["restart"] == "no" and certs["user"] == "0:0"
+    identities = set(BIOIMP_SERVICES.values())
+    assert certs["volumes"] == [
+        f"tls-{name}:/tls/{name}" for name in (ROUTER, "controller", "robot", "supervisor", "recorder")
+    ]
+    argv = certs["command"]
+    assert {argv[i + 1] for i, w in enumerate(argv) if w == "--identity"} == identities
+    assert argv[argv.index("--mounted-at") + 1] == TLS_DIR
+    assert "router" in {argv[i + 1] for i, w in enumerate(argv) if w == "--host"}
+    assert "--if-missing" in argv  # a second `up` keeps the certificates the router has
+
+
+def test_the_certs_service_writes_what_each_service_mounts(tmp_path: Path) -> None:
+    """compose's certs command run for real (into a local directory): each volume holds the
+    CA, its own certificate and key and a config naming them at the mount path; a second run
+    keeps them."""
+    argv = list(load(ENV)["services"]["certs"]["command"])
+    argv[argv.index("--out") + 1] = str(tmp_path)
+    if os.geteuid() != 0:  # chown to the image's user needs root, as in the container
+        del argv[argv.index("--owner") : argv.index("--owner") + 2]
+    args = build_parser().parse_args(argv)
+    assert args._run(args) == 0
+    for name in (ROUTER, *set(BIOIMP_SERVICES.values())):
+        files = {p.name: p for p in (tmp_path / name).iterdir()}
+        assert set(files) == {"ca.pem", "cert.pem", "key.pem", CONFIG}, name
+        assert files["key.pem"].stat().st_mode & 0o777 == 0o600, name
+        text = files[CONFIG].read_text()
+        assert f"{TLS_DIR}/key.pem" in text and str(tmp_path) not in text, name
+    assert "access_control" in (tmp_path / ROUTER / CONFIG).read_text()
+    assert not (tmp_path / "operator").exists(), "no certificate nobody mounts"
+    before = (tmp_path / "controller" / "key.pem").read_bytes()
+    assert args._run(args) == 0
+    assert (tmp_path / "controller" / "key.pem").read_bytes() == before
+
+
+def test_secure_by_default_and_plain_only_by_an_explicit_override() -> None:
+    text = COMPOSE.read_text()
+    assert "tcp/" not in text, "compose.yaml alone must never put the bus on plain TCP"
+    result = check_jsonschema(PLAIN)
+    assert result.returncode == 0, result.stdout + result.stderr
+    secure, plain = load(ENV)["services"], load(ENV, PLAIN)["services"]
+
+    def as_plain(argv: list[str]) -> list[str]:
+        i = argv.index("--zenoh-config")
+        stripped = argv[:i] + argv[i + 2 :]
+        return [PLAIN_ROUTER_BY_NAME if w == ROUTER_BY_NAME else w for w in stripped]
+
+    for name in BIOIMP_SERVICES:
+        assert bioimp_argv(plain[name]) == as_plain(bioimp_argv(secure[name])), name
+        assert healthcheck_argv(plain[name]) == as_plain(healthcheck_argv(secure[name])), name
+        assert {k: v for k, v in plain[name].items() if k not in ("command", "healthcheck")} == {
+            k: v for k, v in secure[name].items() if k not in ("command", "healthcheck")
+        }, name
+    assert plain["router"]["command"][:2] == ["-c", "/etc/zenoh/router.json5"]
+    assert "./deploy/router.json5:/etc/zenoh/router.json5:ro" in plain["router"]["volumes"]
 
 
 def test_the_api_token_is_required() -> None:
@@ -115,11 +189,12 @@ def test_controller_may_schedule_in_real_time_and_state_lives_on_volumes() -> No
         assert controller["ulimits"] == {"rtprio": 99, "memlock": {"soft": -1, "hard": -1}}, name
     supervisor, recorder = document["services"]["supervisor"], document["services"]["recorder"]
     state_dir = bioimp_argv(supervisor)[bioimp_argv(supervisor).index("--state-dir") + 1]
-    assert supervisor["volumes"] == [f"state:{state_dir}"]
-    assert recorder["volumes"] == ["recordings:/recordings"]
+    assert supervisor["volumes"][0] == f"state:{state_dir}"
+    assert recorder["volumes"][0] == "recordings:/recordings"
     out = bioimp_argv(recorder)[bioimp_argv(recorder).index("--out") + 1]
     assert out.startswith("/recordings/") and "$(date" in out  # a new file per start
-    assert set(document["volumes"]) == {"state", "recordings"}
+    tls = {f"tls-{n}" for n in (ROUTER, "controller", "robot", "supervisor", "recorder")}
+    assert set(document["volumes"]) == {"state", "recordings", *tls}
 
 
 @pytest.mark.parametrize(
@@ -135,7 +210,7 @@ def test_a_profile_picks_the_robot_side_and_the_controllers_clock(
 ) -> None:
     services = load(ENV)["services"]
     active = active_services({"services": services}, set(profiles.split(",")))
-    assert set(active) == {"router", robot_side, controller, "supervisor", "recorder"}
+    assert set(active) == {"certs", "router", robot_side, controller, "supervisor", "recorder"}
     for name, service in active.items():
         missing = set(service.get("depends_on", {})) - set(active)
         assert not missing, f"{name} depends on disabled {missing}"
@@ -156,7 +231,9 @@ def every_command_line() -> list[list[str]]:
     services = load(ENV)["services"]
     lines = [bioimp_argv(services[name]) for name in BIOIMP_SERVICES]
     lines += [healthcheck_argv(services[name]) for name in BIOIMP_SERVICES]
-    return lines
+    plain = load(ENV, PLAIN)["services"]
+    lines += [bioimp_argv(plain[name]) for name in BIOIMP_SERVICES]
+    return [*lines, list(services["certs"]["command"])]
 
 
 def test_every_command_line_parses_with_the_real_cli() -> None:

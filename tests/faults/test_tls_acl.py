@@ -326,11 +326,11 @@ def test_refusals_are_in_the_routers_log(tls_router: tuple[str, Proc], sessions:
     tryers["recorder"].put(key_of("recorder", "joint_command"), b"forged")
     wait_until(
         lambda: re.search(r"unauthorized to Put \(ingress\) on bioimp/acl-recorder/joint_command",
-                          router.output()),
+                          router.output),
         10,
         "the router to log the refused put",
     )  # fmt: skip
-    assert "did not match any configured ACL subject" in router.output()
+    assert "did not match any configured ACL subject" in router.output
 
 
 @pytest.mark.parametrize("how", ["no certificate", "foreign CA"])
