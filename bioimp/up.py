@@ -12,11 +12,16 @@ that exits with a growing delay (0.5 s doubling to 8 s; a service that ran 10 s 
 at 0.5 s), and on Ctrl-C / SIGTERM stops the robot side first (it holds the arm in its safe
 mode on the way down), then the controller, supervisor, recorder and router, all within
 3 s; a second Ctrl-C kills whatever is left at once. Logs: STATE_DIR/logs/<service>.log.
+
+With --secure the bus is what compose.yaml runs: a CA and a certificate per identity in
+STATE_DIR/tls (made on first use), the router with mutual TLS and the access-control list
+(docs/deploy.md), every service over tls/ with its own certificate.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import signal
@@ -31,6 +36,7 @@ from typing import Any, Literal
 from pydantic import Field
 
 from bioimp.cli_common import keep_env_to_self, settings_from_args
+from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
 from bioimp.settings import DEFAULT_ROUTER, CommandSettings, RobotId
 from schemas.keys import DEFAULT_ROBOT
@@ -74,6 +80,10 @@ class UpSettings(CommandSettings):
         default="pair", description="Where the real-time pair runs and how it is linked."
     )
     log_level: Literal["debug", "info", "warning", "error"] = "info"
+    secure: bool = Field(
+        default=False,
+        description="Mutual TLS + the ACL on this machine: certificates in STATE_DIR/tls.",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -124,6 +134,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=["debug", "info", "warning", "error"],
         help="log level of every service (default info)",
     )
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        default=None,
+        help="the bus as compose runs it: a CA and a certificate per identity in "
+        "STATE_DIR/tls (made on first use, kept), the router with mutual TLS and the "
+        "access-control list, every service over tls/ (the router endpoint's tcp/ becomes "
+        "tls/; implies --placement free: the pair's direct link would bypass the ACL)",
+    )
 
 
 @dataclass(frozen=True)
@@ -133,6 +152,10 @@ class Plan:
     dashboard_url: str
     token_path: Path
     expected_health: tuple[str, ...]
+    tls_dir: Path | None = None
+    """With --secure: the certificates, one directory per identity (bioimp.secure)."""
+    router: str = DEFAULT_ROUTER
+    """The endpoint every service connects to."""
 
 
 EXIT_NO_ROS = 3
@@ -170,8 +193,15 @@ def plan(settings: UpSettings) -> Plan:
     robot = settings.robot
     state_dir: Path = (settings.state_dir or default_state_dir()).expanduser().resolve()
     supervisor_dir = state_dir / "supervisor"
-    common = ["--robot", robot, "--connect", settings.router, "--log-level", settings.log_level]
-    pair = settings.placement == "pair"
+    tls_dir = state_dir / "tls" if settings.secure else None
+    router = secure_endpoint(settings.router) if settings.secure else settings.router
+    common = ["--robot", robot, "--connect", router, "--log-level", settings.log_level]
+
+    def identity(name: str) -> list[str]:
+        """Its own certificate's config, with --secure."""
+        return [] if tls_dir is None else ["--zenoh-config", str(tls_dir / name / CONFIG)]
+
+    pair = settings.placement == "pair" and not settings.secure
     pair_cpus, other_cpus = pair_placement() if pair else (None, None)
     # The pair's own link: states and commands never cross the router (DIRECT_LINK).
     link = list(DIRECT_LINK) if pair else []
@@ -179,19 +209,29 @@ def plan(settings: UpSettings) -> Plan:
         robot_side = Service(
             "robot",
             bioimp_command(
-                "sim", "--clock", "realtime", "--scenario", settings.scenario, *common, *link
-            ),
+                "sim", "--clock", "realtime", "--scenario", settings.scenario, *common,
+                *identity("robot"), *link,
+            ),  # fmt: skip
             cpus=pair_cpus,
         )
     else:
         robot_side = Service(
             "robot",
-            bioimp_command("gateway", *common, *link, python=settings.ros_python or sys.executable),
+            bioimp_command(
+                "gateway", *common, *identity("robot"), *link,
+                python=settings.ros_python or sys.executable,
+            ),  # fmt: skip
             fatal_exit_codes=frozenset({USAGE_ERROR, EXIT_NO_ROS}),
             cpus=pair_cpus,
         )
     services = [
-        Service("router", bioimp_command("router", "--listen", settings.router), cpus=other_cpus),
+        Service(
+            "router",
+            bioimp_command("router", "--listen", router, *identity(ROUTER)),
+            # Zenoh's log shows every message the ACL refuses.
+            env={"RUST_LOG": ROUTER_RUST_LOG} if settings.secure else None,
+            cpus=other_cpus,
+        ),
         robot_side,
         Service(
             "controller",
@@ -202,6 +242,7 @@ def plan(settings: UpSettings) -> Plan:
                 # so with hardware the controller ticks on its own 1 kHz deadline timer.
                 *(("--clock", "internal") if settings.backend == "gateway" else ()),
                 *common,
+                *identity("controller"),
                 *link,
             ),
             cpus=pair_cpus,
@@ -213,6 +254,7 @@ def plan(settings: UpSettings) -> Plan:
                 *("--host", settings.host, "--port", str(settings.port)),
                 *("--state-dir", str(supervisor_dir)),
                 *common,
+                *identity("supervisor"),
             ),
             cpus=other_cpus,
         ),
@@ -221,7 +263,7 @@ def plan(settings: UpSettings) -> Plan:
         out = Path(settings.record).expanduser().resolve()
 
         def recorder(path: Path) -> list[str]:
-            return bioimp_command("record", "--out", str(path), *common)
+            return bioimp_command("record", "--out", str(path), *common, *identity("recorder"))
 
         services.append(
             Service(
@@ -240,7 +282,32 @@ def plan(settings: UpSettings) -> Plan:
         dashboard_url=f"http://{host}:{settings.port}/",
         token_path=supervisor_dir / TOKEN_FILE,
         expected_health=tuple(s.name for s in services if s.name != "router"),
+        tls_dir=tls_dir,
+        router=router,
     )
+
+
+def secure_endpoint(endpoint: str) -> str:
+    """The router endpoint over TLS: tcp/HOST:PORT becomes tls/HOST:PORT."""
+    return "tls/" + endpoint.removeprefix("tcp/").removeprefix("tls/")
+
+
+def ensure_certificates(tls_dir: Path, router: str) -> bool:
+    """Make the CA and every identity's certificate on first use; True if made now. The
+    router's certificate names the endpoint's host (and localhost, 127.0.0.1)."""
+    from bioimp.secure import IDENTITIES, bundle_complete, make_bundle
+
+    if bundle_complete(tls_dir, IDENTITIES):
+        return False
+    host = router.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+    hosts, ips = ["localhost"], ["127.0.0.1"]
+    try:
+        ipaddress.ip_address(host)
+        ips.append(host)
+    except ValueError:
+        hosts.append(host)
+    make_bundle(tls_dir, IDENTITIES, hosts=hosts, ips=ips, listen=[router])
+    return True
 
 
 def numbered(path: Path, start: int) -> Path:
@@ -309,7 +376,8 @@ class HealthWatch:
         from bioimp.bus import open_session, watch_liveliness
         from bioimp.settings import ServiceSettings
 
-        settings = ServiceSettings(robot=self.robot, connect=[self.router])
+        config = None if self.plan.tls_dir is None else self.plan.tls_dir / "operator" / CONFIG
+        settings = ServiceSettings(robot=self.robot, connect=[self.router], zenoh_config=config)
         try:
             with open_session(settings, stop=self._stop, wait_s=60.0) as session:
                 self.console.say(f"router: reachable at {self.router}")
@@ -399,6 +467,13 @@ def run(parsed: argparse.Namespace) -> int:
         "BIOIMP_TOKENS is set; send it as `Authorization: Bearer <token>`)"
     )
     console.say(f"  logs:      {log_dir}/<service>.log")
+    if the_plan.tls_dir is not None:
+        made = ensure_certificates(the_plan.tls_dir, the_plan.router)
+        console.say(
+            f"  bus:       mutual TLS + access control on {the_plan.router}; certificates "
+            f"{'made' if made else 'kept'} in {the_plan.tls_dir} (one directory per identity; "
+            "copy one to another host to run that service there)"
+        )
 
     launcher = Launcher(
         the_plan.services,
@@ -417,7 +492,7 @@ def run(parsed: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, on_signal)
 
-    watch = HealthWatch(the_plan, settings.router, settings.robot, console, stop)
+    watch = HealthWatch(the_plan, the_plan.router, settings.robot, console, stop)
     watch.start()
     try:
         code = launcher.run(stop)

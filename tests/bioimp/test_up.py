@@ -12,11 +12,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import httpx
+import pytest
 import zenoh
 
 from bioimp.bus import RejectCounter, open_session, query, subscribe
 from bioimp.cli_common import settings_from_args
 from bioimp.launcher import pair_placement
+from bioimp.secure import ACL_LOG, CONFIG
 from bioimp.settings import ServiceSettings
 from bioimp.up import UpSettings, add_arguments, plan
 from schemas import keys
@@ -236,6 +238,74 @@ def test_bioimp_up_on_one_cpu_pins_nothing_and_closes_the_loop(
             "the sim applying the controller's commands",
         )
         subscriber.undeclare()
+    up.signal(signal.SIGINT)
+    up.popen.wait(timeout=15)
+    assert up.popen.returncode == 0, up.output[-3000:]
+
+
+def test_secure_runs_every_service_over_tls_with_its_own_certificate() -> None:
+    plain = plan(parse_up("--state-dir", "/tmp/x", "--placement", "free"))
+    secure = plan(parse_up("--state-dir", "/tmp/x", "--secure"))
+    assert secure.tls_dir == Path("/tmp/x/tls") and secure.router == "tls/127.0.0.1:7447"
+    for before, after in zip(plain.services, secure.services, strict=True):
+        argv = after.argv
+        config = argv[argv.index("--zenoh-config") + 1]
+        assert config == f"/tmp/x/tls/{after.name}/zenoh.json5", after.name
+        endpoint = argv[argv.index("--listen" if after.name == "router" else "--connect") + 1]
+        assert endpoint == "tls/127.0.0.1:7447", after.name
+        assert "--mode" not in argv and after.cpus is None, "no direct link beside the ACL"
+        # Otherwise the same command line.
+        assert [w.replace("tcp/", "tls/") for w in before.argv] == [
+            w for w in argv if w != "--zenoh-config" and w != config
+        ], after.name
+    router = secure.services[0]
+    assert router.env is not None and ACL_LOG in router.env["RUST_LOG"]
+
+
+def test_bioimp_up_secure_closes_the_loop_over_mutual_tls_and_the_acl(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    state = tmp_path / "state"
+    router, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    up = procs(
+        "up", "--secure", "--router", router, "--port", str(port), "--state-dir", str(state),
+        name="up",
+    )  # fmt: skip
+    up.wait_output("All services healthy", timeout=180)
+    tls_router = router.replace("tcp/", "tls/")
+    assert f"mutual TLS + access control on {tls_router}" in up.output
+    assert set(started_pids(up.output)) == {"router", "robot", "controller", "supervisor"}
+
+    def as_identity(name: str) -> ServiceSettings:
+        return ServiceSettings(connect=[tls_router], zenoh_config=state / "tls" / name / CONFIG)
+
+    # Plain TCP finds nothing to talk to: the router listens on TLS only.
+    with pytest.raises(ConnectionError):
+        open_session(ServiceSettings(connect=[router]), wait_s=0.5).close()
+    with open_session(as_identity("operator"), wait_s=10) as session:
+        robot: list[RobotStatus] = []
+        subscriber = subscribe(
+            session, keys.status(ROBOT, "robot"), RobotStatus,
+            lambda m, _s: robot.append(m), RejectCounter("test"),
+        )  # fmt: skip
+        wait_until(
+            lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
+            90,
+            "the sim applying the controller's commands",
+        )
+        subscriber.undeclare()
+        # The operator's certificate reads, but may not ask the controller for its gains ...
+        assert controller_gains(session) is None
+    # ... the supervisor may: a preset over HTTP reaches the controller.
+    token = (state / "supervisor" / "tokens").read_text().split()[-1].split(":", 1)[1]
+    applied = httpx.post(
+        f"http://127.0.0.1:{port}/api/v1/robots/{ROBOT}/gains/preset/disturbance",
+        headers={"Authorization": f"Bearer {token}"},
+        timeout=30,
+    )
+    assert applied.status_code == 200, applied.text
+    router_log = (state / "logs" / "router.log").read_text()
+    assert re.search(rf"unauthorized to \w+ \(ingress\) on bioimp/{ROBOT}/gains", router_log)
     up.signal(signal.SIGINT)
     up.popen.wait(timeout=15)
     assert up.popen.returncode == 0, up.output[-3000:]
