@@ -1,10 +1,14 @@
-"""Multi-host for real: router, sim, controller and supervisor each on a "host" of its own.
+"""Multi-host for real, secured as compose runs it, under attack: router, sim, controller
+and supervisor each on a "host" of its own, an operator on a fifth and an intruder on a sixth.
 
 Each host is a Linux network namespace with one veth interface on a private bridge; the
 subnet (10.250.X.0/24) is made by the test and removed afterwards, even on failure. The
-bridge has no address, so the traffic stays between the test's namespaces. The services run
-the command lines of compose.yaml with only the router endpoint changed; an operator's probe
-in a fifth namespace checks the loop over Zenoh and changes a gain over HTTP.
+bridge has no address, so the traffic stays between the test's namespaces. The certificates
+come from compose's own `certs` command (with the router's address added to its names); the
+router runs compose's router config (mutual TLS + the ACL) and log level; the services run
+compose's command lines with only the router endpoint and the certificate directory changed.
+The intruder tries, without a certificate and with each of two other services' (stolen)
+certificates, to publish commands and states, set gains and limits, and reset the e-stop.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -21,10 +26,19 @@ from pathlib import Path
 
 import pytest
 
-from tests.deploy.composefile import bioimp_argv, healthcheck_argv, load, with_router
+from bioimp.cli import build_parser
+from bioimp.secure import CONFIG, ROUTER
+from tests.deploy.composefile import (
+    TLS_DIR,
+    bioimp_argv,
+    healthcheck_argv,
+    load,
+    with_router,
+    with_tls_dir,
+)
 from tests.support import REPO, Proc
 
-HOSTS = ("router", "sim", "controller", "supervisor", "operator")
+HOSTS = ("router", "sim", "controller", "supervisor", "operator", "intruder")
 PREFIX = f"bimp{os.getpid()}"
 TOKEN = "multi-host-test-token-0123456789"
 ROBOT = "baxter-left"
@@ -117,10 +131,11 @@ def testnet() -> Iterator[Network]:
         remove_testnet(PREFIX)
 
 
-def start_in(net: Network, host: str, *argv: str) -> subprocess.Popen[str]:
+def start_in(net: Network, host: str, *argv: str, stdin: bool = False) -> subprocess.Popen[str]:
     """A short-lived process on ``host`` whose output the test reads."""
     return subprocess.Popen(
         [*net.exec_prefix(host), sys.executable, "-m", *argv],
+        stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -128,57 +143,147 @@ def start_in(net: Network, host: str, *argv: str) -> subprocess.Popen[str]:
     )
 
 
-def test_a_sawing_session_across_four_hosts_only_changes_endpoints(
+def compose_certs(out: Path, router_ip: str) -> None:
+    """compose's certs command, into ``out`` instead of the volumes: the router's certificate
+    also names its address here, and each config names the directory it is in (no mounts)."""
+    argv = list(load({"BIOIMP_API_TOKEN": TOKEN})["services"]["certs"]["command"])
+    argv[argv.index("--out") + 1] = str(out)
+    del argv[argv.index("--mounted-at") : argv.index("--mounted-at") + 2]
+    del argv[argv.index("--owner") : argv.index("--owner") + 2]  # the test runs them as root
+    args = build_parser().parse_args([*argv, "--ip", router_ip])
+    assert args._run(args) == 0
+
+
+def attack(net: Network, endpoint: str, config: str, mode: str) -> dict[str, object]:
+    attacker = start_in(net, "intruder", "tests.deploy.attack", endpoint, config, ROBOT, mode)
+    out, err = attacker.communicate(timeout=300)
+    assert attacker.returncode == 0, err
+    return dict(json.loads(out.splitlines()[-1]))
+
+
+def next_step(probe: subprocess.Popen[str], name: str) -> dict[str, object]:
+    assert probe.stdout is not None
+    line = probe.stdout.readline()
+    step = json.loads(line) if line.startswith("{") else {}
+    if step.get("step") != name:
+        out, err = probe.communicate(timeout=30)
+        raise AssertionError(f"probe: expected {name}, got {line!r}\n{out}{err}")
+    return dict(step)
+
+
+def go(probe: subprocess.Popen[str]) -> None:
+    assert probe.stdin is not None
+    probe.stdin.write("go\n")
+    probe.stdin.flush()
+
+
+NOTHING = {"acked": 0, "refused": 0}
+"""What an attempt the router refuses gets back: no reply at all, not even a refusal."""
+
+
+def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_intruders(
     testnet: Network, procs: Callable[..., Proc], tmp_path: Path
 ) -> None:
-    router = f"tcp/{testnet.hosts['router']}:7447"
+    router = f"tls/{testnet.hosts['router']}:7447"
     compose = load({"BIOIMP_API_TOKEN": TOKEN})["services"]
+    tls = tmp_path / "tls"
+    compose_certs(tls, testnet.hosts["router"])
 
-    # The router: the configuration compose mounts into zenohd, listening on its host address.
-    procs(
-        "router", "--zenoh-config", str(REPO / "deploy/router.json5"), "--listen", router,
-        name="router", prefix=testnet.exec_prefix("router"),
-    ).wait_output("router ready", timeout=120)  # fmt: skip
+    # The router: compose's router config and log level, on its host address.
+    router_config = compose["router"]["command"][1].replace(TLS_DIR, str(tls / ROUTER))
+    router_proc = procs(
+        "router", "--zenoh-config", router_config, "--listen", router, name="router",
+        env=compose["router"]["environment"], prefix=testnet.exec_prefix("router"),
+    )  # fmt: skip
+    router_proc.wait_output("router ready", timeout=120)
 
     # The services: compose.yaml's command lines and environment, with the router's address
-    # instead of its container name and a local directory for the supervisor's volume.
-    for host in ("controller", "sim", "supervisor"):
-        argv = with_router(bioimp_argv(compose[host]), router)
+    # instead of its container name, the directory of their certificates instead of their
+    # volume, and a local directory for the supervisor's state.
+    identity = {"controller": "controller", "sim": "robot", "supervisor": "supervisor"}
+    for host, name in identity.items():
+        argv = with_tls_dir(with_router(bioimp_argv(compose[host]), router), tls / name)
         if host == "supervisor":
             argv[argv.index("--state-dir") + 1] = str(tmp_path / "supervisor-state")
         procs(*argv, name=host, env=compose[host]["environment"],
               prefix=testnet.exec_prefix(host))  # fmt: skip
 
-    # The operator: waits for the loop to close, changes a gain over HTTP on the supervisor's
-    # host, and asks the controller on its own host for its gains over Zenoh.
+    # The operator reads with the recorder's (read-only) certificate and drives the API.
     beta = [4.0, 2.5, 0.6, 0.2, 0.2, 0.24, 0.75]
-    url = f"http://{testnet.hosts['supervisor']}:8000/api/v1/robots/{ROBOT}/gains"
-    patch = json.dumps({"beta": beta})
-    operator = start_in(testnet, "operator", "tests.deploy.probe", router, ROBOT, url, TOKEN, patch)
+    api = f"http://{testnet.hosts['supervisor']}:8000"
+    reader = str(tls / "recorder" / CONFIG)
+    operator = start_in(
+        testnet, "operator", "tests.deploy.probe", router, reader, ROBOT, api, TOKEN,
+        json.dumps({"beta": beta}), stdin=True,
+    )  # fmt: skip
     try:
-        assert operator.stdout is not None
-        loop = json.loads(operator.stdout.readline() or "{}")
-        assert loop.get("step") == "loop", operator.communicate(timeout=10)
-        assert loop["controller"]["commands"] > 0 and loop["controller"]["lifecycle"] == "active"
-        assert loop["robot"]["mode"] == "torque"
+        loop = next_step(operator, "loop")
+        assert int(str(loop["commands"])) > 0
 
         # compose.yaml's healthchecks pass on each host (run side by side: each costs seconds).
         checks = {
             host: start_in(
-                testnet, host, "bioimp.cli", *with_router(healthcheck_argv(compose[host]), router)
-            )
-            for host in ("controller", "sim", "supervisor")
+                testnet, host, "bioimp.cli",
+                *with_tls_dir(with_router(healthcheck_argv(compose[host]), router), tls / name),
+            )  # fmt: skip
+            for host, name in identity.items()
         }
         for host, check in checks.items():
             output, errors = check.communicate(timeout=180)
             assert check.returncode == 0, f"{host} healthcheck: {output}{errors}"
 
-        out, err = operator.communicate(timeout=300)
+        # The attack while the loop runs: no certificate, then the recorder's and the
+        # robot side's certificates (the robot's may publish states: it owns them).
+        stolen = {name: str(tls / name / CONFIG) for name in ("recorder", "robot")}
+        results = {
+            "no certificate": attack(testnet, router, "none", "stream"),
+            "recorder": attack(testnet, router, stolen["recorder"], "stream"),
+            "robot": attack(testnet, router, stolen["robot"], "commands"),
+        }
+        assert results["no certificate"]["connected"] is False, results
+        for name in stolen:
+            assert results[name]["connected"] is True, results
+            assert results[name]["gains"] == NOTHING, results
+            assert results[name]["limits"] == NOTHING, results
+        go(operator)
+        attacked = next_step(operator, "attacked")
+        forged = attacked["forged_seen"]
+        assert isinstance(forged, dict)
+        assert forged == {"commands": 0, "states": 0}, attacked
+        assert int(str(attacked["commands_after"])) > int(str(attacked["commands_before"]))
+        assert "torque" in attacked["robot_modes"], attacked
+        gains = attacked["gains"]
+        assert isinstance(gains, dict) and gains["a"] != 0.5, gains
+
+        # The e-stop engaged over HTTP; nobody but the supervisor can release it.
+        next_step(operator, "engaged")
+        resets = {"no certificate": attack(testnet, router, "none", "reset")}
+        resets |= {name: attack(testnet, router, config, "reset") for name, config in stolen.items()}
+        for name in stolen:
+            assert resets[name]["estop_reset"] == NOTHING, resets
+            # A set with engaged=false on estop is let through (anyone may engage there)
+            # and refused by each side that serves it: controller, robot side, supervisor.
+            assert resets[name]["estop_set_release"] == {"acked": 0, "refused": 3}, resets
+        go(operator)
+        still = next_step(operator, "reset_attacked")
+        estop = still["estop"]
+        assert isinstance(estop, dict) and estop["supervisor"]["engaged"], estop
+        assert all(estop["sides"][s]["engaged"] for s in ("controller", "robot")), estop
+
+        # The supervisor resets; the loop closes again and a gain change goes through.
+        healed = next_step(operator, "healed")
+        assert healed["gains"]["beta"] == beta, healed  # type: ignore[index]
+        out, err = operator.communicate(timeout=120)
         assert operator.returncode == 0, err
-        steps = {step["step"]: step for step in map(json.loads, out.splitlines())}
-        assert steps["gains"]["beta"] == beta
-        assert steps["gains"]["revision"] == steps["patch"]["revision"]
     finally:
         if operator.poll() is None:
             operator.kill()
             operator.wait(5)
+
+    # The router's log names each refused attempt.
+    log = router_proc.output
+    for key in ("joint_command", "gains", "limits", "estop/reset"):
+        assert re.search(rf"unauthorized to [\w ]+ \(ingress\) on bioimp/{ROBOT}/{key}\b", log), key
+    print(f"\nattacks: {json.dumps(results)}\nresets: {json.dumps(resets)}")
+
+
