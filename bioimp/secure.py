@@ -36,9 +36,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-IDENTITIES = ("controller", "robot", "supervisor", "recorder", "operator")
-"""Common names the ACL knows. ``robot`` is the robot side (sim or gateway); ``operator`` is a
-console or monitor (``bioimp up``'s health watch, scripts): it reads and may engage the e-stop."""
+from schemas.access import IDENTITIES
+
 ROUTER = "router"
 CONFIG = "zenoh.json5"
 ROUTER_LISTEN = "tls/0.0.0.0:7447"
@@ -47,7 +46,7 @@ ACL_LOG = "zenoh::net::routing::interceptor::access_control=debug"
 unauthorized to Put (ingress) on bioimp/...``); with ``info`` for the rest."""
 ROUTER_RUST_LOG = f"info,{ACL_LOG},zenoh_link_tls=debug"
 
-_ALL = ["controller", "robot", "supervisor", "recorder", "operator"]
+_ALL: list[str] = list(IDENTITIES)
 _ZENOH_MESSAGES = [
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",

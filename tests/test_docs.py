@@ -284,7 +284,7 @@ def query_names(dependant: Dependant) -> set[str]:
 
 
 def test_every_route_of_the_supervisor_is_in_the_api_docs(tmp_path: Path) -> None:
-    app = create_app(SupervisorSettings(state_dir=tmp_path), TokenSet({}))
+    app = create_app(SupervisorSettings(state_dir=tmp_path), TokenSet([]))
     in_schema = {
         (method.upper(), path): {p["name"] for p in op.get("parameters", []) if p["in"] == "query"}
         for path, item in app.openapi()["paths"].items()

@@ -33,6 +33,7 @@ from services.supervisor.routers import (
     presets,
     robots,
     telemetry,
+    tokens,
 )
 from services.supervisor.security import TokenSet
 from services.supervisor.settings import SupervisorSettings
@@ -44,8 +45,10 @@ STATIC = Path(__file__).parent / "static"
 STATUS_PERIOD_S = 1.0
 DESCRIPTION = """\
 Change a running bioimp robot's gains and safety limits, engage and reset its e-stop, and
-watch it adapt. Every write needs `Authorization: Bearer <token>` and is answered only after
-the processes that enforce it acknowledged it; every write is in the audit log.
+watch it adapt. Every write needs `Authorization: Bearer <token>` of a role that may make it
+(viewer: reads; operator: gains, limits, presets, e-stop; admin: also tokens) and is answered
+only after the processes that enforce it acknowledged it; every write is in the audit log,
+under the token holder's name.
 Errors always have the `ApiError` shape. See docs/api.md.
 """
 
@@ -181,7 +184,7 @@ async def _status_loop(supervisor: Supervisor) -> None:
             log.exception("status tick failed")
 
 
-def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
+def create_app(settings: SupervisorSettings, token_set: TokenSet) -> FastAPI:
     metrics_holder = Metrics()
 
     @asynccontextmanager
@@ -216,7 +219,7 @@ def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
         docs_url=None,  # Swagger UI would load its assets from a CDN
         redoc_url=None,
     )
-    app.state.tokens = tokens
+    app.state.tokens = token_set
 
     @app.exception_handler(Problem)
     async def on_problem(_request: Request, exc: Problem) -> JSONResponse:
@@ -248,7 +251,8 @@ def create_app(settings: SupervisorSettings, tokens: TokenSet) -> FastAPI:
         log.exception("unhandled error")
         return _error(500, ApiError(error="internal", detail=type(exc).__name__))
 
-    for module in (robots, gains, presets, limits, estop, telemetry, audit, metrics, health):
+    modules = (robots, gains, presets, limits, estop, telemetry, audit, metrics, health, tokens)
+    for module in modules:
         app.include_router(module.router, prefix=API)
     # Probes and scrapers conventionally look at the root.
     app.add_api_route("/healthz", health.healthz, include_in_schema=False)

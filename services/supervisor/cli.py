@@ -22,8 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--token-file",
         metavar="F",
-        help="write tokens, one name:token per line (default: BIOIMP_TOKENS, else a token "
-        "generated into the state dir on first start)",
+        help="tokens, one name:token (role operator) or name:role:token per line, roles "
+        "viewer, operator, admin; re-read when it changes (default: BIOIMP_TOKENS, else an "
+        "operator token generated into the state dir on first start)",
     )
     group.add_argument(
         "--require-read-token",

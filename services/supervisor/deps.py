@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated, Any
 
 from fastapi import Depends, Header, Path, Request
@@ -10,12 +11,14 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from services.supervisor.core import Problem, Supervisor
 from services.supervisor.fleet import RobotLink
 from services.supervisor.models import ApiError, FieldError
-from services.supervisor.security import TokenSet, is_loopback
+from schemas.access import Role, allows
+from services.supervisor.security import Holder, TokenSet, is_loopback
 
 bearer = HTTPBearer(
     auto_error=False,
-    description="A write token (see docs/operations.md); reads from loopback need none "
-    "unless the supervisor runs with --require-read-token.",
+    description="A token (see docs/api.md): its role says what it may do — viewer reads, "
+    "operator also writes gains, limits, presets and the e-stop, admin also lists tokens. "
+    "Reads from loopback need none unless the supervisor runs with --require-read-token.",
 )
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 
@@ -28,7 +31,7 @@ def get_supervisor(request: Request) -> Supervisor:
 SupervisorDep = Annotated[Supervisor, Depends(get_supervisor)]
 
 
-def _identify(request: Request, credentials: HTTPAuthorizationCredentials | None) -> str:
+def _identify(request: Request, credentials: HTTPAuthorizationCredentials | None) -> Holder:
     if credentials is None or not credentials.credentials:
         raise Problem(
             401,
@@ -37,25 +40,37 @@ def _identify(request: Request, credentials: HTTPAuthorizationCredentials | None
             headers={"WWW-Authenticate": "Bearer"},
         )
     tokens: TokenSet = request.app.state.tokens
-    name = tokens.identify(credentials.credentials)
-    if name is None:
+    holder = tokens.identify(credentials.credentials)
+    if holder is None:
         raise Problem(403, "forbidden", "the token is not valid for this supervisor")
-    return name
+    return holder
 
 
-def writer(request: Request, credentials: Credentials) -> str:
-    """The calling token's name; 401 without a token, 403 with a wrong one."""
-    return _identify(request, credentials)
+def needs(role: Role) -> Callable[[Request, HTTPAuthorizationCredentials | None], str]:
+    """A dependency: the calling token's holder (its name, for the audit log); 401 without a
+    token, 403 with a wrong one or one whose role is below ``role``."""
+
+    def check(request: Request, credentials: Credentials) -> str:
+        holder = _identify(request, credentials)
+        if not allows(holder.role, role):
+            raise Problem(
+                403, "forbidden", f"this needs a token of role {role}; {holder.name}'s is {holder.role}"
+            )
+        return holder.name
+
+    return check
 
 
 def reader(request: Request, credentials: Credentials) -> None:
+    """Reads: any valid token (viewer and up); from loopback none, unless configured."""
     supervisor: Supervisor = request.app.state.supervisor
     client = request.client.host if request.client else None
     if supervisor.settings.require_read_token or not is_loopback(client):
         _identify(request, credentials)
 
 
-Writer = Annotated[str, Depends(writer)]
+Writer = Annotated[str, Depends(needs("operator"))]
+Admin = Annotated[str, Depends(needs("admin"))]
 READ = [Depends(reader)]
 
 ROBOT_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
@@ -103,7 +118,7 @@ IfMatch = Annotated[int | None, Depends(if_match)]
 
 DESCRIPTIONS = {
     401: "No `Authorization: Bearer` token.",
-    403: "The token is not valid.",
+    403: "The token is not valid, or its role may not do this.",
     404: "Unknown robot or preset.",
     409: "Revision conflict (If-Match), or a side refused.",
     413: "The request body is larger than the supervisor accepts.",

@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from schemas.access import Role
 from schemas.messages import (
     Ack,
     AdaptationState,
@@ -243,3 +244,11 @@ LIMITS_EXAMPLE: dict[str, Any] = {
         "value": SafetyLimits(effort_max=[20, 20, 20, 20, 5, 5, 5]).model_dump(),
     },
 }
+
+
+class TokenHolder(ApiModel):
+    """A token in force, without its secret."""
+
+    name: str = Field(description="The holder: what the audit log's `who` records.")
+    role: Role
+    source: str = Field(description='"settings" (BIOIMP_TOKENS) or the token file it is from.')

@@ -23,7 +23,7 @@ def main(settings: SupervisorSettings, stop: threading.Event) -> int:
         return 2
     if tokens.generated_at is not None:
         print(
-            f"generated a write token for '{next(iter(tokens.tokens))}' in {tokens.generated_at} "
+            f"generated a write token for '{tokens.holders()[0].name}' in {tokens.generated_at} "
             "(mode 0600); send it as `Authorization: Bearer <token>`",
             flush=True,
         )

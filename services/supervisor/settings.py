@@ -6,12 +6,28 @@ import os
 import re
 from pathlib import Path
 
-from pydantic import Field, field_validator
+from typing import Annotated, Any
+
+from pydantic import BaseModel, BeforeValidator, Field, field_validator
 
 from bioimp.settings import ServiceSettings
+from schemas.access import DEFAULT_ROLE, Role
 
 TOKEN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@-]{0,63}$")
 MIN_TOKEN_LENGTH = 16
+
+
+class TokenSpec(BaseModel):
+    token: str
+    role: Role = DEFAULT_ROLE
+
+
+def _spec(value: Any) -> Any:
+    """A bare string is a token of the default role (how tokens were given before roles)."""
+    return {"token": value} if isinstance(value, str) else value
+
+
+Token = Annotated[TokenSpec, BeforeValidator(_spec)]
 
 
 def default_state_dir() -> Path:
@@ -30,11 +46,14 @@ class SupervisorSettings(ServiceSettings):
         description="SQLite database (accepted gains/limits, audit log) and generated token.",
     )
     token_file: Path | None = Field(
-        default=None, description="File of write tokens, one `name:token` per line."
+        default=None,
+        description="File of tokens, one `name:token` (role operator) or `name:role:token` per "
+        "line; re-read when it changes.",
     )
-    tokens: dict[str, str] = Field(
+    tokens: dict[str, Token] = Field(
         default_factory=dict,
-        description='Write tokens by name, e.g. BIOIMP_TOKENS=\'{"alice": "..."}\'.',
+        description='Tokens by name: BIOIMP_TOKENS=\'{"alice": "..."}\' (role operator) or '
+        '\'{"bob": {"token": "...", "role": "viewer"}}\'.',
     )
     require_read_token: bool = Field(
         default=False, description="Require a token for reads from loopback too."
@@ -58,9 +77,9 @@ class SupervisorSettings(ServiceSettings):
 
     @field_validator("tokens")
     @classmethod
-    def _tokens_are_sound(cls, value: dict[str, str]) -> dict[str, str]:
-        for name, token in value.items():
-            check_token(name, token)
+    def _tokens_are_sound(cls, value: dict[str, TokenSpec]) -> dict[str, TokenSpec]:
+        for name, spec in value.items():
+            check_token(name, spec.token)
         return value
 
     @field_validator("token_file")

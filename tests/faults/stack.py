@@ -35,6 +35,10 @@ from tests.support import Proc, on_free_port, wait_until
 ROBOT = "baxter-left"
 API = "/api/v1"
 TOKEN = "fault-tests-write-token-0123456789"
+"""An operator's token (gains, limits, presets, e-stop)."""
+VIEWER_TOKEN = "fault-tests-viewer-token-0123456789"
+ADMIN_TOKEN = "fault-tests-admin-token-0123456789"
+TOKEN_LINES = f"fault-tests:{TOKEN}\nwatcher:viewer:{VIEWER_TOKEN}\nkeeper:admin:{ADMIN_TOKEN}\n"
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,10 +284,14 @@ class Stack:
         args = ["controller", "--preset", "sawing", "--connect", self.endpoint]
         return self._start("controller", [*args, *extra], "controller ready")
 
+    @property
+    def token_file(self) -> Path:
+        return self.tmp_path / "tokens"
+
     def supervisor(self, *extra: str) -> Proc:
         self.state_dir.mkdir(exist_ok=True)
-        token_file = self.tmp_path / "tokens"
-        token_file.write_text(f"fault-tests:{TOKEN}\n")
+        token_file = self.token_file
+        token_file.write_text(TOKEN_LINES)
         token_file.chmod(0o600)
 
         def start(port: int) -> Proc:
@@ -303,13 +311,13 @@ class Stack:
 
         return start(self.http_port) if self.http_port else on_free_port(start)
 
-    def start_all(self) -> Observer:
+    def start_all(self, *supervisor_args: str) -> Observer:
         """Router, observer, sim, controller, supervisor; returns once the loop closes."""
         self.router()
         observer = Observer(self.endpoint)
         self.sim()
         self.controller()
-        self.supervisor()
+        self.supervisor(*supervisor_args)
         wait_loop_closed(observer, time.monotonic_ns(), "start")
         return observer
 

@@ -37,7 +37,32 @@ function token() {
   return localStorage.getItem("bioimp.token") || "";
 }
 
-async function api(method, path, body, extraHeaders) {
+// A 401 (no token, where one is needed) asks for one, once for all the requests that got it at
+// the same time; after a cancel it does not ask again until the token field changes.
+let asking = null;
+let declined = false;
+
+function askToken(detail) {
+  if (declined) return Promise.resolve(false);
+  if (!asking) {
+    asking = new Promise((resolve) => {
+      const given = window.prompt(`${detail || "This needs a token."} Token:`, "");
+      const value = (given || "").trim();
+      if (value) {
+        localStorage.setItem("bioimp.token", value);
+        $("token").value = value;
+      } else {
+        declined = true;
+        say("No token given: reads and writes that need one are refused.", "error");
+      }
+      setTimeout(() => { asking = null; }, 0);
+      resolve(Boolean(value));
+    });
+  }
+  return asking;
+}
+
+async function api(method, path, body, extraHeaders, retried) {
   const headers = { Accept: "application/json", ...(extraHeaders || {}) };
   const t = token();
   if (t) headers.Authorization = "Bearer " + t;
@@ -57,6 +82,9 @@ async function api(method, path, body, extraHeaders) {
   if (text) {
     try { data = JSON.parse(text); } catch (_) { data = { detail: text }; }
   }
+  if (res.status === 401 && !retried && (await askToken(data && data.detail))) {
+    return api(method, path, body, extraHeaders, true);
+  }
   return { ok: res.ok, status: res.status, data, etag: res.headers.get("ETag") };
 }
 
@@ -75,13 +103,6 @@ function describe(result) {
   const sides = Object.entries(d.sides || {}).map(([s, v]) => `${s}: ${v}`);
   if (sides.length) text += ` (${sides.join("; ")})`;
   return text;
-}
-
-function needToken() {
-  if (token()) return false;
-  say("Enter the write token (top right) first: every change needs it.", "error");
-  $("token").focus();
-  return true;
 }
 
 // --- plots ---------------------------------------------------------------------------------
@@ -406,14 +427,12 @@ async function pollStatus() {
 }
 
 async function engageEstop() {
-  if (needToken()) return;
   const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop`,
     { reason: "e-stop button on the dashboard" });
   if (res.ok) { say("E-stop engaged.", "ok"); pollStatus(); } else say("E-stop: " + describe(res), "error");
 }
 
 async function resetEstop() {
-  if (needToken()) return;
   const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop/reset`,
     { reason: "reset from the dashboard" });
   if (res.ok) say("E-stop reset: controller re-arms from K=0, u=0.", "ok");
@@ -535,14 +554,12 @@ function reportGainsWrite(res, what) {
 }
 
 async function applyGains() {
-  if (needToken()) return;
   const headers = state.revision === null ? {} : { "If-Match": `"${state.revision}"` };
   const res = await api("PUT", `/robots/${encodeURIComponent(state.robot)}/gains`, readGains(), headers);
   reportGainsWrite(res, "Gains");
 }
 
 async function applyPreset(name) {
-  if (needToken()) return;
   const res = await api("POST",
     `/robots/${encodeURIComponent(state.robot)}/gains/preset/${encodeURIComponent(name)}`);
   reportGainsWrite(res, `Preset ${name}`);
@@ -613,7 +630,7 @@ async function pollAudit() {
 async function chooseRobot() {
   const res = await api("GET", "/robots");
   if (res.status === 401 || res.status === 403) {
-    say("This supervisor needs a token for reads too: enter it top right.", "error");
+    say(`This supervisor needs a valid token for reads too: ${describe(res)}`, "error");
   }
   const robots = res.ok ? res.data.map((r) => r.robot) : [];
   const wanted = new URLSearchParams(location.search).get("robot");
@@ -641,6 +658,7 @@ async function start() {
   const tokenInput = $("token");
   tokenInput.value = token();
   tokenInput.addEventListener("change", () => {
+    declined = false;
     localStorage.setItem("bioimp.token", tokenInput.value.trim());
     location.reload(); // reads, the stream and writes all start again with the new token
   });

@@ -181,3 +181,31 @@ def zbus_set(bus: Bus, gains: Gains) -> None:
     """Set gains at the controller directly (the supervisor reconciles to them)."""
     replies = zbus.query(bus.session, keys.gains(ROBOT), Ack, gains, timeout=3.0)
     assert replies and replies[0].value is not None, replies
+
+
+def test_a_401_asks_for_a_token_and_the_write_goes_through_with_it(
+    browser: object, stack: Stack, bus: Bus, estop_released: None
+) -> None:
+    """A page with no token: the preset button's write gets 401, the page asks for a token
+    (a prompt, answered here with the real one), keeps it and sends the write again."""
+    context = browser.new_context()  # type: ignore[attr-defined]
+    try:
+        page = context.new_page()
+        asked: list[str] = []
+
+        def answer(dialog: object) -> None:
+            asked.append(dialog.message)  # type: ignore[attr-defined]
+            dialog.accept(stack.token)  # type: ignore[attr-defined]
+
+        page.on("dialog", answer)
+        page.goto(stack.url + "/", timeout=90_000)
+        before = bus.controller_gains()
+        target = "disturbance" if same_gains(before, preset("sawing")) else "sawing"
+        page.locator(f'button[data-preset="{target}"]').click()
+        wait_until(
+            lambda: same_gains(bus.controller_gains(), preset(target)), 30, f"{target} applied"
+        )
+        assert len(asked) == 1 and "Authorization: Bearer" in asked[0], asked
+        assert page.evaluate("localStorage.getItem('bioimp.token')") == stack.token
+    finally:
+        context.close()
