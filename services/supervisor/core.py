@@ -169,7 +169,9 @@ class Supervisor:
         self._depletions: dict[str, int] = {}
         """Per robot: the controller's tank_depletions at the last look."""
         self._workers: list[asyncio.Task[None]] = []
-        self.fleet = Fleet(session, loop, self.rejects, self._on_service_change, self._on_new_link)
+        self.fleet = Fleet(
+            session, loop, self.rejects, self._on_service_change, self._on_new_link, store
+        )
         self.link(settings.robot, create=True)
 
     # --- links and reconciliation scheduling ------------------------------------------

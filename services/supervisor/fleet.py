@@ -25,6 +25,7 @@ from schemas import keys
 from schemas.codec import Rejected, decode
 from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState
 from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
+from services.supervisor.store import Store
 
 log = logging.getLogger("bioimp.supervisor.fleet")
 M = TypeVar("M", bound=BaseModel)
@@ -74,9 +75,17 @@ class Latch:
 class RobotLink:
     """Everything the supervisor declares on the bus for one robot."""
 
-    def __init__(self, session: zenoh.Session, robot: str, rejects: bus.RejectCounter) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: str,
+        rejects: bus.RejectCounter,
+        store: Store | None = None,
+    ) -> None:
         self.robot = robot
         self.rejects = rejects
+        self._store = store
+        """Where the latch is kept (fsynced) at each change: it survives a kill -9."""
         self.joint_state: RawLatest[JointState] = RawLatest(JointState, rejects)
         self.adaptation: RawLatest[AdaptationState] = RawLatest(AdaptationState, rejects)
         self.controller_status: ControllerStatus | None = None
@@ -88,7 +97,8 @@ class RobotLink:
         """Times the latch went from released to engaged."""
         self.engagements = 0
         """Engaged messages seen (REST, samples, sets): a reset checks none came meanwhile."""
-        self._latch = Latch()
+        saved = None if store is None else store.latch(robot)
+        self._latch = Latch() if saved is None else Latch(*saved)
         self._latch_lock = threading.Lock()
         self._undeclare: list[Callable[[], None]] = []
 
@@ -153,6 +163,8 @@ class RobotLink:
             if engaged != was.engaged or engaged:
                 since = was.since_ns if engaged and was.engaged else time.time_ns()
                 self._latch = Latch(engaged, reason, source, since)
+                if self._store is not None and self._latch != was:
+                    self._store.set_latch(self.robot, engaged, reason, source, since)
 
     def _on_estop_sample(self, msg: EStop) -> None:
         self.set_latch(True, msg.reason, msg.source)
@@ -196,9 +208,11 @@ class Fleet:
         rejects: bus.RejectCounter,
         on_service_change: ServiceChange,
         on_new_link: NewLink,
+        store: Store | None = None,
     ) -> None:
         self.session = session
         self.rejects = rejects
+        self._store = store
         self.links: dict[str, RobotLink] = {}
         self.alive: dict[str, set[str]] = {}
         self._loop = loop
@@ -226,7 +240,7 @@ class Fleet:
         if found is None and create and len(self.links) < MAX_ROBOTS:
             if not self._on_loop():
                 raise RuntimeError(f"link {robot!r} must be created on the supervisor's loop")
-            found = self.links[robot] = RobotLink(self.session, robot, self.rejects)
+            found = self.links[robot] = RobotLink(self.session, robot, self.rejects, self._store)
             self._on_new_link(found)
         return found
 

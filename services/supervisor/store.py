@@ -1,7 +1,10 @@
-"""SQLite in the state dir: accepted gains and limits by revision, and the audit log.
+"""SQLite in the state dir: accepted gains and limits by revision, the e-stop latch per
+robot, and the audit log.
 
 One connection shared by the event loop and worker threads behind a lock; every call is a
-short transaction, so holding the lock never waits on the network.
+short transaction, so holding the lock never waits on the network. WAL with synchronous=FULL:
+each write is fsynced before the call returns, so what the API acknowledged survives a kill -9
+of the supervisor and a crash of the whole host (tests/faults/test_durability.py).
 """
 
 from __future__ import annotations
@@ -46,6 +49,13 @@ CREATE TABLE IF NOT EXISTS audit (
     detail TEXT NOT NULL DEFAULT '',
     applied TEXT
 );
+CREATE TABLE IF NOT EXISTS estop (
+    robot TEXT PRIMARY KEY,
+    engaged INTEGER NOT NULL,
+    reason TEXT NOT NULL,
+    source TEXT NOT NULL,
+    since_ns INTEGER
+);
 CREATE INDEX IF NOT EXISTS gains_by_robot ON gains (robot, id);
 CREATE INDEX IF NOT EXISTS limits_by_robot ON limits (robot, id);
 """
@@ -73,7 +83,7 @@ class Store:
         self._lock = threading.Lock()
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(SCHEMA)
         columns = {row[1] for row in self._db.execute("PRAGMA table_info(audit)")}
         if "applied" not in columns:  # a state dir from before gains were smoothed
@@ -114,6 +124,27 @@ class Store:
     def latest_limits(self, robot: str) -> SafetyLimits | None:
         body = self._latest("limits", robot)
         return None if body is None else SafetyLimits.model_validate_json(body)
+
+    # --- e-stop latch -----------------------------------------------------------------
+
+    def set_latch(
+        self, robot: str, engaged: bool, reason: str, source: str, since_ns: int | None
+    ) -> None:
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO estop (robot, engaged, reason, source, since_ns) VALUES (?, ?, ?, ?, ?)"
+                " ON CONFLICT(robot) DO UPDATE SET engaged = excluded.engaged, reason = "
+                "excluded.reason, source = excluded.source, since_ns = excluded.since_ns",
+                (robot, int(engaged), reason, source, since_ns),
+            )
+
+    def latch(self, robot: str) -> tuple[bool, str, str, int | None] | None:
+        """(engaged, reason, source, since_ns) as last set, None for a robot never latched."""
+        with self._lock:
+            row = self._db.execute(
+                "SELECT engaged, reason, source, since_ns FROM estop WHERE robot = ?", (robot,)
+            ).fetchone()
+        return None if row is None else (bool(row[0]), str(row[1]), str(row[2]), row[3])
 
     # --- audit ------------------------------------------------------------------------
 
