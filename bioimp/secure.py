@@ -280,7 +280,10 @@ def make_bundle(
     mount), written into the configs instead of ``out/<identity>``. ``owner``: uid that gets
     the service directories (the router's stays with the caller)."""
     authority = Authority(days)
-    where = (lambda name: mounted_at) if mounted_at else (lambda name: str(out.resolve() / name))
+
+    def where(name: str) -> str:
+        return mounted_at if mounted_at else str(out.resolve() / name)
+
     authority.write_identity(
         out / ROUTER, ROUTER, router_config(where(ROUTER), listen), hosts=hosts, ips=ips
     )

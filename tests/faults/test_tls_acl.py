@@ -255,7 +255,7 @@ def probe_subscribe(
     def receiver(name: str) -> Callable[[zenoh.Sample], None]:
         return lambda _sample: received.add_name(name)
 
-    subs = [s.declare_subscriber(f"bioimp/{row.key}", receiver(n)) for n, s in tryers.items()]
+    subs = [s.declare_subscriber(f"bioimp/*/{row.key}", receiver(n)) for n, s in tryers.items()]
     publisher = ends[first_allowed("put", "joint_state")]
     try:
 
@@ -282,7 +282,7 @@ def probe_liveliness_query(
     try:
 
         def sees(name: str) -> bool:
-            replies = tryers[name].liveliness().get(f"bioimp/{row.key}", timeout=2.0)
+            replies = tryers[name].liveliness().get(f"bioimp/*/{row.key}", timeout=2.0)
             return any(r.ok is not None for r in replies)
 
         wait_until(lambda: sees("controller"), 20, "the token to be seen")
