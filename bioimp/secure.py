@@ -35,8 +35,11 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+from pydantic import Field
 
-from schemas.access import IDENTITIES
+from bioimp.cli_common import settings_from_args
+from bioimp.settings import CommandSettings
+from schemas.access import IDENTITIES, Identity
 
 ROUTER = "router"
 CONFIG = "zenoh.json5"
@@ -300,8 +303,31 @@ def make_bundle(
 # --- bioimp certs ------------------------------------------------------------------------
 
 
+class CertsSettings(CommandSettings):
+    out: Path = Field(description="Directory to write into (one directory per identity).")
+    host: list[str] = Field(
+        default_factory=lambda: ["localhost"], description="Names the router is reached by."
+    )
+    ip: list[str] = Field(
+        default_factory=lambda: ["127.0.0.1"], description="Addresses the router is reached at."
+    )
+    identity: list[Identity] = Field(
+        default_factory=lambda: list(IDENTITIES), description="Identities to issue."
+    )
+    listen: list[str] = Field(
+        default_factory=lambda: [ROUTER_LISTEN], description="The router config's endpoints."
+    )
+    mounted_at: str | None = Field(
+        default=None, description="Where each directory is seen by its process (a mount)."
+    )
+    owner: int | None = Field(default=None, ge=0, description="uid to own the services' files.")
+    days: int = Field(default=365, ge=1, le=36500, description="Validity, days.")
+    keep_ca_key: bool = Field(default=False, description="Also write ca.key.")
+    if_missing: bool = Field(default=False, description="Keep a complete existing set.")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, required=True, help="directory to write into")
+    parser.add_argument("--out", type=Path, help="directory to write into (required)")
     parser.add_argument(
         "--host", action="append", help="DNS name clients reach the router by (repeatable; "
         "default localhost)",
@@ -322,34 +348,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mounted-at", help="the path each directory is mounted at where it is used (compose)"
     )
     parser.add_argument("--owner", type=int, help="uid to own the service directories")
-    parser.add_argument("--days", type=int, default=365, help="validity, days (default 365)")
-    parser.add_argument("--keep-ca-key", action="store_true", help="also write ca.key")
+    parser.add_argument("--days", type=int, help="validity, days (default 365)")
+    parser.add_argument("--keep-ca-key", action="store_true", default=None, help="also write ca.key")
     parser.add_argument(
         "--if-missing",
         action="store_true",
+        default=None,
         help="keep a complete existing set instead of refusing (compose's init runs each start)",
     )
 
 
 def run(args: argparse.Namespace) -> int:
-    identities = tuple(args.identity or IDENTITIES)
-    if bundle_complete(args.out, identities):
-        if args.if_missing:
-            print(f"certificates in {args.out} kept")
+    settings = settings_from_args(CertsSettings, args)
+    identities = tuple(settings.identity)
+    if bundle_complete(settings.out, identities):
+        if settings.if_missing:
+            print(f"certificates in {settings.out} kept")
             return 0
-        print(f"bioimp certs: {args.out} already holds certificates; remove it first, or pass "
-              "--if-missing to keep them", file=sys.stderr)  # fmt: skip
+        print(f"bioimp certs: {settings.out} already holds certificates; remove it first, or "
+              "pass --if-missing to keep them", file=sys.stderr)  # fmt: skip
         return 2
     make_bundle(
-        args.out,
+        settings.out,
         identities,
-        hosts=args.host or ["localhost"],
-        ips=args.ip or ["127.0.0.1"],
-        listen=args.listen or [ROUTER_LISTEN],
-        mounted_at=args.mounted_at,
-        days=args.days,
-        keep_ca_key=args.keep_ca_key,
-        owner=args.owner,
+        hosts=settings.host,
+        ips=settings.ip,
+        listen=settings.listen,
+        mounted_at=settings.mounted_at,
+        days=settings.days,
+        keep_ca_key=settings.keep_ca_key,
+        owner=settings.owner,
     )
-    print(f"certificates written to {args.out}: {', '.join((ROUTER, *identities))}")
+    print(f"certificates written to {settings.out}: {', '.join((ROUTER, *identities))}")
     return 0

@@ -36,8 +36,8 @@ from typing import Any, Literal
 from pydantic import Field
 
 from bioimp.cli_common import keep_env_to_self, settings_from_args
-from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
+from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.settings import DEFAULT_ROUTER, CommandSettings, RobotId
 from schemas.keys import DEFAULT_ROBOT
 

@@ -43,6 +43,7 @@ from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.experiments.cli import ExperimentSettings
 from bioimp.health import HealthSettings
 from bioimp.router import RouterSettings
+from bioimp.secure import CertsSettings
 from bioimp.soak import SoakSettings
 from bioimp.up import UpSettings
 from services.baxter_gateway.settings import GatewaySettings
@@ -65,6 +66,7 @@ SETTINGS: dict[str, type[BaseSettings]] = {
     "record": RecorderSettings,
     "up": UpSettings,
     "health": HealthSettings,
+    "certs": CertsSettings,
     "experiment": ExperimentSettings,
     "bench": BenchSettings,
     "soak": SoakSettings,

@@ -8,10 +8,10 @@ from typing import Annotated, Any
 from fastapi import Depends, Header, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from schemas.access import Role, allows
 from services.supervisor.core import Problem, Supervisor
 from services.supervisor.fleet import RobotLink
 from services.supervisor.models import ApiError, FieldError
-from schemas.access import Role, allows
 from services.supervisor.security import Holder, TokenSet, is_loopback
 
 bearer = HTTPBearer(

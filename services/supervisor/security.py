@@ -46,8 +46,9 @@ def parse_token_file(path: Path) -> list[Entry]:
         if not line or line.startswith("#"):
             continue
         parts = [p.strip() for p in line.split(":")]
+        role: Role = DEFAULT_ROLE
         if len(parts) == 2:
-            (name, token), role = parts, DEFAULT_ROLE
+            name, token = parts
         elif len(parts) == 3 and parts[1] in ROLES:
             name, role, token = parts[0], cast(Role, parts[1]), parts[2]
         else:
