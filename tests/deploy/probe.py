@@ -29,17 +29,20 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import zenoh
 
 from bioimp.bus import RejectCounter, open_session, subscribe
 from bioimp.settings import ServiceSettings
 from schemas import keys
-from schemas.messages import JointCommand, JointState
 from schemas.status import ControllerStatus, RobotStatus
 from tests.support import wait_until
 
 TIMEOUT_S = 120.0
-FORGED_EFFORT = 4.25
-"""What the intruders' commands carry in effort[0], and their states in position[0]."""
+FORGED_EFFORT = 4.2424242
+"""What the intruders' commands carry in effort[0], and their states in position[0]; the
+probe looks for its text in the raw samples (decoding 2 kHz of JSON would load the loop's
+CPUs): no computed torque or angle prints as exactly this."""
+FORGED_TEXT = repr(FORGED_EFFORT).encode()
 
 
 class Watch:
@@ -60,13 +63,13 @@ class Watch:
             self.robot = status
             self.modes.add(status.mode)
 
-    def on_command(self, command: JointCommand, _sample: object) -> None:
-        if command.effort[0] == FORGED_EFFORT:
+    def on_command(self, sample: zenoh.Sample) -> None:
+        if FORGED_TEXT in sample.payload.to_bytes():
             with self.lock:
                 self.forged_commands += 1
 
-    def on_state(self, state: JointState, _sample: object) -> None:
-        if state.position[0] == FORGED_EFFORT:
+    def on_state(self, sample: zenoh.Sample) -> None:
+        if FORGED_TEXT in sample.payload.to_bytes():
             with self.lock:
                 self.forged_states += 1
 
@@ -108,9 +111,11 @@ def main_steps(endpoint: str, config: str, robot: str, api: str, token: str, bod
             subscribe(session, keys.status(robot, "controller"), ControllerStatus,
                       watch.on_controller, rejects),
             subscribe(session, keys.status(robot, "robot"), RobotStatus, watch.on_robot, rejects),
-            subscribe(session, keys.joint_command(robot), JointCommand, watch.on_command, rejects),
-            subscribe(session, keys.joint_state(robot), JointState, watch.on_state, rejects),
         ]  # fmt: skip
+        raw = [
+            session.declare_subscriber(keys.joint_command(robot), watch.on_command),
+            session.declare_subscriber(keys.joint_state(robot), watch.on_state),
+        ]
         wait_until(watch.closed, TIMEOUT_S, "controller active and commanding, robot in torque")
         with watch.lock:
             watch.modes = {"torque"}
@@ -162,7 +167,7 @@ def main_steps(endpoint: str, config: str, robot: str, api: str, token: str, bod
         if patched.status_code != 200:
             raise RuntimeError(f"PATCH gains: {patched.status_code} {patched.text}")
         report("healed", {"patch": patched.json(), "gains": http.get("/gains").json()})
-        for sub in subs:
+        for sub in (*subs, *raw):
             sub.undeclare()
 
 

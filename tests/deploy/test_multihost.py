@@ -259,6 +259,7 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
         next_step(operator, "engaged")
         resets = {"no certificate": attack(testnet, router, "none", "reset")}
         resets |= {name: attack(testnet, router, config, "reset") for name, config in stolen.items()}
+        assert resets["no certificate"]["connected"] is False, resets
         for name in stolen:
             assert resets[name]["estop_reset"] == NOTHING, resets
             # A set with engaged=false on estop is let through (anyone may engage there)
