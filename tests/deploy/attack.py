@@ -8,7 +8,8 @@ forged joint state (valid messages carrying ``probe.FORGED_EFFORT``), then a gai
 limits set (both far from the accepted values); ``commands``: the same without the states (for
 the robot side's certificate, which owns them); ``reset``: the e-stop reset in every form there is — a set
 on ``estop/reset``, a set with ``engaged=false`` on ``estop`` and a published one. It prints one
-JSON line with what came back: ``connected``, and per attempt the replies and refusals.
+JSON line with what came back: ``connected``, the session's ``zid`` (the router's log names
+the session by it), and per attempt the replies and refusals.
 """
 
 from __future__ import annotations
@@ -85,12 +86,13 @@ def main(argv: list[str]) -> int:
     except ConnectionError as exc:
         print(json.dumps({"connected": False, "error": str(exc)[:300]}), flush=True)
         return 0
+    zid = str(session.zid())  # the router's log names the session by it
     with session:
         if mode == "reset":
             result = reset(session, robot)
         else:
             result = stream(session, robot, with_states=mode == "stream")
-    print(json.dumps({"connected": True, **result}), flush=True)
+    print(json.dumps({"connected": True, "zid": zid, **result}), flush=True)
     return 0
 
 

@@ -281,10 +281,18 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
             operator.kill()
             operator.wait(5)
 
-    # The router's log names each refused attempt.
+    # The router's log names each refused attempt, by the intruder's session.
     log = router_proc.output
-    for key in ("joint_command", "gains", "limits", "estop/reset"):
-        assert re.search(rf"unauthorized to [\w ]+ \(ingress\) on bioimp/{ROBOT}/{key}\b", log), key
+    refused = {
+        results["recorder"]["zid"]: ("joint_command", "joint_state", "gains", "limits"),
+        results["robot"]["zid"]: ("joint_command", "gains", "limits"),
+        resets["recorder"]["zid"]: ("estop/reset",),
+        resets["robot"]["zid"]: ("estop/reset",),
+    }
+    for zid, refused_keys in refused.items():
+        for key in refused_keys:
+            line = rf"{zid}\b.*unauthorized to [\w/ ]+ \(ingress\) on bioimp/{ROBOT}/{key}\b"
+            assert re.search(line, log), f"no refusal of {zid} on {key} in the router's log"
     print(f"\nattacks: {json.dumps(results)}\nresets: {json.dumps(resets)}")
 
 

@@ -321,16 +321,19 @@ def test_every_cell_of_the_acl_table(row: Row, sessions: Sessions) -> None:
 
 
 def test_refusals_are_in_the_routers_log(tls_router: tuple[str, Proc], sessions: Sessions) -> None:
+    """Each refusal names the session (its zid) and what it tried; an unknown common name is
+    logged as matching no subject."""
     _endpoint, router = tls_router
     tryers, _ends = sessions
-    tryers["recorder"].put(key_of("recorder", "joint_command"), b"forged")
-    wait_until(
-        lambda: re.search(r"unauthorized to Put \(ingress\) on bioimp/acl-recorder/joint_command",
-                          router.output),
-        10,
-        "the router to log the refused put",
-    )  # fmt: skip
-    assert "did not match any configured ACL subject" in router.output
+    forger = tryers["recorder"]
+    forger.put(key_of("recorder", "forged/joint_command"), b"forged")
+    line = (
+        rf"{forger.zid()}\b.*unauthorized to Put \(ingress\) on "
+        r"bioimp/acl-recorder/forged/joint_command"
+    )
+    wait_until(lambda: re.search(line, router.output), 10, "the router to log the refused put")
+    intruder = str(tryers[INTRUDER].zid())
+    assert re.search(rf"{intruder}\b.*did not match any configured ACL subject", router.output)
 
 
 @pytest.mark.parametrize("how", ["no certificate", "foreign CA"])
