@@ -1,5 +1,6 @@
 """kill -9 the supervisor in the middle of its writes: the database is whole, every change it
-acknowledged is in it, and the e-stop latch comes back engaged.
+acknowledged is in it, and the e-stop latch comes back engaged; then kill -9 every service of
+the host at once: the latch binds them all again and the last accepted gains come back.
 
 A client PATCHes the gains back to back (each an HTTP request, a Zenoh set acknowledged by the
 controller, then SQLite writes) while an e-stop is engaged over HTTP; the supervisor is killed
@@ -9,6 +10,7 @@ would find it.
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 from collections.abc import Callable, Iterator
@@ -81,7 +83,7 @@ def test_a_kill_mid_write_loses_nothing_acknowledged(stack: Stack) -> None:
     finally:
         db.close()
 
-    # The restarted supervisor reports the latch it had, and its last accepted gains.
+    # The restarted supervisor reports the latch it had, and the gains it last accepted.
     stack.supervisor()
     with stack.http() as api:
         view = api.get(f"/robots/{ROBOT}/estop").json()
@@ -92,7 +94,44 @@ def test_a_kill_mid_write_loses_nothing_acknowledged(stack: Stack) -> None:
             "the controller's gains through the restarted supervisor",
         )
         assert gains["revision"] >= max(acked), (gains["revision"], acked[-3:])
+
+    # Then the whole host's services at once: kill -9 all, start all again. The latch binds
+    # the restarted sides, and the restarted controller (back at its preset, revision 0) gets
+    # the last accepted gains back.
+    last = last_accepted_beta(stack.state_dir / DB_NAME)
+    for name in ("sim", "controller", "supervisor", "router"):
+        stack.kill(name)
+    stack.router()
+    stack.supervisor()
+    stack.controller()
+    stack.sim()
+    with stack.http() as api:
+
+        def sides_engaged() -> bool:
+            view = api.get(f"/robots/{ROBOT}/estop").json()
+            sides = view["sides"]
+            return view["supervisor"]["engaged"] and all(
+                sides.get(s) and sides[s]["engaged"] for s in ("controller", "robot")
+            )
+
+        wait_until(sides_engaged, 60, "the restarted sides to come up under the kept latch")
+        wait_until(
+            lambda: (g := observer.controller_gains()) is not None and g.beta == last,
+            60,
+            "the restarted controller to get the last accepted gains back",
+        )
         reset = api.post(f"/robots/{ROBOT}/estop/reset", json={"reason": "done"})
         assert reset.status_code == 200, reset.text
     stack.assert_alive("router", "sim", "controller", "supervisor")
     observer.close()
+
+
+def last_accepted_beta(db_path: Path) -> list[float]:
+    db = sqlite3.connect(db_path)
+    try:
+        body = db.execute(
+            "SELECT body FROM gains WHERE robot = ? ORDER BY id DESC LIMIT 1", (ROBOT,)
+        ).fetchone()[0]
+    finally:
+        db.close()
+    return list(json.loads(body)["beta"])
