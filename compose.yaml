@@ -75,8 +75,10 @@ services:
     # would let any neighbour put samples on any key.
     command: ["-c", "/etc/bioimp/tls/zenoh.json5", "--rest-http-port", "127.0.0.1:8000"]
     environment:
-      # Every message the access-control list refuses is logged (bioimp.secure.ROUTER_RUST_LOG).
-      RUST_LOG: info,zenoh::net::routing::interceptor::access_control=debug,zenoh_link_tls=debug
+      # Each TLS peer accepted (address, common name), refused for want of a certificate, or
+      # unknown to the ACL (bioimp.secure.ROUTER_RUST_LOG). Each refused message as well:
+      # ,zenoh::net::routing::interceptor::access_control=trace (verbose: every message).
+      RUST_LOG: info,zenoh_link_tls=debug
     volumes:
       - tls-router:/etc/bioimp/tls:ro
     depends_on:

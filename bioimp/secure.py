@@ -44,10 +44,16 @@ from schemas.access import IDENTITIES, Identity
 ROUTER = "router"
 CONFIG = "zenoh.json5"
 ROUTER_LISTEN = "tls/0.0.0.0:7447"
-ACL_LOG = "zenoh::net::routing::interceptor::access_control=debug"
-"""RUST_LOG directive under which the router logs every refused message (``... is
-unauthorized to Put (ingress) on bioimp/...``); with ``info`` for the rest."""
-ROUTER_RUST_LOG = f"info,{ACL_LOG},zenoh_link_tls=debug"
+ROUTER_RUST_LOG = "info,zenoh_link_tls=debug"
+"""The secured router's log: each TLS connection accepted, with the peer's address and
+certificate common name; a peer without a certificate (``peer sent no certificates``, a
+warning); a certificate whose common name the ACL does not know (``did not match any
+configured ACL subject``)."""
+ACL_LOG = "zenoh::net::routing::interceptor::access_control=trace"
+"""zenoh 1.10 logs each message the ACL refuses only at trace (``<zid> ... is unauthorized to
+Put (ingress) on bioimp/...``), and every message it lets through with it: an investigation's
+log level, too verbose to leave on beside a 1 kHz loop."""
+ACL_TRACE_RUST_LOG = f"{ROUTER_RUST_LOG},{ACL_LOG}"
 
 _ALL: list[str] = list(IDENTITIES)
 _ZENOH_MESSAGES = [

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import signal
@@ -18,7 +19,7 @@ import zenoh
 from bioimp.bus import RejectCounter, open_session, query, subscribe
 from bioimp.cli_common import settings_from_args
 from bioimp.launcher import pair_placement
-from bioimp.secure import ACL_LOG, CONFIG
+from bioimp.secure import CONFIG, ROUTER_RUST_LOG
 from bioimp.settings import ServiceSettings
 from bioimp.up import UpSettings, add_arguments, plan
 from schemas import keys
@@ -259,7 +260,7 @@ def test_secure_runs_every_service_over_tls_with_its_own_certificate() -> None:
             w for w in argv if w != "--zenoh-config" and w != config
         ], after.name
     router = secure.services[0]
-    assert router.env is not None and ACL_LOG in router.env["RUST_LOG"]
+    assert router.env == {"RUST_LOG": ROUTER_RUST_LOG}
 
 
 def test_bioimp_up_secure_closes_the_loop_over_mutual_tls_and_the_acl(
@@ -304,8 +305,19 @@ def test_bioimp_up_secure_closes_the_loop_over_mutual_tls_and_the_acl(
         timeout=30,
     )
     assert applied.status_code == 200, applied.text
-    router_log = (state / "logs" / "router.log").read_text()
-    assert re.search(rf"unauthorized to \w+ \(ingress\) on bioimp/{ROBOT}/gains", router_log)
+    # A client without a certificate is refused, and the router's log says so.
+    config = json.loads((state / "tls" / "operator" / CONFIG).read_text())
+    for field in ("connect_certificate", "connect_private_key", "enable_mtls"):
+        del config["transport"]["link"]["tls"][field]
+    (tmp_path / "no-cert.json5").write_text(json.dumps(config))
+    no_cert = ServiceSettings(connect=[tls_router], zenoh_config=tmp_path / "no-cert.json5")
+    with pytest.raises(ConnectionError):
+        open_session(no_cert, wait_s=0.5).close()
+    wait_until(
+        lambda: "peer sent no certificates" in (state / "logs" / "router.log").read_text(),
+        10,
+        "the router to log the peer without a certificate",
+    )
     up.signal(signal.SIGINT)
     up.popen.wait(timeout=15)
     assert up.popen.returncode == 0, up.output[-3000:]

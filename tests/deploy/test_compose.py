@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from bioimp.cli import build_parser
-from bioimp.secure import ACL_LOG, CONFIG, ROUTER
+from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from tests.deploy.composefile import (
     COMPOSE,
     PLAIN,
@@ -87,7 +87,7 @@ def test_router_is_the_official_image_pinned_to_the_zenoh_version_of_the_service
     assert router["volumes"] == [f"tls-router:{TLS_DIR}:ro"]
     assert router["command"][:2] == ["-c", ZENOH_CONFIG]
     assert router["healthcheck"]["test"][0] == "CMD"
-    assert ACL_LOG in router["environment"]["RUST_LOG"].split(","), "refusals must be logged"
+    assert router["environment"]["RUST_LOG"] == ROUTER_RUST_LOG, "refused peers must be logged"
     assert router["depends_on"] == {"certs": {"condition": "service_completed_successfully"}}
 
 

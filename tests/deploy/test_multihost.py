@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from bioimp.cli import build_parser
-from bioimp.secure import CONFIG, ROUTER
+from bioimp.secure import ACL_TRACE_RUST_LOG, CONFIG, ROUTER
 from tests.deploy.composefile import (
     TLS_DIR,
     bioimp_argv,
@@ -189,11 +189,14 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
     tls = tmp_path / "tls"
     compose_certs(tls, testnet.hosts["router"])
 
-    # The router: compose's router config and log level, on its host address.
+    # The router: compose's router config and log level, on its host address, plus the ACL's
+    # trace, the only level at which zenoh logs each refused message.
     router_config = compose["router"]["command"][1].replace(TLS_DIR, str(tls / ROUTER))
+    log_level = compose["router"]["environment"]["RUST_LOG"]
+    assert ACL_TRACE_RUST_LOG.startswith(log_level + ",")
     router_proc = procs(
         "router", "--zenoh-config", router_config, "--listen", router, name="router",
-        env=compose["router"]["environment"], prefix=testnet.exec_prefix("router"),
+        env={"RUST_LOG": ACL_TRACE_RUST_LOG}, prefix=testnet.exec_prefix("router"),
     )  # fmt: skip
     router_proc.wait_output("router ready", timeout=120)
 
@@ -281,8 +284,10 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
             operator.kill()
             operator.wait(5)
 
-    # The router's log names each refused attempt, by the intruder's session.
+    # The router's log names each refused attempt: the peer without a certificate, and each
+    # refused message by the intruder's session.
     log = router_proc.output
+    assert "peer sent no certificates" in log
     refused = {
         results["recorder"]["zid"]: ("joint_command", "joint_state", "gains", "limits"),
         results["robot"]["zid"]: ("joint_command", "gains", "limits"),

@@ -22,7 +22,7 @@ import pytest
 import zenoh
 
 from bioimp.bus import open_session
-from bioimp.secure import CONFIG, IDENTITIES, ROUTER, ROUTER_RUST_LOG, make_bundle
+from bioimp.secure import ACL_TRACE_RUST_LOG, CONFIG, IDENTITIES, ROUTER, make_bundle
 from bioimp.settings import ServiceSettings
 from tests.support import REPO, Proc, on_free_port, wait_until
 
@@ -90,7 +90,7 @@ def tls_router(pki: dict[str, Path]) -> Iterator[tuple[str, Proc]]:
     def start(port: int) -> str:
         endpoint = f"tls/127.0.0.1:{port}"
         args = ["router", "--zenoh-config", str(config), "--listen", endpoint]
-        env = {"RUST_LOG": ROUTER_RUST_LOG}
+        env = {"RUST_LOG": ACL_TRACE_RUST_LOG}  # each refused message logged
         started.append(Proc(args, pki["root"], "tls-router", env=env))
         started[-1].wait_output("router ready")
         return endpoint
@@ -340,7 +340,7 @@ def test_refusals_are_in_the_routers_log(tls_router: tuple[str, Proc], sessions:
 def test_sessions_without_a_trusted_certificate_cannot_connect(
     tls_router: tuple[str, Proc], pki: dict[str, Path], tmp_path: Path, how: str
 ) -> None:
-    endpoint, _router = tls_router
+    endpoint, router = tls_router
     config = json.loads((pki["foreign"] / "supervisor" / CONFIG).read_text())
     tls = config["transport"]["link"]["tls"]
     tls["root_ca_certificate"] = str(pki["ours"] / "supervisor" / "ca.pem")  # trusts the router
@@ -351,6 +351,8 @@ def test_sessions_without_a_trusted_certificate_cannot_connect(
     path.write_text(json.dumps(config))
     with pytest.raises(ConnectionError):
         open_session(ServiceSettings(connect=[endpoint], zenoh_config=path), wait_s=0.5).close()
+    if how == "no certificate":
+        wait_until(lambda: "peer sent no certificates" in router.output, 10, "the router's log")
     # The same endpoint with a trusted supervisor certificate connects: the refusal above is
     # the certificate's, not the router's or the endpoint's.
     trusted = pki["ours"] / "supervisor" / CONFIG
