@@ -11,7 +11,14 @@ from pathlib import Path
 import pytest
 
 from schemas.access import ROLES, allows
-from services.supervisor.security import Entry, Holder, TokenSet, is_loopback, load_tokens, parse_token_file
+from services.supervisor.security import (
+    Entry,
+    Holder,
+    TokenSet,
+    is_loopback,
+    load_tokens,
+    parse_token_file,
+)
 from services.supervisor.settings import SupervisorSettings
 
 GOOD = "0123456789abcdef-token"
