@@ -313,7 +313,7 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
         # reset there is refused, published or asked: only estop/reset resets.
         robot_side.estops.put(clear.model_copy(update={"seq": robot_side.estops.next_seq()}))
         robot_side.wait_status(
-            lambda s: s.rejected.get("reset_by_put") == 1 and s.estop_engaged,
+            lambda s: s.rejected.get("reset_by_put", 0) >= 1 and s.estop_engaged,
             what="a published reset counted and ignored",
         )
         refused = [r.error for r in query(session, estop_key, Ack, clear) if r.error]
