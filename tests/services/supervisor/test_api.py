@@ -283,11 +283,8 @@ def test_estop_engages_everywhere_and_reset_needs_both_acks(
 
         assert refused.status_code == 503, refused.text
         assert refused.json()["error"] == "unavailable"
-        assert refused.json()["sides"] == {
-            "controller": "acked",
-            "robot": "no reply",
-            "supervisor": "acked",
-        }
+        # Only the sides that serve estop/reset answer a reset (the supervisor asks it).
+        assert refused.json()["sides"] == {"controller": "acked", "robot": "no reply"}
         controller = wait_until(
             lambda: (r := bus.estops().get("controller")) and r.engaged and r,
             10,

@@ -265,7 +265,7 @@ def test_a_reset_one_side_does_not_acknowledge_engages_everything_again(
         assert res.status_code == status, res.text
         body = res.json()
         assert body["error"] == error
-        assert body["sides"] == {"controller": "acked", "robot": robot_side, "supervisor": "acked"}
+        assert body["sides"] == {"controller": "acked", "robot": robot_side}  # resets: estop/reset
         # The controller did reset (it acked), and is engaged again: checked at the controller.
         controller = wait_until(lambda: seen.engaged("controller"), 10, "controller engaged")
         assert controller.reason.startswith("reset incomplete: robot did not acknowledge")
