@@ -1,9 +1,9 @@
 """An intruder for the multi-host test, run in a network namespace of its own:
 
-    python -m tests.deploy.attack ENDPOINT ZENOH_CONFIG|none ROBOT stream|commands|reset
+    python -m tests.deploy.attack ENDPOINT ZENOH_CONFIG ROBOT stream|commands|reset
 
-With ``none`` it connects without a certificate; otherwise with the certificate the config
-names (another service's, stolen). ``stream``: ROUNDS rounds of a forged joint command and a
+It connects with the certificate the config names (another service's, stolen), or without
+one when the config has none. ``stream``: ROUNDS rounds of a forged joint command and a
 forged joint state (valid messages carrying ``probe.FORGED_EFFORT``), then a gains set and a
 limits set (both far from the accepted values); ``commands``: the same without the states (for
 the robot side's certificate, which owns them); ``reset``: the e-stop reset in every form there is — a set
@@ -78,9 +78,7 @@ def reset(session: Any, robot: str) -> dict[str, Any]:
 
 def main(argv: list[str]) -> int:
     endpoint, config, robot, mode = argv
-    settings = ServiceSettings(
-        connect=[endpoint], zenoh_config=None if config == "none" else Path(config)
-    )
+    settings = ServiceSettings(connect=[endpoint], zenoh_config=Path(config))
     try:
         session = open_session(settings, wait_s=5.0)
     except ConnectionError as exc:

@@ -177,6 +177,16 @@ def go(probe: subprocess.Popen[str]) -> None:
     probe.stdin.flush()
 
 
+def without_certificate(config: Path, out: Path) -> str:
+    """A client config that trusts the deployment's CA (its certificate is no secret) but has
+    no certificate of its own."""
+    document = json.loads(config.read_text())
+    for field in ("connect_certificate", "connect_private_key", "enable_mtls"):
+        del document["transport"]["link"]["tls"][field]
+    out.write_text(json.dumps(document))
+    return str(out)
+
+
 NOTHING = {"acked": 0, "refused": 0}
 """What an attempt the router refuses gets back: no reply at all, not even a refusal."""
 
@@ -238,8 +248,9 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
         # The attack while the loop runs: no certificate, then the recorder's and the
         # robot side's certificates (the robot's may publish states: it owns them).
         stolen = {name: str(tls / name / CONFIG) for name in ("recorder", "robot")}
+        no_cert = without_certificate(tls / "recorder" / CONFIG, tmp_path / "no-cert.json5")
         results = {
-            "no certificate": attack(testnet, router, "none", "stream"),
+            "no certificate": attack(testnet, router, no_cert, "stream"),
             "recorder": attack(testnet, router, stolen["recorder"], "stream"),
             "robot": attack(testnet, router, stolen["robot"], "commands"),
         }
@@ -260,7 +271,7 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
 
         # The e-stop engaged over HTTP; nobody but the supervisor can release it.
         next_step(operator, "engaged")
-        resets = {"no certificate": attack(testnet, router, "none", "reset")}
+        resets = {"no certificate": attack(testnet, router, no_cert, "reset")}
         resets |= {name: attack(testnet, router, config, "reset") for name, config in stolen.items()}
         assert resets["no certificate"]["connected"] is False, resets
         for name in stolen:
