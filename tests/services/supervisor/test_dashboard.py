@@ -202,6 +202,8 @@ def test_a_401_asks_for_a_token_and_the_write_goes_through_with_it(
         before = bus.controller_gains()
         target = "disturbance" if same_gains(before, preset("sawing")) else "sawing"
         page.locator(f'button[data-preset="{target}"]').click()
+        # A Playwright wait: the sync API hands the prompt to `answer` only inside its calls.
+        page.wait_for_function("localStorage.getItem('bioimp.token') !== null", timeout=30_000)
         wait_until(
             lambda: same_gains(bus.controller_gains(), preset(target)), 30, f"{target} applied"
         )
