@@ -425,11 +425,9 @@ def test_a_gateway_started_under_an_engaged_estop_starts_latched_and_stops_baxte
         assert report.engaged and report.reason == "latched at startup (supervisor): maintenance"
         wait_until(lambda: stack.watch.next_status().robot_enabled is False, 10, "Baxter stopped")
         assert stack.events.matching("enabled", mark) == []
-        # Released like any e-stop: Baxter is reset, then enabled.
-        assert {r.value.side for r in reset(stack) if r.value is not None} == {
-            "robot",
-            "supervisor",
-        }
+        # Released like any e-stop (on estop/reset, which only the robot side serves here):
+        # Baxter is reset, then enabled.
+        assert {r.value.side for r in reset(stack) if r.value is not None} == {"robot"}
         stack.events.wait("super_reset", after=mark)
         stack.events.wait("enabled", after=mark)
     finally:
