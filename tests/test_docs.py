@@ -43,6 +43,7 @@ from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.experiments.cli import ExperimentSettings
 from bioimp.health import HealthSettings
 from bioimp.router import RouterSettings
+from bioimp.secure import CertsSettings
 from bioimp.soak import SoakSettings
 from bioimp.up import UpSettings
 from services.baxter_gateway.settings import GatewaySettings
@@ -65,6 +66,7 @@ SETTINGS: dict[str, type[BaseSettings]] = {
     "record": RecorderSettings,
     "up": UpSettings,
     "health": HealthSettings,
+    "certs": CertsSettings,
     "experiment": ExperimentSettings,
     "bench": BenchSettings,
     "soak": SoakSettings,
@@ -284,7 +286,7 @@ def query_names(dependant: Dependant) -> set[str]:
 
 
 def test_every_route_of_the_supervisor_is_in_the_api_docs(tmp_path: Path) -> None:
-    app = create_app(SupervisorSettings(state_dir=tmp_path), TokenSet({}))
+    app = create_app(SupervisorSettings(state_dir=tmp_path), TokenSet([]))
     in_schema = {
         (method.upper(), path): {p["name"] for p in op.get("parameters", []) if p["in"] == "query"}
         for path, item in app.openapi()["paths"].items()

@@ -169,7 +169,9 @@ class Supervisor:
         self._depletions: dict[str, int] = {}
         """Per robot: the controller's tank_depletions at the last look."""
         self._workers: list[asyncio.Task[None]] = []
-        self.fleet = Fleet(session, loop, self.rejects, self._on_service_change, self._on_new_link)
+        self.fleet = Fleet(
+            session, loop, self.rejects, self._on_service_change, self._on_new_link, store
+        )
         self.link(settings.robot, create=True)
 
     # --- links and reconciliation scheduling ------------------------------------------
@@ -591,7 +593,7 @@ class Supervisor:
             source=f"supervisor:{who}"[:64],
         )
         acks, refusals = self._acks(
-            "estop_reset", await self._query(keys.estop(link.robot), Ack, msg)
+            "estop_reset", await self._query(keys.estop_reset(link.robot), Ack, msg)
         )
         audit: dict[str, Any] = {
             "who": who,

@@ -20,10 +20,12 @@ import zenoh
 from pydantic import BaseModel
 
 from bioimp import bus
+from bioimp.estop import engage_only, subscribe_engage
 from schemas import keys
 from schemas.codec import Rejected, decode
 from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState
 from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
+from services.supervisor.store import Store
 
 log = logging.getLogger("bioimp.supervisor.fleet")
 M = TypeVar("M", bound=BaseModel)
@@ -73,9 +75,17 @@ class Latch:
 class RobotLink:
     """Everything the supervisor declares on the bus for one robot."""
 
-    def __init__(self, session: zenoh.Session, robot: str, rejects: bus.RejectCounter) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: str,
+        rejects: bus.RejectCounter,
+        store: Store | None = None,
+    ) -> None:
         self.robot = robot
         self.rejects = rejects
+        self._store = store
+        """Where the latch is kept (fsynced) at each change: it survives a kill -9."""
         self.joint_state: RawLatest[JointState] = RawLatest(JointState, rejects)
         self.adaptation: RawLatest[AdaptationState] = RawLatest(AdaptationState, rejects)
         self.controller_status: ControllerStatus | None = None
@@ -87,7 +97,8 @@ class RobotLink:
         """Times the latch went from released to engaged."""
         self.engagements = 0
         """Engaged messages seen (REST, samples, sets): a reset checks none came meanwhile."""
-        self._latch = Latch()
+        saved = None if store is None else store.latch(robot)
+        self._latch = Latch() if saved is None else Latch(*saved)
         self._latch_lock = threading.Lock()
         self._undeclare: list[Callable[[], None]] = []
 
@@ -112,7 +123,7 @@ class RobotLink:
                 lambda m, _s: setattr(self, "robot_status", m),
                 rejects,
             ),
-            bus.subscribe(session, keys.estop(robot), EStop, self._on_estop_sample, rejects),
+            subscribe_engage(session, robot, self._on_estop_sample, rejects),
         ):
             self._undeclare.append(sub.undeclare)
         self.estop_publisher = bus.Publisher(session, keys.estop(robot), EStop, bus.SAFETY)
@@ -127,7 +138,7 @@ class RobotLink:
                 keys.estop(robot),
                 EStop,
                 self._estop_report,
-                self._on_estop_set,
+                engage_only("supervisor", self._on_estop_set),
                 rejects,
                 side="supervisor",
             )
@@ -152,12 +163,14 @@ class RobotLink:
             if engaged != was.engaged or engaged:
                 since = was.since_ns if engaged and was.engaged else time.time_ns()
                 self._latch = Latch(engaged, reason, source, since)
+                if self._store is not None and self._latch != was:
+                    self._store.set_latch(self.robot, engaged, reason, source, since)
 
-    def _on_estop_sample(self, msg: EStop, _sample: zenoh.Sample) -> None:
-        self.set_latch(msg.engaged, msg.reason, msg.source)
+    def _on_estop_sample(self, msg: EStop) -> None:
+        self.set_latch(True, msg.reason, msg.source)
 
     def _on_estop_set(self, msg: EStop) -> Ack:
-        self.set_latch(msg.engaged, msg.reason, msg.source)
+        self.set_latch(True, msg.reason, msg.source)
         return Ack(side="supervisor")
 
     def _estop_report(self) -> EStopReport:
@@ -195,9 +208,11 @@ class Fleet:
         rejects: bus.RejectCounter,
         on_service_change: ServiceChange,
         on_new_link: NewLink,
+        store: Store | None = None,
     ) -> None:
         self.session = session
         self.rejects = rejects
+        self._store = store
         self.links: dict[str, RobotLink] = {}
         self.alive: dict[str, set[str]] = {}
         self._loop = loop
@@ -225,7 +240,7 @@ class Fleet:
         if found is None and create and len(self.links) < MAX_ROBOTS:
             if not self._on_loop():
                 raise RuntimeError(f"link {robot!r} must be created on the supervisor's loop")
-            found = self.links[robot] = RobotLink(self.session, robot, self.rejects)
+            found = self.links[robot] = RobotLink(self.session, robot, self.rejects, self._store)
             self._on_new_link(found)
         return found
 
