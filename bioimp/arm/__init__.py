@@ -34,7 +34,7 @@ from bioimp.arm.bullet import DT, ArmHandle, connect, load
 from bioimp.arm.figures import ARM_JOINTS, JOINTS, LINKS, MOVING_LINKS, MOVING_MASS
 from bioimp.arm.kinematics import link_frames
 from bioimp.arm.tools import GRIPPER, SAW, TOOLS
-from bioimp.arm.urdf import urdf_text
+from bioimp.arm.urdf import ModelVariant, urdf_text
 
 __all__ = [
     "ARM_JOINTS",
@@ -44,6 +44,7 @@ __all__ = [
     "LINKS",
     "MOVING_LINKS",
     "MOVING_MASS",
+    "ModelVariant",
     "SAW",
     "TOOLS",
     "ArmHandle",

@@ -11,7 +11,7 @@ import numpy as np
 import pybullet as pb
 
 from bioimp.arm.figures import ARM_JOINTS
-from bioimp.arm.urdf import urdf_text
+from bioimp.arm.urdf import ModelVariant, urdf_text
 
 DT = 0.001
 """s, the physics step at the paper's 1 kHz control rate (the default)."""
@@ -161,7 +161,9 @@ class ArmHandle:
         )
 
 
-def load(client: int, tool: str = "gripper", q: Vector | None = None) -> ArmHandle:
+def load(
+    client: int, tool: str = "gripper", q: Vector | None = None, variant: ModelVariant | None = None
+) -> ArmHandle:
     """Load the arm with ``tool`` into ``client``, fixed base at the world origin.
 
     Torque-control setup: the default velocity motors are disabled (force 0), Bullet's own
@@ -171,7 +173,7 @@ def load(client: int, tool: str = "gripper", q: Vector | None = None) -> ArmHand
     fd, path = tempfile.mkstemp(prefix="baxter_left_", suffix=".urdf")
     try:
         with os.fdopen(fd, "w") as f:
-            f.write(urdf_text(tool))
+            f.write(urdf_text(tool, variant))
         body = pb.loadURDF(
             path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
         )

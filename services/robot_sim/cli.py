@@ -72,6 +72,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="sawing cycles per second, 0.05-5 (default 0.5)",
     )
     parser.add_argument(
+        "--effects",
+        metavar="LIST",
+        help="make the arm and the partner non-ideal: all, none (default: the ideal arm and "
+        "force-source partner), or a comma list of friction, rotor, lag, encoder, delay, "
+        "gravity_model, partner; each seeded by --seed (docs/robot_sim.md)",
+    )
+    parser.add_argument(
         "--lockstep-timeout",
         type=float,
         metavar="S",

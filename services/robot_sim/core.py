@@ -31,6 +31,11 @@ control period:
    s/rad, the figures' value, applied too), the hard joint-stop reactions, the partner's and
    perturbations' forces.
 5. Partner and perturbation forces, then one ``stepSimulation``.
+
+``effects`` (services/robot_sim/nonideal.py) makes the arm non-ideal: friction, rotor inertia,
+a torque-loop lag on the motor torque (command + gravity channels), encoder quantisation and
+velocity noise and a delay on what is published (``measured``), a command delay, a perturbed
+gravity model, and the partner with a body. None (the default) is the ideal arm, unchanged.
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ import pybullet as pb
 from bioimp.arm import DT, ArmHandle, connect, load
 from schemas.messages import SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
+from services.robot_sim.nonideal import NonIdeal
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
 Mode = Literal["torque", "safe", "estop"]
@@ -88,6 +94,7 @@ class ArmSim:
         start: Sequence[float] | None = None,
         gui: bool = False,
         rate_hz: float = 1000.0,
+        effects: frozenset[str] = frozenset(),
     ) -> None:
         if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ:
             raise ValueError(f"rate {rate_hz} Hz must be within {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
@@ -96,16 +103,32 @@ class ArmSim:
         self.substeps = max(1, math.ceil(self.period_s / DT - 1e-9))
         self.dt = self.period_s / self.substeps
         """s, one physics step (at most 1 ms)."""
+        self.effects = frozenset(effects)
         self.scenario = (
             scenario
             if isinstance(scenario, Scenario)
-            else make_scenario(scenario, seed, saw_frequency_hz, self.dt)
+            else make_scenario(
+                scenario, seed, saw_frequency_hz, self.dt, body="partner" in self.effects
+            )
         )
         if self.scenario.dt != self.dt:
             raise ValueError(f"the scenario steps {self.scenario.dt} s, the physics {self.dt} s")
         start = self.scenario.start_pose if start is None else start
         self.client = connect(gui=gui, dt=self.dt)
-        self.arm: ArmHandle = load(self.client, self.scenario.tool, start)
+        self.nonideal = (
+            NonIdeal(self.effects, seed, self.dt, self.scenario.tool) if effects else None
+        )
+        point_masses = getattr(self.scenario, "point_masses", ())
+        variant = None if self.nonideal is None else self.nonideal.arm_variant(point_masses)
+        self.arm: ArmHandle = load(self.client, self.scenario.tool, start, variant)
+        self._model_client: int | None = None
+        self._model = self.arm
+        """The robot side's own model for its gravity channel (the plant's own when ideal)."""
+        if self.nonideal is not None:
+            self._model_client = connect(dt=self.dt)
+            self._model = load(
+                self._model_client, self.scenario.tool, start, self.nonideal.gravity_variant()
+            )
         self.scenario.setup(self.arm)
         self.gravity_compensation = gravity_compensation
         self.set_limits(limits or SafetyLimits())
@@ -128,6 +151,10 @@ class ArmSim:
         self.q, self.qd = self.arm.state()
         self._hold(self.q)
         self.effort = self._gravity(self.q)
+        if self.nonideal is not None:
+            self.nonideal.start_motor(self.effort)
+        self.measured = self._measure()
+        """(q, q_dot, effort) as the robot publishes them: the true state when ideal."""
 
     # --- inputs -------------------------------------------------------------------------
 
@@ -188,9 +215,14 @@ class ArmSim:
 
     def step(self, command: Sequence[float] | np.ndarray | None) -> None:
         self._take(self._accept(command))
+        real = self.nonideal
         for _ in range(self.substeps):
             applied = self._command_channel() + self._gravity(self.q)
-            self.arm.apply_torques(applied + self.arm.passive_torques(self.qd))
+            passive = self.arm.passive_torques(self.qd)
+            if real is not None:
+                applied = real.motor(applied)
+                passive = passive + real.friction_torques(self.qd)
+            self.arm.apply_torques(applied + passive)
             self.partner = self.scenario.apply(self.physics_steps, self.arm)
             self._apply_perturbation()
             pb.stepSimulation(physicsClientId=self.client)
@@ -198,6 +230,12 @@ class ArmSim:
             self.q, self.qd = self.arm.state()
         self.steps += 1
         self.effort = applied
+        self.measured = self._measure()
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.nonideal is None:
+            return self.q, self.qd, self.effort
+        return self.nonideal.measure(self.q, self.qd, self.effort)
 
     def _accept(self, command: Sequence[float] | np.ndarray | None) -> np.ndarray | None:
         """The command as an array, or None if missing (malformed ones count as missing)."""
@@ -212,6 +250,9 @@ class ArmSim:
         """The mode for this period: a fresh command, or one more period without one."""
         if command is not None:
             self._since_command = 0
+            if self.nonideal is not None:  # the command line's delay: an older one arrives now
+                delayed = self.nonideal.delayed_command(command)
+                command = self._last_command if delayed is None else delayed
             self._last_command = command
             if self.mode == "safe":
                 self.mode = "torque"
@@ -230,7 +271,7 @@ class ArmSim:
         else:
             tau = self._hold_stiffness * (self._q_hold - self.q) - self._hold_damping * self.qd
             if not self.gravity_compensation:
-                tau += self.arm.gravity_torques(self.q)
+                tau += self._model.gravity_torques(self.q)
         tau = self._joint_limits(tau)
         last = self._channel
         tau = np.clip(tau, last - self._effort_step, last + self._effort_step)
@@ -262,7 +303,7 @@ class ArmSim:
     def _gravity(self, q: np.ndarray) -> np.ndarray:
         if not self.gravity_compensation:
             return np.zeros(N_JOINTS)
-        return self.arm.gravity_torques(q)
+        return self._model.gravity_torques(q)
 
     def _apply_perturbation(self) -> None:
         p = self.perturbation
@@ -277,5 +318,7 @@ class ArmSim:
             self.arm.apply_torque(p.link, p.torque)
 
     def close(self) -> None:
-        with contextlib.suppress(pb.error):
-            pb.disconnect(physicsClientId=self.client)
+        for client in (self.client, self._model_client):
+            if client is not None:
+                with contextlib.suppress(pb.error):
+                    pb.disconnect(physicsClientId=client)

@@ -244,9 +244,17 @@ class Sawing(Scenario):
         return PartnerSample(phase, forces[4], points[4], self.link, saw_position, cycle)
 
 
-def make_scenario(name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT) -> Scenario:
+def make_scenario(
+    name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT, body: bool = False
+) -> Scenario:
+    """``body``: the partner with a body (services/robot_sim/partners.py) instead of the ideal
+    force source on a clock."""
     if name == "none":
         return Scenario(dt)
+    if body and name in ("disturbance", "sawing"):
+        from services.robot_sim.partners import HandDisturbance, ReactingSawing
+
+        return HandDisturbance(seed, dt) if name == "disturbance" else ReactingSawing(seed, dt=dt)
     if name == "disturbance":
         return Disturbance(seed, dt)
     if name == "sawing":

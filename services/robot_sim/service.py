@@ -38,6 +38,7 @@ from schemas.messages import (
 from schemas.robot import joint_names
 from schemas.status import RobotStatus
 from services.robot_sim.core import ArmSim
+from services.robot_sim.nonideal import parse_effects
 from services.robot_sim.settings import SimSettings
 
 log = logging.getLogger("bioimp.sim")
@@ -251,7 +252,7 @@ class RobotSide:
 
     def _publish_state(self) -> None:
         sim = self.sim
-        q, qd, effort = sim.q, sim.qd, sim.effort
+        q, qd, effort = sim.measured
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(effort))):
             raise FloatingPointError(f"the simulation diverged at step {sim.steps}")
         # Announce the seq before publishing: the answer may arrive before put() returns.
@@ -421,10 +422,13 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
             saw_frequency_hz=settings.saw_frequency,
             gui=settings.gui,
             rate_hz=settings.rate,
+            effects=parse_effects(settings.effects),
         )
-    except RuntimeError as exc:
+    except (RuntimeError, ValueError) as exc:
         log.error("cannot start the simulation: %s", exc)
         return 2
+    if sim.nonideal is not None:
+        log.info("non-ideal arm: %s", sim.nonideal.describe())
     if settings.clock == "realtime":  # before the session: Zenoh's threads inherit it
         log.info("scheduler: %s", prioritise_io())
     try:

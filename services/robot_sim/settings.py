@@ -36,6 +36,12 @@ class SimSettings(ServiceSettings):
     saw_frequency: float = Field(
         default=0.5, ge=0.05, le=5.0, description="Sawing cycles per second, Hz."
     )
+    effects: str = Field(
+        default="none",
+        max_length=200,
+        description="Non-ideal arm and partner: all, none, or a comma list of "
+        "friction,rotor,lag,encoder,delay,gravity_model,partner (docs/robot_sim.md).",
+    )
     lockstep_timeout: float = Field(
         default=1.0,
         gt=0.0,
