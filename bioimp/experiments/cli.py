@@ -1,7 +1,7 @@
 """Reproduce the paper's experiments on the simulated arm, with figures and a report.
 
-  bioimp experiment disturbance [--seed N] [--duration S] [--out DIR] [--ablation]
-  bioimp experiment sawing      [--preset sawing] [--gains FILE.json] ...
+  bioimp experiment disturbance [--seed N | --seeds N] [--duration S] [--out DIR] [--controls]
+  bioimp experiment sawing      [--ideal | --effects LIST] [--no-ablation] [--gains FILE.json] ...
 
 Launches the real distributed stack as separate processes on a private Zenoh router: the
 recorder, the controller (the experiment's preset), and the sim in lockstep with the
@@ -41,7 +41,11 @@ class ExperimentSettings(CommandSettings):
     )
     gains: Path | None = Field(default=None, description="A Gains JSON file to set first.")
     analyse: Path | None = Field(default=None, description="Re-analyse this earlier run.")
-    ablation: bool = Field(default=False, description="Also run fixed K_min and fixed K_max.")
+    ablation: bool = Field(default=True, description="Also run fixed K_min and fixed K_max.")
+    controls: bool = Field(default=False, description="Also run the negative controls.")
+    seeds: int | None = Field(default=None, ge=1, le=100, description="Run this many seeds.")
+    ideal: bool = Field(default=False, description="The ideal arm and partner (as before v2).")
+    effects: str | None = Field(default=None, max_length=200, description="Sim effects.")
     tank: bool = Field(default=False, description="Run the law with the energy tank.")
     rate: float = Field(
         default=1000.0, ge=50.0, le=5000.0, description="Control rate of sim and controller, Hz."
@@ -99,17 +103,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--ablation",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed (on by "
+        "default: claims A1, S3 and S4 compare against them; --no-ablation skips them)",
+    )
+    parser.add_argument(
+        "--controls",
         action="store_true",
         default=None,
-        help="also run fixed K = K_min and fixed K = K_max on the same scenario and seed, and "
-        "compare posture error, stiffness and torque",
+        help="also run the negative controls on the same seed (beta = 0, a = 0, alpha = 0; "
+        "K_max = K_min is the fixed-K_min run) and judge every claim on each",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        metavar="N",
+        help="run N seeds (--seed, --seed + 1, ...), each in DIR/seed-<n>/, and write per-claim "
+        "pass rates and margins to DIR/stats.json and DIR/stats.md (a claim holds at >= 80 %%)",
+    )
+    parser.add_argument(
+        "--ideal",
+        action="store_true",
+        default=None,
+        help="the ideal arm and partner as before claims v2 (no friction, rotor, lag, sensor "
+        "noise, delay; exact gravity model; the partner an ideal force source on a clock)",
+    )
+    parser.add_argument(
+        "--effects",
+        metavar="LIST",
+        help="the sim's non-ideal parts: all (default), none (= --ideal) or a comma list of "
+        "friction, rotor, lag, encoder, delay, gravity_model, partner",
     )
 
 
 def run(parsed: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse, run_experiment
+    from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse
     from bioimp.experiments.launcher import StackError
     from bioimp.process import setup_logging, stop_on_signals
     from schemas.messages import Gains, Tank
@@ -138,34 +169,87 @@ def run(parsed: argparse.Namespace) -> int:
             return 2
         started = time.monotonic()
         return _conclude(experiment, settings.analyse, reanalyse(settings.analyse), started)
+    from services.robot_sim.nonideal import parse_effects
+
+    effects = "none" if settings.ideal else (settings.effects or "all")
+    try:
+        parse_effects(effects)
+    except ValueError as exc:
+        print(f"bioimp experiment: --effects: {exc}", file=sys.stderr)
+        return 2
     out = settings.out or Path("runs") / f"{experiment}-{time.strftime('%Y%m%d-%H%M%S')}"
     stop = threading.Event()
     stop_on_signals(stop)
     started = time.monotonic()
+    seeds = (
+        [settings.seed]
+        if settings.seeds is None
+        else [settings.seed + i for i in range(settings.seeds)]
+    )
+    summaries: dict[int, dict[str, Any]] = {}
     try:
-        summary = run_experiment(
-            experiment,
-            seed=settings.seed,
-            duration=duration,
-            out_dir=out,
-            preset_name=settings.preset or experiment,
-            gains=gains,
-            ablation=settings.ablation,
-            stop=stop,
-            label=", ".join(
-                ([f"gains from {settings.gains.name}"] if settings.gains is not None else [])
-                + (["energy tank"] if settings.tank else [])
+        for seed in seeds:
+            summaries[seed] = _one(
+                experiment,
+                settings,
+                seed,
+                duration,
+                out if settings.seeds is None else out / f"seed-{seed}",
+                gains,
+                effects,
+                stop,
             )
-            or None,
-            rate_hz=settings.rate,
-        )
     except KeyboardInterrupt:
         print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)
         return 130
     except StackError as exc:
         print(f"bioimp experiment: the stack failed: {exc}", file=sys.stderr)
         return 3
-    return _conclude(experiment, out, summary, started)
+    if settings.seeds is None:
+        return _conclude(experiment, out, summaries[seeds[0]], started)
+    from bioimp.experiments.stats import write_stats
+
+    stats = write_stats(out, experiment, summaries)
+    for row in stats["claims"]:
+        print(f"  {row['id']}: {row['holds_text']}")
+    print(
+        f"{experiment}, {len(seeds)} seeds: "
+        f"{'every claim holds' if stats['passed'] else 'SOME CLAIMS DO NOT HOLD'}; "
+        f"report {out / 'stats.md'} ({time.monotonic() - started:.0f} s)"
+    )
+    return 0 if stats["passed"] else 1
+
+
+def _one(
+    experiment: str,
+    settings: ExperimentSettings,
+    seed: int,
+    duration: float,
+    out: Path,
+    gains: Any,
+    effects: str,
+    stop: threading.Event,
+) -> dict[str, Any]:
+    from bioimp.experiments.experiment import run_experiment
+
+    return run_experiment(
+        experiment,
+        seed=seed,
+        duration=duration,
+        out_dir=out,
+        preset_name=settings.preset or experiment,
+        gains=gains,
+        ablation=settings.ablation,
+        stop=stop,
+        label=", ".join(
+            ([f"gains from {settings.gains.name}"] if settings.gains is not None else [])
+            + (["energy tank"] if settings.tank else [])
+        )
+        or None,
+        rate_hz=settings.rate,
+        effects=effects,
+        controls=bool(settings.controls),
+    )
 
 
 def _conclude(experiment: str, out: Path, summary: dict[str, Any], started: float) -> int:

@@ -13,6 +13,7 @@ from typing import Any, Final, TextIO
 
 from mcap.reader import make_reader
 
+from bioimp.experiments.claims_v2 import CONTROLS, control_gains
 from bioimp.experiments.launcher import StackConfig, run_stack
 from bioimp.experiments.report import Experiment, RunResult, build
 from schemas.messages import Gains
@@ -28,14 +29,20 @@ def fixed(gains: Gains, stiffness: list[float]) -> Gains:
     return gains.model_copy(update={"k_min": list(stiffness), "k_max": list(stiffness)})
 
 
-def variants(gains: Gains, ablation: bool) -> dict[str, Gains]:
-    if not ablation:
-        return {"adaptive": gains}
-    return {
-        "adaptive": gains,
-        "fixed_k_min": fixed(gains, gains.k_min),
-        "fixed_k_max": fixed(gains, gains.k_max),
-    }
+def variants(gains: Gains, ablation: bool, controls: bool = False) -> dict[str, Gains]:
+    """The runs of one seed: the law; with ``ablation`` fixed K_min and fixed K_max; with
+    ``controls`` the negative controls (claims_v2.CONTROLS; ``kfixed``, K_max = K_min, is the
+    fixed-K_min run itself, so it is run once)."""
+    out = {"adaptive": gains}
+    if ablation or controls:
+        out["fixed_k_min"] = fixed(gains, gains.k_min)
+    if ablation:
+        out["fixed_k_max"] = fixed(gains, gains.k_max)
+    if controls:
+        for control in CONTROLS:
+            if control != "kfixed":
+                out[control] = control_gains(gains, control)
+    return out
 
 
 def recorder_metadata(path: Path) -> dict[str, str]:
@@ -92,11 +99,13 @@ def run_experiment(
     say: Callable[[str], None] = print,
     label: str | None = None,
     rate_hz: float = 1000.0,
+    effects: str = "none",
+    controls: bool = False,
 ) -> dict[str, Any]:
     out_dir.mkdir(parents=True, exist_ok=True)
     base = gains if gains is not None else preset(preset_name)
     runs: dict[str, RunResult] = {}
-    for name, variant in variants(base, ablation).items():
+    for name, variant in variants(base, ablation, controls).items():
         mcap = out_dir / ("run.mcap" if name == "adaptive" else f"run-{name}.mcap")
         config = StackConfig(
             scenario=experiment,
@@ -109,6 +118,7 @@ def run_experiment(
             # the gains queryable before the first state.
             gains=None if variant == preset(preset_name) else variant,
             rate_hz=rate_hz,
+            effects=effects,
         )
         say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
         load_average = round(os.getloadavg()[0], 2)
@@ -133,6 +143,8 @@ def run_experiment(
         "custom_gains": gains is not None,
         "label": label,
         "rate_hz": rate_hz,
+        "effects": effects,
+        "controls": controls,
     }
     return build(out_dir, experiment, config_out, runs)
 

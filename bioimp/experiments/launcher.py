@@ -195,6 +195,8 @@ class StackConfig:
     robot: str = keys.DEFAULT_ROBOT
     rate_hz: float = 1000.0
     """Control rate of sim and controller (the paper's is 1000)."""
+    effects: str = "none"
+    """The sim's non-ideal arm and partner (``bioimp sim --effects``; none: the ideal ones)."""
 
 
 Progress = Callable[[float, float], None]
@@ -318,6 +320,8 @@ def run_stack(
                 f"{config.rate_hz:g}",
                 "--lockstep-timeout",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
+                "--effects",
+                config.effects,
                 *connect,
                 *direct,
                 chain=True,

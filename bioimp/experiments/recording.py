@@ -40,6 +40,8 @@ class Recording:
     """(N, 7) commanded torque tau after saturation, Nm."""
     feedforward: np.ndarray
     """(N, 7) learned feedforward u, Nm."""
+    sliding_error: np.ndarray
+    """(N, 7) the law's sliding error eps = pi (e + delta e_dot), rad."""
     scenario_t: np.ndarray
     """(M,) simulated time of each ScenarioState, s."""
     phase: list[str]
@@ -159,6 +161,7 @@ def load(path: Path, robot: str = "baxter-left") -> Recording:
         stiffness=column("stiffness"),
         torque=column("torque"),
         feedforward=column("feedforward"),
+        sliding_error=column("sliding_error"),
         scenario_t=np.array([m["sim_time"] for m in scenario], dtype=float),
         phase=[m["phase"] for m in scenario],
         force=np.array(

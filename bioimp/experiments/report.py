@@ -15,6 +15,7 @@ from bioimp.experiments.analysis import (
     sawing_cycles,
 )
 from bioimp.experiments.claims import Claim, ablation_claim, disturbance_claims, sawing_claims
+from bioimp.experiments.claims_v2 import evaluate_v2, thresholds
 from bioimp.experiments.figures import ablation_figure, disturbance_figure, sawing_figure
 from bioimp.experiments.recording import Recording
 from schemas.messages import Gains
@@ -22,9 +23,15 @@ from schemas.messages import Gains
 Experiment = Literal["disturbance", "sawing"]
 VARIANT_TITLES = {
     "adaptive": "adaptive (Algorithm 1)",
-    "fixed_k_min": "fixed K = K_min",
+    "fixed_k_min": "fixed K = K_min (control kfixed)",
     "fixed_k_max": "fixed K = K_max",
+    "beta0": "control beta = 0",
+    "a0": "control a = 0",
+    "alpha0": "control alpha = 0",
 }
+FIXED = ("fixed_k_min", "fixed_k_max")
+CONTROL_RUN = {"kfixed": "fixed_k_min", "beta0": "beta0", "a0": "a0", "alpha0": "alpha0"}
+"""The run each control is judged on (K_max = K_min is the fixed-K_min run)."""
 
 
 @dataclass
@@ -95,15 +102,37 @@ def build(
             f"{label}, seed {config.get('seed')}",
         ).name
     ]
-    claims = evaluate(experiment, rec, main.gains)
+    claims_v1 = evaluate(experiment, rec, main.gains)
+    fixed = {name: recordings[name] for name in FIXED if name in recordings}
+    claims = evaluate_v2(experiment, rec, main.gains, fixed)
+    controls: dict[str, dict[str, Any]] = {}
+    for control, run_name in CONTROL_RUN.items():
+        if run_name in recordings and (run_name != "fixed_k_min" or config.get("controls")):
+            judged = evaluate_v2(experiment, recordings[run_name], main.gains, fixed)
+            controls[control] = {
+                c.id: {"verdict": "pass" if c.passed else "FAIL", "margin": c.values.get("margin")}
+                for c in judged
+            }
+    control_check = {
+        c.id: {
+            "designated": c.values["controls"],
+            "run": [k for k in c.values["controls"] if k in controls],
+            "passed_under": [
+                k
+                for k in c.values["controls"]
+                if controls.get(k, {}).get(c.id, {}).get("verdict") == "pass"
+            ],
+        }
+        for c in claims
+    }
 
     ablation: dict[str, Any] | None = None
-    if len(runs) > 1:
+    if all(name in runs for name in FIXED):
         rows = {name: performance(recordings[name]) for name in runs}
         claim = ablation_claim(rows)
-        claims.append(claim)
+        claims_v1.append(claim)
         for name in runs:
-            if name != "adaptive":
+            if name in FIXED:
                 fig = f"fig_{experiment}_{name}.png"
                 _figure(
                     experiment,
@@ -136,6 +165,9 @@ def build(
         "config": config,
         "passed": all(c.passed for c in claims),
         "claims": [c.as_dict() for c in claims],
+        "claims_v1": [c.as_dict() for c in claims_v1],
+        "controls": controls,
+        "control_check": control_check,
         "runs": {
             name: {
                 "mcap": run.mcap.name,
@@ -157,6 +189,7 @@ def build(
         },
         "ablation": ablation,
         "figures": figures,
+        "thresholds_v2": thresholds(),
         "thresholds": {
             name: getattr(claims_module, name)
             for name in dir(claims_module)
@@ -174,6 +207,26 @@ def _load(path: Path) -> Recording:
     from bioimp.experiments.recording import load
 
     return load(path)
+
+
+def _effects_text(effects: str) -> str:
+    if effects in ("", "none"):
+        return "ideal (`--ideal`: the ideal arm, the partner an ideal force source)"
+    return f"non-ideal, effects `{effects}` (docs/robot_sim.md)"
+
+
+def _margin(margin: float | None) -> str:
+    return "-" if margin is None else f"{margin:+.3f}"
+
+
+def _control_text(check: dict[str, Any] | None) -> str:
+    if not check:
+        return "-"
+    if not check["run"]:
+        return ", ".join(check["designated"]) + " (not run)"
+    if check["passed_under"]:
+        return "**cannot fail**: passes " + ", ".join(check["passed_under"])
+    return ", ".join(check["run"]) + ": all fail it"
 
 
 def _placement(cpus: dict[str, list[int]]) -> str:
@@ -212,17 +265,49 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",
         f"- recording: `{main['mcap']}`, lossless: {main['integrity']['lossless']} "
         f"(messages {main['integrity']['messages']})",
+        f"- arm and partner: {_effects_text(config.get('effects', 'none'))}",
         "",
-        "## Claims",
+        "## Claims (v2, `bioimp/experiments/thresholds_v2.toml`)",
         "",
-        "| claim | statement | criterion | measured | verdict |",
-        "|---|---|---|---|---|",
+        "| claim | statement | criterion | measured | margin | verdict | controls that must fail it |",
+        "|---|---|---|---|---|---|---|",
     ]
+    check = summary.get("control_check", {})
     for c in claims:
+        margin = c.values.get("margin")
         lines.append(
             f"| {c.id} | {c.statement} | {c.criterion} | {c.measured} | "
-            f"{'pass' if c.passed else '**FAIL**'} |"
+            f"{'-' if margin is None else f'{margin:+.3f}'} | "
+            f"{'pass' if c.passed else '**FAIL**'} | {_control_text(check.get(c.id))} |"
         )
+    if summary.get("controls"):
+        ids = [c.id for c in claims]
+        lines += [
+            "",
+            "## Negative controls",
+            "",
+            "Each control is the same seed and environment with one part of the law removed; "
+            "a designated control (bold) must fail its claim, or the claim is reported "
+            '"cannot fail". Cells: verdict (margin).',
+            "",
+            "| control | " + " | ".join(ids) + " |",
+            "|---|" + "---|" * len(ids),
+        ]
+        for control, judged in summary["controls"].items():
+            cells = []
+            for cid in ids:
+                v = judged.get(cid, {})
+                text = f"{v.get('verdict', '?')} ({_margin(v.get('margin'))})"
+                designated = control in check.get(cid, {}).get("designated", [])
+                cells.append(f"**{text}**" if designated else text)
+            lines.append(f"| {control} | " + " | ".join(cells) + " |")
+    v1 = summary.get("claims_v1") or []
+    if v1:
+        lines += [
+            "",
+            "Claims v1 (the earlier definitions, `bioimp/experiments/claims.py`): "
+            + ", ".join(f"{c['id']} {c['verdict']}" for c in v1),
+        ]
     lines += ["", "## Figures", ""]
     for fig in summary["figures"]:
         lines += [f"![{fig}]({fig})", ""]

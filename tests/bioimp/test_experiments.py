@@ -296,7 +296,15 @@ def test_sawing_report_has_fig5_and_can_be_redone(
     shutil.copy(sawing_runs["adaptive"], mcap)
     run = RunResult("adaptive", mcap, preset("sawing"), 5.0)
     summary = build(tmp_path, "sawing", {"seed": 1, "preset": "sawing"}, {"adaptive": run})
-    assert summary["passed"] and summary["figures"] == ["fig5_sawing.png"]
+    assert all(c["verdict"] == "pass" for c in summary["claims_v1"])
+    assert summary["figures"] == ["fig5_sawing.png"]
+    # Claims v2 S3 and S4 compare against the fixed-K runs, absent here.
+    assert not summary["passed"] and [c["id"] for c in summary["claims"]] == [
+        "S1",
+        "S2",
+        "S3",
+        "S4",
+    ]
     assert "![fig5_sawing.png](fig5_sawing.png)" in (tmp_path / "report.md").read_text()
     (tmp_path / "fig5_sawing.png").unlink()
     again = reanalyse(tmp_path)  # bioimp experiment sawing --analyse DIR

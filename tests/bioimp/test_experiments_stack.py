@@ -1,9 +1,12 @@
-"""Short versions of both experiments over the real processes, asserting the paper's claims.
+"""Short versions of both experiments over the real processes on the ideal arm (``--ideal``),
+asserting the claims as first defined (claims v1, ``claims_v1`` in summary.json): ``--ideal``
+reproduces the verdicts the project had before the non-ideal arm.
 
 Same mechanics as ``bioimp experiment`` (router, recorder, controller, lockstep sim, each a
 process of its own), shorter runs: disturbance to 21 s (the shaking lasts 2-16 s and D2 needs
 release + 4 s + 1 s), sawing to 10 s (4 complete cycles). A law without adaptation (beta = 0,
 set through the controller's gains queryable) must fail D1 and S1: with it no joint's K moves.
+Claims v2 on the non-ideal arm, with their negative controls: test_experiments_v2.py.
 """
 
 from __future__ import annotations
@@ -23,6 +26,10 @@ RUN_TIMEOUT_S = 240.0
 """A generous bound for one short run on a loaded 2-core machine (typically 15-40 s)."""
 
 
+IDEAL = ("--ideal", "--no-ablation")
+"""Today's experiment as it was: the ideal arm and partner, no fixed-K runs."""
+
+
 def experiment(procs: Callable[..., Proc], out: Path, *args: str) -> tuple[int, dict[str, Any]]:
     proc = procs("experiment", *args, "--out", str(out), name=f"experiment-{out.name}")
     wait_until(lambda: not proc.alive(), RUN_TIMEOUT_S, f"bioimp experiment {' '.join(args)}")
@@ -31,12 +38,12 @@ def experiment(procs: Callable[..., Proc], out: Path, *args: str) -> tuple[int, 
     return code, json.loads((out / "summary.json").read_text())
 
 
-def verdicts(summary: dict[str, Any]) -> dict[str, str]:
-    return {c["id"]: c["verdict"] for c in summary["claims"]}
+def verdicts(summary: dict[str, Any], key: str = "claims_v1") -> dict[str, str]:
+    return {c["id"]: c["verdict"] for c in summary[key]}
 
 
-def measured(summary: dict[str, Any]) -> str:
-    return "\n".join(f"{c['id']} {c['verdict']}: {c['measured']}" for c in summary["claims"])
+def measured(summary: dict[str, Any], key: str = "claims_v1") -> str:
+    return "\n".join(f"{c['id']} {c['verdict']}: {c['measured']}" for c in summary[key])
 
 
 def info_counts(path: Path) -> dict[str, int]:
@@ -61,9 +68,9 @@ def beta_zero(name: str, tmp_path: Path) -> Path:
 
 def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "disturbance"
-    code, summary = experiment(procs, out, "disturbance", "--duration", "21", "--seed", "1")
+    code, summary = experiment(procs, out, "disturbance", "--duration", "21", "--seed", "1", *IDEAL)
     assert verdicts(summary) == {"D1": "pass", "D2": "pass", "D3": "pass"}, measured(summary)
-    assert code == 0
+    assert summary["config"]["effects"] == "none"
     run = summary["runs"]["adaptive"]
     assert run["integrity"]["lossless"], run["integrity"]
     assert run["exit_codes"] == {"sim": 0, "controller": 0, "recorder": 0, "router": 0}
@@ -81,10 +88,9 @@ def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path)
 
 def test_sawing_reproduces_fig5(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "sawing"
-    code, summary = experiment(procs, out, "sawing", "--duration", "10", "--seed", "1")
-    claims = {c["id"]: c for c in summary["claims"]}
+    code, summary = experiment(procs, out, "sawing", "--duration", "10", "--seed", "1", *IDEAL)
+    claims = {c["id"]: c for c in summary["claims_v1"]}
     assert verdicts(summary) == {"S1": "pass", "S2": "pass", "S3": "pass"}, measured(summary)
-    assert code == 0
     s1 = claims["S1"]["values"]
     partner = s1["partner_hz"]
     assert s1["cycles"] >= 4
@@ -111,10 +117,11 @@ def test_a_law_that_does_not_adapt_fails_d1_and_s1(
         "4.5",
         "--gains",
         str(beta_zero("disturbance", tmp_path)),
+        *IDEAL,
     )
     assert code == 1 and verdicts(summary)["D1"] == "FAIL", measured(summary)
     assert summary["runs"]["adaptive"]["beta"] == [0.0] * 7
-    d1 = next(c for c in summary["claims"] if c["id"] == "D1")["values"]["joints"]
+    d1 = next(c for c in summary["claims_v1"] if c["id"] == "D1")["values"]["joints"]
     assert all(joint["rise_s"] is None for joint in d1.values()), d1  # K never left K_min
     code, summary = experiment(
         procs,
@@ -124,7 +131,8 @@ def test_a_law_that_does_not_adapt_fails_d1_and_s1(
         "7.5",
         "--gains",
         str(beta_zero("sawing", tmp_path)),
+        *IDEAL,
     )
     assert code == 1 and verdicts(summary)["S1"] == "FAIL", measured(summary)
-    s1 = next(c for c in summary["claims"] if c["id"] == "S1")["values"]["joints"]
+    s1 = next(c for c in summary["claims_v1"] if c["id"] == "S1")["values"]["joints"]
     assert all(joint["cycles_swinging"] == 0.0 for joint in s1.values()), s1

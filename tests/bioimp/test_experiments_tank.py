@@ -1,5 +1,6 @@
 """Both experiments with the energy tank at its default size (``--tank``), over the real
-processes: the paper's claims D1-D3 and S1-S3 still hold, and the tank was really on."""
+processes on the ideal arm (``--ideal``): the claims D1-D3 and S1-S3 as first defined (v1)
+still hold, and the tank was really on."""
 
 from __future__ import annotations
 
@@ -12,16 +13,18 @@ import pytest
 from mcap.reader import make_reader
 
 from schemas.messages import Tank
-from tests.bioimp.test_experiments_stack import RUN_TIMEOUT_S, measured, verdicts
+from tests.bioimp.test_experiments_stack import IDEAL, RUN_TIMEOUT_S, measured, verdicts
 from tests.support import Proc, wait_until
 
 
 def run(procs: Callable[..., Proc], out: Path, *args: str) -> dict[str, Any]:
-    proc = procs("experiment", *args, "--tank", "--out", str(out), name=f"exp-{out.name}")
+    proc = procs("experiment", *args, *IDEAL, "--tank", "--out", str(out), name=f"exp-{out.name}")
     wait_until(lambda: not proc.alive(), RUN_TIMEOUT_S, f"bioimp experiment {' '.join(args)}")
-    code = proc.stop()
+    proc.stop()
     summary: dict[str, Any] = json.loads((out / "summary.json").read_text())
-    assert code == 0, measured(summary)
+    assert verdicts(summary) and all(v == "pass" for v in verdicts(summary).values()), measured(
+        summary
+    )
     assert summary["runs"]["adaptive"]["gains"]["tank"] == Tank().model_dump()
     return summary
 
