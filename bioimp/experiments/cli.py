@@ -221,7 +221,7 @@ def run(parsed: argparse.Namespace) -> int:
 
 
 def _one(
-    experiment: str,
+    experiment: Literal["disturbance", "sawing"],
     settings: ExperimentSettings,
     seed: int,
     duration: float,

@@ -255,20 +255,18 @@ class ReactingSawing(Sawing):
         # The slot: a dead band of +-clearance around the line, then the stiff walls.
         d = self.direction
         off = points[:3] - self.origin
-        across = off - np.outer(off @ d, d)
-        across[2] = (off[2] @ self.lateral) * self.lateral
-        distance = np.sqrt((across * across).sum(axis=1))
+        across = off @ self._across
+        across[2] = off[2] @ self._sideways
+        over = np.sqrt((across * across).sum(axis=1)) - SLOT_CLEARANCE_M
         forces = np.zeros((5, 3))
-        if (distance > SLOT_CLEARANCE_M).any():  # touching a wall somewhere
-            for k in np.flatnonzero(distance > SLOT_CLEARANCE_M):
-                unit = across[k] / distance[k]
-                rate = velocities[k] - (velocities[k] @ d) * d
-                if k == 2:
-                    rate = (rate @ self.lateral) * self.lateral
-                forces[k] = (
-                    -self.guide_stiffness * (distance[k] - SLOT_CLEARANCE_M) * unit
-                    - self.guide_damping * rate
-                )
+        if over.max() > 0.0:  # touching a wall somewhere: spring beyond the play, damper
+            touching = over > 0.0
+            spring = np.where(
+                touching, -self.guide_stiffness * over / (over + SLOT_CLEARANCE_M), 0.0
+            )
+            rates = velocities[:3] @ self._across
+            rates[2] = velocities[2] @ self._sideways
+            forces[:3] = spring[:, None] * across - (self.guide_damping * touching)[:, None] * rates
         speed = float(velocities[3] @ d)
         friction = self.cut_viscous * speed + self.cut_coulomb * math.tanh(
             speed / self.coulomb_speed
