@@ -214,7 +214,12 @@ def claim_d2(rec: Recording, window: Window, gains: Gains, d1: Claim) -> Claim:
         settle[JOINTS[j]] = float(t[above[-1]] - window.end) if len(above) else 0.0
     if not d1.passed:
         margin = -CAP
-        measured = "D1 does not hold (nothing to relax from)"
+        measured = "D1 does not hold (nothing to relax from); for information: " + (
+            ", ".join(
+                f"{n} back {v:.2f} s after release" for n, v in settle.items() if v is not None
+            )
+            or "no joint rose"
+        )
     elif not rose:
         margin, measured = -CAP, "no joint's K rose"
     else:
@@ -375,7 +380,13 @@ def _cycle_table(rec: Recording, cycles: list[Cycle]) -> dict[str, np.ndarray]:
     mean force in relax / in pull."""
     t, saw = rec.scenario_t, rec.saw_position
     force = np.linalg.norm(rec.force, axis=1)
-    rows: dict[str, list[float]] = {"stroke": [], "back": [], "half_s": [], "quiet": []}
+    rows: dict[str, list[float]] = {
+        "stroke": [],
+        "back": [],
+        "half_s": [],
+        "quiet": [],
+        "fraction": [],
+    }
     for c in cycles:
         pull, relax = between(t, c.start, c.release), between(t, c.release, c.end)
         if not pull.any() or not relax.any():
@@ -384,6 +395,7 @@ def _cycle_table(rec: Recording, cycles: list[Cycle]) -> dict[str, np.ndarray]:
         at_release = float(saw[relax][0])
         rows["back"].append(at_release - float(saw[relax][-1]))
         excursion = at_release - float(saw[pull][0])
+        rows["fraction"].append(rows["back"][-1] / excursion if abs(excursion) > 1e-6 else 0.0)
         target = at_release - 0.5 * excursion
         reached = np.flatnonzero(saw[relax] <= target)
         rows["half_s"].append(
@@ -424,6 +436,10 @@ def claim_s3(rec: Recording, cycles: list[Cycle], fixed: Mapping[str, Recording]
         "gain": _r(gain, 4),
         "quiet_fraction": _r(quiet),
         "return_per_cycle_m": [_r(x, 4) for x in mine["back"]],
+        # Information only, not judged: the return as a share of the cycle's own excursion
+        # (an arm that went out less has less to bring back).
+        "return_fraction_info": _r(float(np.median(mine["fraction"])), 3),
+        "fixed_k_min_return_fraction_info": _r(float(np.median(base["fraction"])), 3),
     }
     return _claim("S3", criterion, measured, margin, values)
 
