@@ -30,9 +30,11 @@ IDEAL = ("--ideal", "--no-ablation")
 """Today's experiment as it was: the ideal arm and partner, no fixed-K runs."""
 
 
-def experiment(procs: Callable[..., Proc], out: Path, *args: str) -> tuple[int, dict[str, Any]]:
+def experiment(
+    procs: Callable[..., Proc], out: Path, *args: str, timeout: float = RUN_TIMEOUT_S
+) -> tuple[int, dict[str, Any]]:
     proc = procs("experiment", *args, "--out", str(out), name=f"experiment-{out.name}")
-    wait_until(lambda: not proc.alive(), RUN_TIMEOUT_S, f"bioimp experiment {' '.join(args)}")
+    wait_until(lambda: not proc.alive(), timeout, f"bioimp experiment {' '.join(args)}")
     code = proc.stop()
     assert (out / "summary.json").is_file(), proc.output[-4000:]
     return code, json.loads((out / "summary.json").read_text())

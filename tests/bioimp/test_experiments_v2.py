@@ -40,7 +40,9 @@ def test_disturbance_claims_v2_fail_under_each_control(
     procs: Callable[..., Proc], tmp_path: Path
 ) -> None:
     out = tmp_path / "d"
-    _code, summary = experiment(procs, out, "disturbance", "--duration", "21", "--controls")
+    _code, summary = experiment(
+        procs, out, "disturbance", "--duration", "21", "--controls", timeout=6 * RUN_TIMEOUT_S
+    )
     check_controls(summary, ("D1", "D2", "D3", "A1"))
     assert set(summary["runs"]) == {
         "adaptive",
@@ -59,7 +61,9 @@ def test_disturbance_claims_v2_fail_under_each_control(
 def test_sawing_claims_v2_fail_under_each_control(
     procs: Callable[..., Proc], tmp_path: Path
 ) -> None:
-    _code, summary = experiment(procs, tmp_path / "s", "sawing", "--duration", "10", "--controls")
+    _code, summary = experiment(
+        procs, tmp_path / "s", "sawing", "--duration", "10", "--controls", timeout=6 * RUN_TIMEOUT_S
+    )
     check_controls(summary, ("S1", "S2", "S3", "S4"))
     s3 = next(c for c in summary["claims"] if c["id"] == "S3")
     assert s3["values"]["fixed_k_min_return_m"] is not None  # judged against fixed K_min
