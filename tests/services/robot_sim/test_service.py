@@ -380,6 +380,7 @@ def test_cli_help_explains_every_option(procs: Callable[..., Proc]) -> None:
         "--no-gravity-compensation",
         "--saw-frequency",
         "--lockstep-timeout",
+        "--effects",
         "--connect",
     ):
         assert option in text
