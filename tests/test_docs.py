@@ -204,7 +204,7 @@ def test_every_option_reads_its_environment_variable_as_documented() -> None:
         (["up"], "BIOIMP_PORT", "8123", "port", 8123, ["--port", "8124"]),
         (["up"], "BIOIMP_BACKEND", "gateway", "backend", "gateway", ["--backend", "sim"]),
         (["experiment", "sawing"], "BIOIMP_SEED", "7", "seed", 7, ["--seed", "8"]),
-        (["experiment", "sawing"], "BIOIMP_ABLATION", "true", "ablation", True, None),
+        (["experiment", "sawing"], "BIOIMP_ABLATION", "false", "ablation", False, ["--ablation"]),
         (["bench", "law"], "BIOIMP_QUICK", "true", "quick", True, None),
         (["bench", "law"], "BIOIMP_OUT", "/tmp/b.json", "out", Path("/tmp/b.json"), ["--out", "c"]),
         (["soak"], "BIOIMP_DURATION", "20", "duration", 20.0, ["--duration", "30"]),
