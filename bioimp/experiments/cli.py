@@ -187,29 +187,35 @@ def run(parsed: argparse.Namespace) -> int:
         else [settings.seed + i for i in range(settings.seeds)]
     )
     summaries: dict[int, dict[str, Any]] = {}
+    stack_failed: list[int] = []
     try:
         for seed in seeds:
-            summaries[seed] = _one(
-                experiment,
-                settings,
-                seed,
-                duration,
-                out if settings.seeds is None else out / f"seed-{seed}",
-                gains,
-                effects,
-                stop,
-            )
+            try:
+                summaries[seed] = _one(
+                    experiment,
+                    settings,
+                    seed,
+                    duration,
+                    out if settings.seeds is None else out / f"seed-{seed}",
+                    gains,
+                    effects,
+                    stop,
+                )
+            except StackError as exc:
+                print(f"bioimp experiment: seed {seed}: the stack failed: {exc}", file=sys.stderr)
+                if settings.seeds is None:
+                    return 3
+                stack_failed.append(seed)  # not a verdict: the seed is left out and listed
     except KeyboardInterrupt:
         print("bioimp experiment: interrupted; the stack is stopped", file=sys.stderr)
         return 130
-    except StackError as exc:
-        print(f"bioimp experiment: the stack failed: {exc}", file=sys.stderr)
-        return 3
     if settings.seeds is None:
         return _conclude(experiment, out, summaries[seeds[0]], started)
+    if not summaries:
+        return 3
     from bioimp.experiments.stats import write_stats
 
-    stats = write_stats(out, experiment, summaries)
+    stats = write_stats(out, experiment, summaries, stack_failed)
     for row in stats["claims"]:
         print(f"  {row['id']}: {row['holds_text']}")
     print(

@@ -148,7 +148,8 @@ class Process:
         return self._reap(None) is None
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:  # stop() closes it; its output stays readable from the file
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def tail(self, lines: int = 25) -> str:

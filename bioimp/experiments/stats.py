@@ -24,7 +24,9 @@ def _quantiles(values: list[float]) -> dict[str, float | None]:
     }
 
 
-def aggregate(experiment: str, summaries: dict[int, dict[str, Any]]) -> dict[str, Any]:
+def aggregate(
+    experiment: str, summaries: dict[int, dict[str, Any]], stack_failed: list[int] | None = None
+) -> dict[str, Any]:
     holds_at = float(thresholds()["statistics"]["holds_fraction"])
     seeds = sorted(summaries)
     ids = [c["id"] for c in summaries[seeds[0]]["claims"]]
@@ -88,6 +90,7 @@ def aggregate(experiment: str, summaries: dict[int, dict[str, Any]]) -> dict[str
     return {
         "experiment": experiment,
         "seeds": seeds,
+        "stack_failed_seeds": stack_failed or [],
         "holds_fraction": holds_at,
         "effects": summaries[seeds[0]]["config"].get("effects"),
         "duration_s": summaries[seeds[0]]["config"].get("duration_s"),
@@ -109,7 +112,12 @@ def markdown(stats: dict[str, Any]) -> str:
         f"Seeds {stats['seeds'][0]}-{stats['seeds'][-1]}, {stats['duration_s']} s simulated each, "
         f"effects `{stats['effects']}`. A claim holds when it passes on >= "
         f"{stats['holds_fraction']:.0%} of the seeds; margin >= 0 is a pass "
-        "(bioimp/experiments/claims_v2.py).",
+        "(bioimp/experiments/claims_v2.py)."
+        + (
+            f" Seeds whose stack failed (left out, not verdicts): {stats['stack_failed_seeds']}."
+            if stats.get("stack_failed_seeds")
+            else ""
+        ),
         "",
         "| claim | statement | pass rate | holds | margin min / median / max | failing seeds | designated controls: passes / runs |",
         "|---|---|---|---|---|---|---|",
@@ -142,8 +150,13 @@ def markdown(stats: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_stats(out: Path, experiment: str, summaries: dict[int, dict[str, Any]]) -> dict[str, Any]:
-    stats = aggregate(experiment, summaries)
+def write_stats(
+    out: Path,
+    experiment: str,
+    summaries: dict[int, dict[str, Any]],
+    stack_failed: list[int] | None = None,
+) -> dict[str, Any]:
+    stats = aggregate(experiment, summaries, stack_failed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
     (out / "stats.md").write_text(markdown(stats))
