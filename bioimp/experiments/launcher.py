@@ -148,7 +148,8 @@ class Process:
         return self._reap(None) is None
 
     def output(self) -> str:
-        self._log.flush()
+        if not self._log.closed:  # stop() closes it; its output stays readable from the file
+            self._log.flush()
         return self.log_path.read_text(errors="replace")
 
     def tail(self, lines: int = 25) -> str:
@@ -195,6 +196,8 @@ class StackConfig:
     robot: str = keys.DEFAULT_ROBOT
     rate_hz: float = 1000.0
     """Control rate of sim and controller (the paper's is 1000)."""
+    effects: str = "none"
+    """The sim's non-ideal arm and partner (``bioimp sim --effects``; none: the ideal ones)."""
 
 
 Progress = Callable[[float, float], None]
@@ -318,6 +321,8 @@ def run_stack(
                 f"{config.rate_hz:g}",
                 "--lockstep-timeout",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
+                "--effects",
+                config.effects,
                 *connect,
                 *direct,
                 chain=True,
