@@ -6,23 +6,12 @@ The kill and restart tests start their own."""
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
-from tests.faults.stack import ModuleProcs, Observer, Stack
+from tests.faults.stack import Observer, Stack, live_stack
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Stack, Observer]]:
-    log_dir: Path = tmp_path_factory.mktemp("live")
-    procs = ModuleProcs(log_dir)
-    observer: Observer | None = None
-    try:
-        stack = Stack(procs, log_dir)
-        observer = stack.start_all()
-        yield stack, observer
-    finally:
-        if observer is not None:
-            observer.close()
-        procs.close()
+    yield from live_stack(tmp_path_factory)

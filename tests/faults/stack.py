@@ -15,13 +15,14 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
+import pytest
 import zenoh
 
 from bioimp import bus
@@ -371,3 +372,20 @@ class ModuleProcs:
     def close(self) -> None:
         for proc in reversed(self.started):
             proc.stop()
+
+
+def live_stack(
+    tmp_path_factory: pytest.TempPathFactory, *supervisor_args: str
+) -> Iterator[tuple[Stack, Observer]]:
+    """Start the stack (the supervisor with ``supervisor_args``), yield it, stop it."""
+    log_dir: Path = tmp_path_factory.mktemp("live")
+    procs = ModuleProcs(log_dir)
+    observer: Observer | None = None
+    try:
+        stack = Stack(procs, log_dir)
+        observer = stack.start_all(*supervisor_args)
+        yield stack, observer
+    finally:
+        if observer is not None:
+            observer.close()
+        procs.close()

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -29,9 +28,9 @@ from tests.faults.stack import (
     TOKEN,
     TOKEN_LINES,
     VIEWER_TOKEN,
-    ModuleProcs,
     Observer,
     Stack,
+    live_stack,
 )
 
 ROLE_TOKENS: dict[Role, str] = {"viewer": VIEWER_TOKEN, "operator": TOKEN, "admin": ADMIN_TOKEN}
@@ -43,17 +42,7 @@ PUBLIC = {("GET", f"{API}/healthz")}
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Stack, Observer]]:
     """This module's stack: reads need a token too, so every route's role can be tried."""
-    log_dir: Path = tmp_path_factory.mktemp("live")
-    procs = ModuleProcs(log_dir)
-    observer: Observer | None = None
-    try:
-        stack = Stack(procs, log_dir)
-        observer = stack.start_all("--require-read-token")
-        yield stack, observer
-    finally:
-        if observer is not None:
-            observer.close()
-        procs.close()
+    yield from live_stack(tmp_path_factory, "--require-read-token")
 
 
 def needed_role(method: str, path: str) -> Role:
@@ -69,6 +58,7 @@ def every_route(openapi: dict[str, Any]) -> list[tuple[str, str]]:
         for path, item in openapi["paths"].items()
         for method in item
     )
+
 
 WRITE_METHODS = {"post", "put", "patch", "delete"}
 

@@ -71,7 +71,9 @@ def test_a_kill_mid_write_loses_nothing_acknowledged(stack: Stack) -> None:
     db = sqlite3.connect(stack.state_dir / DB_NAME)
     try:
         assert db.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
-        stored = {row[0] for row in db.execute("SELECT revision FROM gains WHERE robot = ?", (ROBOT,))}
+        stored = {
+            row[0] for row in db.execute("SELECT revision FROM gains WHERE robot = ?", (ROBOT,))
+        }
         missing = sorted(set(acked) - stored)
         assert not missing, f"acknowledged gains revisions not on disk: {missing}"
         latch = db.execute("SELECT engaged, reason FROM estop WHERE robot = ?", (ROBOT,)).fetchone()

@@ -157,7 +157,9 @@ class Seen:
             return set(self.senders)
 
 
-def probe_put(row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]) -> set[str]:
+def probe_put(
+    row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
+) -> set[str]:
     seen = Seen()
     sub = ends["recorder"].declare_subscriber(
         f"bioimp/*/{row.key}", lambda s: seen.add(str(s.key_expr))
@@ -276,9 +278,7 @@ def probe_subscribe(
 def probe_liveliness_query(
     row: Row, tryers: dict[str, zenoh.Session], ends: dict[str, zenoh.Session]
 ) -> set[str]:
-    token = ends["controller"].liveliness().declare_token(
-        key_of("controller", "health/controller")
-    )
+    token = ends["controller"].liveliness().declare_token(key_of("controller", "health/controller"))
     try:
 
         def sees(name: str) -> bool:
