@@ -73,6 +73,23 @@ def same_gains(actual: Gains | None, expected: Gains) -> bool:
     )
 
 
+def wait_torque_mode(session: zenoh.Session) -> None:
+    """Until the robot side reports applying the controller's commands."""
+    robot: list[RobotStatus] = []
+    subscriber = subscribe(
+        session, keys.status(ROBOT, "robot"), RobotStatus,
+        lambda m, _s: robot.append(m), RejectCounter("test"),
+    )  # fmt: skip
+    try:
+        wait_until(
+            lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
+            90,
+            "the sim applying the controller's commands",
+        )
+    finally:
+        subscriber.undeclare()
+
+
 def test_the_backend_swaps_the_robot_side_and_the_controllers_clock_only() -> None:
     sim = plan(parse_up("--state-dir", "/tmp/x"))
     gateway = plan(parse_up("--state-dir", "/tmp/x", "--backend", "gateway"))
@@ -228,17 +245,7 @@ def test_bioimp_up_on_one_cpu_pins_nothing_and_closes_the_loop(
     for name, pid in pids.items():
         assert thread_cpus(pid) == {frozenset({0})}, name
     with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
-        robot: list[RobotStatus] = []
-        subscriber = subscribe(
-            session, keys.status(ROBOT, "robot"), RobotStatus,
-            lambda m, _s: robot.append(m), RejectCounter("test"),
-        )  # fmt: skip
-        wait_until(
-            lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
-            90,
-            "the sim applying the controller's commands",
-        )
-        subscriber.undeclare()
+        wait_torque_mode(session)
     up.signal(signal.SIGINT)
     up.popen.wait(timeout=15)
     assert up.popen.returncode == 0, up.output[-3000:]
@@ -284,17 +291,7 @@ def test_bioimp_up_secure_closes_the_loop_over_mutual_tls_and_the_acl(
     with pytest.raises(ConnectionError):
         open_session(ServiceSettings(connect=[router]), wait_s=0.5).close()
     with open_session(as_identity("operator"), wait_s=10) as session:
-        robot: list[RobotStatus] = []
-        subscriber = subscribe(
-            session, keys.status(ROBOT, "robot"), RobotStatus,
-            lambda m, _s: robot.append(m), RejectCounter("test"),
-        )  # fmt: skip
-        wait_until(
-            lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
-            90,
-            "the sim applying the controller's commands",
-        )
-        subscriber.undeclare()
+        wait_torque_mode(session)
         # The operator's certificate reads, but may not ask the controller for its gains ...
         assert controller_gains(session) is None
     # ... the supervisor may: a preset over HTTP reaches the controller.
