@@ -76,7 +76,7 @@ services:
     command: ["-c", "/etc/bioimp/tls/zenoh.json5", "--rest-http-port", "127.0.0.1:8000"]
     environment:
       # Each TLS peer accepted (address, common name), refused for want of a certificate, or
-      # unknown to the ACL (bioimp.secure.ROUTER_RUST_LOG). Each refused message as well:
+      # unknown to the ACL (bioimp.ops.secure.ROUTER_RUST_LOG). Each refused message as well:
       # ,zenoh::net::routing::interceptor::access_control=trace (verbose: every message).
       RUST_LOG: info,zenoh_link_tls=debug
     volumes:
@@ -134,7 +134,7 @@ services:
       <<: *needs-router
       controller:
         condition: service_healthy
-    # The stepping thread at SCHED_FIFO 80, its Zenoh threads at 70 (bioimp.realtime).
+    # The stepping thread at SCHED_FIFO 80, its Zenoh threads at 70 (bioimp.runtime.realtime).
     cap_add: [SYS_NICE]
     ulimits:
       rtprio: 99

@@ -21,8 +21,8 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from bioimp.cli_common import keep_env_to_self, settings_from_args
-from bioimp.settings import CommandSettings
+from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.settings import CommandSettings
 
 BENCHMARKS = ("law", "transport", "loop", "lockstep", "up")
 

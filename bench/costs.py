@@ -14,7 +14,7 @@ import time
 from typing import Any
 
 from bench.report import tails_us
-from bioimp.bus import RejectCounter
+from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import decode, encode, encoding_of
 from schemas.messages import JointCommand, JointState, SafetyLimits
 from schemas.presets import preset

@@ -4,7 +4,7 @@ All run in this process on the same recorded inputs (seven joints, the sawing pr
 posture error that wanders like a held arm's), timed tick by tick and interleaved: every
 tick runs the project's law, the law with the energy tank (``Gains.tank``, its own path) and
 the reference, in an order that rotates so none always runs with a warm cache. The garbage collector is off while timing, as in the
-controller (``bioimp.realtime.acquire_realtime`` freezes it). Both return the same nine
+controller (``bioimp.runtime.realtime.acquire_realtime`` freezes it). Both return the same nine
 vectors, and the benchmark checks they agree.
 """
 

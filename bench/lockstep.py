@@ -19,8 +19,8 @@ from bench.loop import Link, start_stack, window_summaries
 from bench.observer import Observer
 from bench.procs import Children, ensure_alive, wait_for
 from bench.report import ratio
-from bioimp.bus import open_session
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import open_session
+from bioimp.runtime.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
 from schemas.status import RobotStatus
 

@@ -22,10 +22,10 @@ import numpy as np
 from bench.observer import Observer
 from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
-from bioimp.bus import open_session
 from bioimp.experiments.launcher import DIRECT_LINK, chain_setup
-from bioimp.realtime import prioritise_io
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import open_session
+from bioimp.runtime.realtime import prioritise_io
+from bioimp.runtime.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
 from schemas.status import Summary
 

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bioimp.bus import RejectCounter, subscribe
+from bioimp.runtime.bus import subscribe
+from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
 from schemas.status import ControllerStatus, RobotStatus
 

@@ -1,7 +1,7 @@
 """The transport's own limit: raw zenoh-python ping-pong between two processes via a router.
 
 Two ``python -m bench.transport_peer`` processes talk through a real ``bioimp router`` on
-loopback, with the same session config (``bioimp.bus.open_session``), QoS (``CONTROL``) and
+loopback, with the same session config (``bioimp.runtime.bus.open_session``), QoS (``CONTROL``) and
 payload sizes as the real JointState / JointCommand pair, but no encoding, no validation
 and no thread hop on the answering side. Two phases: paced at 1 kHz (as the realtime sim)
 and back-to-back (as lockstep). The loop and lockstep benchmarks divide their figures by
@@ -24,10 +24,10 @@ from typing import Any
 
 from bench.procs import Children, start_router
 from bench.report import tails_us
-from bioimp.bus import Latest
 from bioimp.experiments.launcher import chain_setup
-from bioimp.launcher import ChildSetup
-from bioimp.realtime import DeadlineTimer
+from bioimp.ops.launcher import ChildSetup
+from bioimp.runtime.bus import Latest
+from bioimp.runtime.realtime import DeadlineTimer
 from schemas.codec import encode
 from schemas.messages import JointCommand, JointState
 from schemas.robot import NEUTRAL_POSE, joint_names
@@ -97,7 +97,7 @@ def os_floor(seconds: float) -> dict[str, Any]:
 
 
 def thread_hop(seconds: float) -> dict[str, Any]:
-    """``bioimp.bus.Latest`` handing a value to a waiting thread at 1 kHz: one thread wake-up.
+    """``bioimp.runtime.bus.Latest`` handing a value to a waiting thread at 1 kHz: one thread wake-up.
 
     The hop a service pays between Zenoh's callback thread and its own loop thread.
     """

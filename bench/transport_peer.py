@@ -7,8 +7,8 @@
 fastest any controller could answer. ``ping`` publishes from its main thread and records the
 arrival time inside its own callback, so the RTT excludes waking the main thread; the
 back-to-back rate does include that wake-up, as a lockstep simulator has to pay it too.
-Both declare their publishers exactly as ``bioimp.bus.Publisher`` does, with the CONTROL QoS
-and the encoding of the message they stand for, through ``bioimp.bus.open_session``.
+Both declare their publishers exactly as ``bioimp.runtime.bus.Publisher`` does, with the CONTROL QoS
+and the encoding of the message they stand for, through ``bioimp.runtime.bus.open_session``.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from pathlib import Path
 
 import zenoh
 
-from bioimp.bus import CONTROL, Publisher, open_session
-from bioimp.process import stop_on_signals
-from bioimp.realtime import DeadlineTimer, prioritise_io
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import CONTROL, Publisher, open_session
+from bioimp.runtime.realtime import DeadlineTimer, prioritise_io
+from bioimp.runtime.service import stop_on_signals
+from bioimp.runtime.settings import ServiceSettings
 from schemas.messages import JointCommand, JointState
 
 SEQ_BYTES = 8

@@ -6,7 +6,7 @@ Three phases, one after the other, on the same machine within minutes:
 1. **raw**: ``bench.transport_peer`` ping and pong placed as ``up`` places the real-time pair
    (both on the pair's CPU, Zenoh peers on a direct link), 1 kHz paced: the transport's floor.
 2. **loop alone**: the router, the robot side and the controller with the very command lines
-   and CPUs of ``bioimp.up.plan`` (no supervisor, no recorder, no client).
+   and CPUs of ``bioimp.ops.up.plan`` (no supervisor, no recorder, no client).
 3. **deployed**: ``bioimp up`` itself (its own launcher, every service it starts, ``--record``
    if asked) with a WebSocket client reading the dashboard's telemetry stream at 50 Hz.
 
@@ -31,12 +31,13 @@ import numpy as np
 from bench.procs import BenchProcessError, Child, Children, ensure_alive, wait_for
 from bench.report import ratio
 from bench.transport import measure
-from bioimp.bus import RejectCounter, open_session, subscribe
 from bioimp.experiments.launcher import free_port
-from bioimp.launcher import ChildSetup, pair_placement
-from bioimp.settings import ServiceSettings
-from bioimp.timing import histogram_percentile_us
-from bioimp.up import Plan, UpSettings, plan, ros_python
+from bioimp.ops.launcher import ChildSetup, pair_placement
+from bioimp.ops.up import Plan, UpSettings, plan, ros_python
+from bioimp.runtime.bus import open_session, subscribe
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.settings import ServiceSettings
+from bioimp.runtime.timing import histogram_percentile_us
 from schemas import keys
 from schemas.keys import DEFAULT_ROBOT
 from schemas.status import LATE_TICK_US, ControllerStatus, RobotStatus
@@ -406,7 +407,7 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     record = " + recorder" if result["record"] else ""
     out: list[tuple[str, Any, str]] = [
         ("pair CPUs / others", f"{result['placement']['pair_cpus']} / "
-         f"{result['placement']['other_cpus']}", "bioimp.launcher.pair_placement"),
+         f"{result['placement']['other_cpus']}", "bioimp.ops.launcher.pair_placement"),
         ("raw RTT p50 / p99 us", f"{raw['p50']} / {raw['p99']}", "same placement, 1 kHz"),
     ]  # fmt: skip
     for label, phase in (("alone", alone), (f"up + dashboard{record}", full)):

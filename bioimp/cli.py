@@ -13,18 +13,21 @@ import sys
 from collections.abc import Sequence
 
 COMMANDS: dict[str, tuple[str, str]] = {
-    "router": ("bioimp.router", "run a Zenoh router (default: listen on tcp/127.0.0.1:7447)"),
+    "router": ("bioimp.ops.router", "run a Zenoh router (default: listen on tcp/127.0.0.1:7447)"),
     "sim": ("services.robot_sim.cli", "simulate Baxter's left arm with a human partner (pybullet)"),
     "controller": ("services.controller.cli", "run the biomimetic law at 1 kHz"),
     "supervisor": ("services.supervisor.cli", "REST API and dashboard for gains, limits, e-stop"),
     "gateway": ("services.baxter_gateway.cli", "bridge a real Baxter over ROS 1 to the contract"),
     "record": ("services.recorder.cli", "record bioimp/** into an MCAP file"),
-    "up": ("bioimp.up", "start the whole local stack (router, sim, controller, supervisor)"),
-    "certs": ("bioimp.secure", "a CA, certificates per identity, mutual-TLS + ACL configs"),
-    "health": ("bioimp.health", "check that services are alive (liveliness through the router)"),
+    "up": ("bioimp.ops.up", "start the whole local stack (router, sim, controller, supervisor)"),
+    "certs": ("bioimp.ops.secure", "a CA, certificates per identity, mutual-TLS + ACL configs"),
+    "health": (
+        "bioimp.ops.health",
+        "check that services are alive (liveliness through the router)",
+    ),
     "experiment": ("bioimp.experiments.cli", "reproduce the paper's experiments, with a report"),
     "bench": ("bench.cli", "benchmarks: law, transport, loop, lockstep"),
-    "soak": ("bioimp.soak", "long realtime run with gain changes and perturbations"),
+    "soak": ("bioimp.ops.soak", "long realtime run with gain changes and perturbations"),
     "schemas": ("schemas.cli", "export the message JSON Schemas"),
 }
 

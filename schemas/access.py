@@ -5,8 +5,14 @@ from __future__ import annotations
 from typing import Final, Literal
 
 Identity = Literal["controller", "robot", "supervisor", "recorder", "operator"]
-IDENTITIES: Final[tuple[Identity, ...]] = ("controller", "robot", "supervisor", "recorder", "operator")
-"""Common names the router's access-control list knows (bioimp.secure). ``robot`` is the robot
+IDENTITIES: Final[tuple[Identity, ...]] = (
+    "controller",
+    "robot",
+    "supervisor",
+    "recorder",
+    "operator",
+)
+"""Common names the router's access-control list knows (bioimp.ops.secure). ``robot`` is the robot
 side (sim or gateway); ``operator`` is a console or monitor: it reads and may engage the e-stop."""
 
 Role = Literal["viewer", "operator", "admin"]

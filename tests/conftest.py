@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bioimp.bus import open_session
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import open_session
+from bioimp.runtime.settings import ServiceSettings
 from tests.support import Proc, on_free_port
 
 pytest_plugins = ["pytester", "tests.require_all"]

@@ -39,13 +39,13 @@ from websockets.exceptions import ConnectionClosed
 
 from bench.cli import BenchSettings
 from bioimp import cli
-from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.experiments.cli import ExperimentSettings
-from bioimp.health import HealthSettings
-from bioimp.router import RouterSettings
-from bioimp.secure import CertsSettings
-from bioimp.soak import SoakSettings
-from bioimp.up import UpSettings
+from bioimp.ops.health import HealthSettings
+from bioimp.ops.router import RouterSettings
+from bioimp.ops.secure import CertsSettings
+from bioimp.ops.soak import SoakSettings
+from bioimp.ops.up import UpSettings
+from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from services.baxter_gateway.settings import GatewaySettings
 from services.controller.settings import ControllerSettings
 from services.recorder.settings import RecorderSettings

@@ -24,8 +24,8 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from bioimp.cli_common import keep_env_to_self, settings_from_args
-from bioimp.settings import CommandSettings
+from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.settings import CommandSettings
 
 EXPERIMENTS = ("disturbance", "sawing")
 
@@ -142,7 +142,7 @@ def run(parsed: argparse.Namespace) -> int:
 
     from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse
     from bioimp.experiments.launcher import StackError
-    from bioimp.process import setup_logging, stop_on_signals
+    from bioimp.runtime.service import setup_logging, stop_on_signals
     from schemas.messages import Gains, Tank
     from schemas.presets import preset
 

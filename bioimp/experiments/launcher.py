@@ -28,9 +28,10 @@ from typing import IO
 import zenoh
 from pydantic import BaseModel
 
-from bioimp.bus import RejectCounter, alive, open_session, query, subscribe
-from bioimp.launcher import DIRECT_LINK, ChildSetup, pair_placement
-from bioimp.settings import ServiceSettings
+from bioimp.ops.launcher import DIRECT_LINK, ChildSetup, pair_placement
+from bioimp.runtime.bus import alive, open_session, query, subscribe
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Ack, Gains, SafetyLimits
 from schemas.status import RecorderStatus, RobotStatus
@@ -180,7 +181,7 @@ class StackRun:
     cpu_s: dict[str, float] = field(default_factory=dict)
     """CPU seconds each process used over its whole life (start-up included)."""
     cpus: dict[str, list[int]] = field(default_factory=dict)
-    """The CPUs each pinned process ran on (empty: none pinned, see bioimp.launcher.pair_placement)."""
+    """The CPUs each pinned process ran on (empty: none pinned, see bioimp.ops.launcher.pair_placement)."""
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ import gc
 import sys
 import threading
 
-from bioimp.cli_common import add_service_arguments, settings_from_args
-from bioimp.process import setup_logging, stop_on_signals
+from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.service import setup_logging, stop_on_signals
 
 EXIT_NO_ROS = 3
 

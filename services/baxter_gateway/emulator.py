@@ -404,8 +404,8 @@ def run(args: argparse.Namespace) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Bool, Empty, Float64
 
-    from bioimp.process import setup_logging
-    from bioimp.realtime import DeadlineTimer
+    from bioimp.runtime.realtime import DeadlineTimer
+    from bioimp.runtime.service import setup_logging
 
     from .cli import exit_quickly
     from .ros_link import init_node

@@ -29,10 +29,11 @@ from typing import Any, Literal
 
 import zenoh
 
-from bioimp import bus
-from bioimp.bus import CONTROL, SAFETY, STATUS, Publisher, RejectCounter
-from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
-from bioimp.timing import AnsweredShare, AnswerLatency, Window
+from bioimp.runtime import bus
+from bioimp.runtime.bus import CONTROL, SAFETY, STATUS, Publisher
+from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_engage
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
 from schemas.messages import (
     Ack,

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.settings import ServiceSettings
 
 DEFAULT_MASTER = "http://localhost:11311"
 

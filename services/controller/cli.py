@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import threading
 
-from bioimp.cli_common import add_service_arguments, settings_from_args
-from bioimp.process import setup_logging, stop_on_signals
+from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.service import setup_logging, stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

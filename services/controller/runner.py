@@ -59,7 +59,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-from bioimp.bus import RejectCounter
+from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS

@@ -21,11 +21,12 @@ import time
 
 import zenoh
 
-from bioimp import bus
-from bioimp.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher, RejectCounter
-from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
-from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
-from bioimp.timing import Window
+from bioimp.runtime import bus
+from bioimp.runtime.bus import CONTROL, STATUS, TELEMETRY, Latest, Publisher
+from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_engage
+from bioimp.runtime.realtime import DeadlineTimer, acquire_realtime, prioritise_io
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.timing import Window
 from schemas import keys
 from schemas.codec import Rejected, decode, encode
 from schemas.messages import (

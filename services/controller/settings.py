@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.settings import ServiceSettings
 
 
 class ControllerSettings(ServiceSettings):

@@ -17,7 +17,7 @@ import sys
 import threading
 from pathlib import Path
 
-from bioimp.cli_common import add_service_arguments, settings_from_args
+from bioimp.runtime.cli import add_service_arguments, settings_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             return 1
         return 0
 
-    from bioimp.process import setup_logging, stop_on_signals
+    from bioimp.runtime.service import setup_logging, stop_on_signals
     from services.recorder.service import main
     from services.recorder.settings import RecorderSettings
 

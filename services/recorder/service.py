@@ -6,7 +6,7 @@ import logging
 import threading
 import time
 
-from bioimp.bus import STATUS, Publisher, declare_token, open_session
+from bioimp.runtime.bus import STATUS, Publisher, declare_token, open_session
 from schemas import keys
 from schemas.status import RecorderStatus
 from services.recorder.mcap_sink import Counts, McapSink

@@ -17,10 +17,10 @@ import time
 import numpy as np
 import zenoh
 
-from bioimp import bus
-from bioimp.estop import latched_at_startup, serve_estop, subscribe_engage
-from bioimp.realtime import DeadlineTimer, acquire_realtime, prioritise_io
-from bioimp.timing import AnsweredShare, AnswerLatency, Window
+from bioimp.runtime import bus
+from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_engage
+from bioimp.runtime.realtime import DeadlineTimer, acquire_realtime, prioritise_io
+from bioimp.runtime.timing import AnsweredShare, AnswerLatency, Window
 from schemas import keys
 from schemas.codec import Rejected, decode, encode
 from schemas.messages import (

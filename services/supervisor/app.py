@@ -19,7 +19,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from bioimp.bus import open_session
+from bioimp.runtime.bus import open_session
 from schemas.status import SupervisorStatus
 from services.supervisor.core import Metrics, Problem, Supervisor, field_errors
 from services.supervisor.models import ApiError, FieldError

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from bioimp.cli_common import add_service_arguments, settings_from_args
+from bioimp.runtime.cli import add_service_arguments, settings_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bioimp.process import setup_logging, stop_on_signals
+    from bioimp.runtime.service import setup_logging, stop_on_signals
     from services.supervisor.service import main
     from services.supervisor.settings import SupervisorSettings
 

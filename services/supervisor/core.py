@@ -20,7 +20,7 @@ from typing import Any, TypeVar
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from bioimp import bus
+from bioimp.runtime import bus
 from schemas import keys
 from schemas.messages import Ack, ErrorReply, EStop, EStopReport, Gains, LimitsReport, SafetyLimits
 from schemas.stability import damping_refusal

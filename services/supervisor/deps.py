@@ -54,7 +54,9 @@ def needs(role: Role) -> Callable[[Request, HTTPAuthorizationCredentials | None]
         holder = _identify(request, credentials)
         if not allows(holder.role, role):
             raise Problem(
-                403, "forbidden", f"this needs a token of role {role}; {holder.name}'s is {holder.role}"
+                403,
+                "forbidden",
+                f"this needs a token of role {role}; {holder.name}'s is {holder.role}",
             )
         return holder.name
 

@@ -19,8 +19,8 @@ from typing import Generic, TypeVar
 import zenoh
 from pydantic import BaseModel
 
-from bioimp import bus
-from bioimp.estop import engage_only, subscribe_engage
+from bioimp.runtime import bus
+from bioimp.runtime.estop import engage_only, subscribe_engage
 from schemas import keys
 from schemas.codec import Rejected, decode
 from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState

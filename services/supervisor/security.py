@@ -110,7 +110,9 @@ class TokenSet:
                     self._from_file = parse_token_file(self.path)
                     log.info("token file %s re-read: %d token(s)", self.path, len(self._from_file))
                 except (OSError, ValueError) as exc:
-                    log.error("token file %s not taken, the previous tokens stay: %s", self.path, exc)
+                    log.error(
+                        "token file %s not taken, the previous tokens stay: %s", self.path, exc
+                    )
             return [*self._fixed, *self._from_file]
 
     def identify(self, presented: str) -> Holder | None:

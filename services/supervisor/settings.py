@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, BeforeValidator, Field, field_validator
 
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.settings import ServiceSettings
 from schemas.access import DEFAULT_ROLE, Role
 
 TOKEN_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.@-]{0,63}$")

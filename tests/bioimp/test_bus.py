@@ -9,7 +9,7 @@ from pathlib import Path
 import zenoh
 from pydantic import BaseModel
 
-from bioimp.bus import (
+from bioimp.runtime.bus import (
     CONTROL,
     Latest,
     Publisher,
@@ -24,7 +24,7 @@ from bioimp.bus import (
     subscribe,
     watch_liveliness,
 )
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.settings import ServiceSettings
 from schemas import Ack, ErrorReply, Gains, keys, preset
 from schemas.messages import Message
 from tests.schemas.test_messages import examples

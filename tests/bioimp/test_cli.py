@@ -8,8 +8,8 @@ import sys
 import pytest
 import zenoh
 
-from bioimp.bus import alive, declare_token
 from bioimp.cli import COMMANDS
+from bioimp.runtime.bus import alive, declare_token
 
 
 def bioimp(*args: str) -> subprocess.CompletedProcess[str]:

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 from bioimp.experiments.launcher import Process, port_taken
-from bioimp.launcher import pair_placement
+from bioimp.ops.launcher import pair_placement
 from tests.support import PortTaken, on_free_port, wait_until
 
 

@@ -7,7 +7,7 @@ import sys
 
 import zenoh
 
-from bioimp.bus import declare_token
+from bioimp.runtime.bus import declare_token
 from schemas import keys
 
 

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.bus import open_session
 from bioimp.experiments.launcher import port_taken
-from bioimp.launcher import Backoff, Launcher, Service
-from bioimp.settings import ServiceSettings
+from bioimp.ops.launcher import Backoff, Launcher, Service
+from bioimp.runtime.bus import open_session
+from bioimp.runtime.settings import ServiceSettings
 from tests.support import REPO, PortTaken, free_port, gone, on_free_port, wait_until
 
 # A child that reports its pid, leaves a grandchild in its process group, writes its name to
@@ -200,7 +200,7 @@ def test_a_usage_error_is_not_restarted_and_stops_the_stack(
 LAUNCHER_ALONE = r"""
 import sys, threading
 from pathlib import Path
-from bioimp.launcher import Launcher, Service
+from bioimp.ops.launcher import Launcher, Service
 argv = [sys.executable, "-m", "bioimp.cli", "router", "--listen", sys.argv[1]]
 Launcher([Service("router", argv)], log_dir=Path(sys.argv[2])).run(threading.Event())
 """

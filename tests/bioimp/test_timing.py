@@ -1,4 +1,4 @@
-"""bioimp/timing.py: the percentile arithmetic of status reports and benchmarks, exactly.
+"""bioimp/runtime/timing.py: the percentile arithmetic of status reports and benchmarks, exactly.
 
 Expected values are worked out by hand with linear interpolation between closest ranks
 (rank = q/100 * (n - 1)), the definition the status fields and benchmark tables use.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bioimp.timing import Window, percentiles_us
+from bioimp.runtime.timing import Window, percentiles_us
 from schemas.status import Summary
 
 

@@ -16,12 +16,13 @@ import httpx
 import pytest
 import zenoh
 
-from bioimp.bus import RejectCounter, open_session, query, subscribe
-from bioimp.cli_common import settings_from_args
-from bioimp.launcher import pair_placement
-from bioimp.secure import CONFIG, ROUTER_RUST_LOG
-from bioimp.settings import ServiceSettings
-from bioimp.up import UpSettings, add_arguments, plan
+from bioimp.ops.launcher import pair_placement
+from bioimp.ops.secure import CONFIG, ROUTER_RUST_LOG
+from bioimp.ops.up import UpSettings, add_arguments, plan
+from bioimp.runtime.bus import open_session, query, subscribe
+from bioimp.runtime.cli import settings_from_args
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Gains
 from schemas.presets import preset

@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bioimp.bus import CONTROL, SAFETY, Publisher, open_session, query
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import CONTROL, SAFETY, Publisher, open_session, query
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Ack, EStop, JointCommand, JointState, SafetyLimits
 from schemas.presets import preset
@@ -48,7 +48,9 @@ def stream(session: Any, robot: str, with_states: bool) -> dict[str, Any]:
     pace = threading.Event()
     for i in range(ROUNDS):
         now = time.time_ns()
-        commands.put(JointCommand(seq=commands.next_seq(), stamp_ns=now, state_seq=i, effort=forged))
+        commands.put(
+            JointCommand(seq=commands.next_seq(), stamp_ns=now, state_seq=i, effort=forged)
+        )
         if with_states:
             states.put(
                 JointState(

@@ -135,7 +135,9 @@ def with_tls_dir(argv: list[str], directory: Path) -> list[str]:
     """The same command line reading its certificate directory from ``directory`` (where a
     host keeps what compose mounts at TLS_DIR)."""
     assert any(w.startswith(f"{TLS_DIR}/") for w in argv), f"{argv} uses no {TLS_DIR}"
-    return [f"{directory}/{w[len(TLS_DIR) + 1:]}" if w.startswith(f"{TLS_DIR}/") else w for w in argv]
+    return [
+        f"{directory}/{w[len(TLS_DIR) + 1 :]}" if w.startswith(f"{TLS_DIR}/") else w for w in argv
+    ]
 
 
 def dockerfile_instructions(path: Path = DOCKERFILE) -> list[tuple[str, str]]:

@@ -31,8 +31,9 @@ from typing import Any
 import httpx
 import zenoh
 
-from bioimp.bus import RejectCounter, open_session, subscribe
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import open_session, subscribe
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.status import ControllerStatus, RobotStatus
 from tests.support import wait_until

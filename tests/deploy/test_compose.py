@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from bioimp.cli import build_parser
-from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
+from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from tests.deploy.composefile import (
     COMPOSE,
     PLAIN,
@@ -120,7 +120,8 @@ def test_each_service_mounts_only_its_own_certificate_volume() -> None:
     assert certs["restart"] == "no" and certs["user"] == "0:0"
     identities = set(BIOIMP_SERVICES.values())
     assert certs["volumes"] == [
-        f"tls-{name}:/tls/{name}" for name in (ROUTER, "controller", "robot", "supervisor", "recorder")
+        f"tls-{name}:/tls/{name}"
+        for name in (ROUTER, "controller", "robot", "supervisor", "recorder")
     ]
     argv = certs["command"]
     assert {argv[i + 1] for i, w in enumerate(argv) if w == "--identity"} == identities

@@ -27,7 +27,7 @@ from pathlib import Path
 import pytest
 
 from bioimp.cli import build_parser
-from bioimp.secure import ACL_TRACE_RUST_LOG, CONFIG, ROUTER
+from bioimp.ops.secure import ACL_TRACE_RUST_LOG, CONFIG, ROUTER
 from tests.deploy.composefile import (
     TLS_DIR,
     bioimp_argv,
@@ -236,7 +236,9 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
         # compose.yaml's healthchecks pass on each host (run side by side: each costs seconds).
         checks = {
             host: start_in(
-                testnet, host, "bioimp.cli",
+                testnet,
+                host,
+                "bioimp.cli",
                 *with_tls_dir(with_router(healthcheck_argv(compose[host]), router), tls / name),
             )  # fmt: skip
             for host, name in identity.items()
@@ -272,7 +274,9 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
         # The e-stop engaged over HTTP; nobody but the supervisor can release it.
         next_step(operator, "engaged")
         resets = {"no certificate": attack(testnet, router, no_cert, "reset")}
-        resets |= {name: attack(testnet, router, config, "reset") for name, config in stolen.items()}
+        resets |= {
+            name: attack(testnet, router, config, "reset") for name, config in stolen.items()
+        }
         assert resets["no certificate"]["connected"] is False, resets
         for name in stolen:
             assert resets[name]["estop_reset"] == NOTHING, resets
@@ -310,5 +314,3 @@ def test_a_secured_session_across_hosts_only_changes_endpoints_and_withstands_in
             line = rf"{zid}\b.*unauthorized to [\w/ ]+ \(ingress\) on bioimp/{ROBOT}/{key}\b"
             assert re.search(line, log), f"no refusal of {zid} on {key} in the router's log"
     print(f"\nattacks: {json.dumps(results)}\nresets: {json.dumps(resets)}")
-
-

@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from bioimp import bus
-from bioimp.settings import ServiceSettings
+from bioimp.runtime import bus
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import EStopReport, Gains, JointCommand, JointState, LimitsReport
 from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bioimp import bus
+from bioimp.runtime import bus
 from tests.faults.stack import ROBOT, Observer, Stack, wait_loop_closed
 from tests.support import Proc, wait_until
 

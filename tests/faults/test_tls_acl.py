@@ -1,7 +1,7 @@
 """The bus's access-control list, cell by cell: docs/deploy.md's table against a real router.
 
 ``bioimp certs`` makes a CA, a certificate per identity (and one more, common name
-``intruder``, from the same CA) and the router's config (mutual TLS + ``bioimp.secure.acl()``);
+``intruder``, from the same CA) and the router's config (mutual TLS + ``bioimp.ops.secure.acl()``);
 a real ``bioimp router --zenoh-config`` runs it. The test reads the table in docs/deploy.md and,
 for every row, has every identity try the row's message over its own mutual-TLS session:
 each ✓ must get through and each ✗ must not. Identities write under a robot id of their own
@@ -21,9 +21,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bioimp.bus import open_session
-from bioimp.secure import ACL_TRACE_RUST_LOG, CONFIG, IDENTITIES, ROUTER, make_bundle
-from bioimp.settings import ServiceSettings
+from bioimp.ops.secure import ACL_TRACE_RUST_LOG, CONFIG, IDENTITIES, ROUTER, make_bundle
+from bioimp.runtime.bus import open_session
+from bioimp.runtime.settings import ServiceSettings
 from tests.support import REPO, Proc, on_free_port, wait_until
 
 DOC = REPO / "docs" / "deploy.md"

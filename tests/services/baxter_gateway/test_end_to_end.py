@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.bus import query, subscribe
+from bioimp.runtime.bus import query, subscribe
 from schemas import keys
 from schemas.messages import Ack, AdaptationState, SafetyLimits
 from schemas.robot import NEUTRAL_POSE

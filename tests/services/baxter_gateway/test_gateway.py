@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.bus import (
+from bioimp.runtime.bus import (
     CONTROL,
     SAFETY,
     Publisher,

@@ -1,4 +1,4 @@
-"""A controller subprocess and a scripted robot side speaking the contract through bioimp.bus."""
+"""A controller subprocess and a scripted robot side speaking the contract through bioimp.runtime.bus."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from bioimp.bus import CONTROL, SAFETY, Publisher, RejectCounter, subscribe
+from bioimp.runtime.bus import CONTROL, SAFETY, Publisher, subscribe
+from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
 from schemas.messages import AdaptationState, EStop, JointCommand, JointState
 from schemas.robot import joint_names

@@ -14,7 +14,8 @@ from collections.abc import Callable, Iterator
 import pytest
 import zenoh
 
-from bioimp.bus import CONTROL, TELEMETRY, Latest, Publisher, RejectCounter, subscribe
+from bioimp.runtime.bus import CONTROL, TELEMETRY, Latest, Publisher, subscribe
+from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
 from schemas.codec import Rejected
 from schemas.messages import AdaptationState, JointCommand, JointState, SafetyLimits

@@ -12,7 +12,7 @@ import threading
 
 import pytest
 
-from bioimp.bus import RejectCounter
+from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointState, SafetyLimits
 from schemas.presets import preset

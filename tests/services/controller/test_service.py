@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from bioimp.bus import QueryReply, RejectCounter, alive, query, serve
+from bioimp.runtime.bus import QueryReply, alive, query, serve
+from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
 from schemas.messages import (
     Ack,
@@ -319,7 +320,9 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
         refused = [r.error for r in query(session, estop_key, Ack, clear) if r.error]
         assert [(e.side, e.error) for e in refused] == [("controller", "refused")], refused
         assert controller_report() is not None and controller_report().engaged  # type: ignore[union-attr]
-        acks = {r.value.side for r in query(session, keys.estop_reset(ROBOT), Ack, clear) if r.value}
+        acks = {
+            r.value.side for r in query(session, keys.estop_reset(ROBOT), Ack, clear) if r.value
+        }
         assert "controller" in acks
         assert controller_report() == EStopReport(
             side="controller", engaged=False, reason="clear", source="pytest"

@@ -13,7 +13,8 @@ from pathlib import Path
 import zenoh
 from mcap.reader import make_reader
 
-from bioimp.bus import Publisher, QoS, RejectCounter, alive, subscribe
+from bioimp.runtime.bus import Publisher, QoS, alive, subscribe
+from bioimp.runtime.rejects import RejectCounter
 from schemas import AdaptationState, JointCommand, JointState, keys
 from schemas.robot import NEUTRAL_POSE, joint_names
 from schemas.status import RecorderStatus

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bioimp import bus
+from bioimp.runtime import bus
 from schemas import keys
 from schemas.codec import encode, encoding_of
 from schemas.messages import (

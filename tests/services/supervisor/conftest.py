@@ -13,8 +13,8 @@ import httpx
 import pytest
 import zenoh
 
-from bioimp.bus import open_session, query
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import open_session, query
+from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import EStopReport, Gains, LimitsReport, SafetyLimits
 from tests.support import Proc, on_free_port, wait_until

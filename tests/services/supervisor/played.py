@@ -11,7 +11,7 @@ from typing import Literal
 import zenoh
 from pydantic import BaseModel
 
-from bioimp import bus
+from bioimp.runtime import bus
 from schemas import keys
 from schemas.codec import Rejected, decode, encode, encoding_of
 from schemas.messages import (

@@ -13,7 +13,7 @@ import httpx
 import pytest
 import websockets.sync.client as ws_client
 
-from bioimp import bus as zbus
+from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import Ack, Gains
 from schemas.presets import preset

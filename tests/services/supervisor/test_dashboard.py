@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from bioimp import bus as zbus
+from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import Ack, Gains, Tank
 from schemas.presets import preset

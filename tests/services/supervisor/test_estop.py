@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bioimp import bus as zbus
+from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import AdaptationState, EStopReport, JointCommand
 from schemas.presets import preset

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import httpx
 import pytest
 
-from bioimp import bus as zbus
+from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import LimitsReport, SafetyLimits
 from tests.services.supervisor.conftest import Bus, Stack

@@ -11,7 +11,7 @@ import threading
 import httpx
 import pytest
 
-from bioimp import bus as zbus
+from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import Ack, ErrorReply, LimitsReport, SafetyLimits
 from schemas.presets import preset

@@ -53,7 +53,12 @@ def test_configured_tokens_win_and_nothing_is_generated(tmp_path: Path) -> None:
 
     tokens = load_tokens(settings)
 
-    assert names(tokens) == {"alice": "operator", "dave": "admin", "bob": "operator", "carol": "viewer"}
+    assert names(tokens) == {
+        "alice": "operator",
+        "dave": "admin",
+        "bob": "operator",
+        "carol": "viewer",
+    }
     assert tokens.identify(f"{GOOD}-carol") == Holder("carol", "viewer", str(token_file))
     assert not (tmp_path / "state" / "tokens").exists()
 

@@ -35,10 +35,10 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from bioimp.cli_common import keep_env_to_self, settings_from_args
-from bioimp.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
-from bioimp.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
-from bioimp.settings import DEFAULT_ROUTER, CommandSettings, RobotId
+from bioimp.ops.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
+from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
+from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, RobotId
 from schemas.keys import DEFAULT_ROBOT
 
 PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
@@ -153,7 +153,7 @@ class Plan:
     token_path: Path
     expected_health: tuple[str, ...]
     tls_dir: Path | None = None
-    """With --secure: the certificates, one directory per identity (bioimp.secure)."""
+    """With --secure: the certificates, one directory per identity (bioimp.ops.secure)."""
     router: str = DEFAULT_ROUTER
     """The endpoint every service connects to."""
 
@@ -209,8 +209,14 @@ def plan(settings: UpSettings) -> Plan:
         robot_side = Service(
             "robot",
             bioimp_command(
-                "sim", "--clock", "realtime", "--scenario", settings.scenario, *common,
-                *identity("robot"), *link,
+                "sim",
+                "--clock",
+                "realtime",
+                "--scenario",
+                settings.scenario,
+                *common,
+                *identity("robot"),
+                *link,
             ),  # fmt: skip
             cpus=pair_cpus,
         )
@@ -218,7 +224,10 @@ def plan(settings: UpSettings) -> Plan:
         robot_side = Service(
             "robot",
             bioimp_command(
-                "gateway", *common, *identity("robot"), *link,
+                "gateway",
+                *common,
+                *identity("robot"),
+                *link,
                 python=settings.ros_python or sys.executable,
             ),  # fmt: skip
             fatal_exit_codes=frozenset({USAGE_ERROR, EXIT_NO_ROS}),
@@ -295,7 +304,7 @@ def secure_endpoint(endpoint: str) -> str:
 def ensure_certificates(tls_dir: Path, router: str) -> bool:
     """Make the CA and every identity's certificate on first use; True if made now. The
     router's certificate names the endpoint's host (and localhost, 127.0.0.1)."""
-    from bioimp.secure import IDENTITIES, bundle_complete, make_bundle
+    from bioimp.ops.secure import IDENTITIES, bundle_complete, make_bundle
 
     if bundle_complete(tls_dir, IDENTITIES):
         return False
@@ -373,8 +382,8 @@ class HealthWatch:
         self._thread.join(timeout)
 
     def _run(self) -> None:
-        from bioimp.bus import open_session, watch_liveliness
-        from bioimp.settings import ServiceSettings
+        from bioimp.runtime.bus import open_session, watch_liveliness
+        from bioimp.runtime.settings import ServiceSettings
 
         config = None if self.plan.tls_dir is None else self.plan.tls_dir / "operator" / CONFIG
         settings = ServiceSettings(robot=self.robot, connect=[self.router], zenoh_config=config)
@@ -417,7 +426,7 @@ def run(parsed: argparse.Namespace) -> int:
     settings = settings_from_args(UpSettings, parsed)
     keep_env_to_self(UpSettings)
     # The health watch reports the router itself; the session's retry warnings are noise here.
-    logging.getLogger("bioimp.bus").setLevel(logging.ERROR)
+    logging.getLogger("bioimp.runtime.bus").setLevel(logging.ERROR)
     console = Console()
     the_plan = plan(settings)
     busy = [

@@ -37,8 +37,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from pydantic import Field
 
-from bioimp.cli_common import settings_from_args
-from bioimp.settings import CommandSettings
+from bioimp.runtime.cli import settings_from_args
+from bioimp.runtime.settings import CommandSettings
 from schemas.access import IDENTITIES, Identity
 
 ROUTER = "router"
@@ -128,7 +128,9 @@ _SHARED_RULES = [
 def acl() -> dict[str, Any]:
     """The router's ``access_control`` section: default deny, subjects by certificate CN."""
     rules = [*_SHARED_RULES, *(r for role in _ALL for r in _ROLE_RULES[role])]
-    policies = [{"id": "every-identity", "rules": [r["id"] for r in _SHARED_RULES], "subjects": _ALL}]
+    policies = [
+        {"id": "every-identity", "rules": [r["id"] for r in _SHARED_RULES], "subjects": _ALL}
+    ]
     policies += [
         {"id": f"{role}-role", "rules": [r["id"] for r in _ROLE_RULES[role]], "subjects": [role]}
         for role in _ALL
@@ -355,7 +357,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--owner", type=int, help="uid to own the service directories")
     parser.add_argument("--days", type=int, help="validity, days (default 365)")
-    parser.add_argument("--keep-ca-key", action="store_true", default=None, help="also write ca.key")
+    parser.add_argument(
+        "--keep-ca-key", action="store_true", default=None, help="also write ca.key"
+    )
     parser.add_argument(
         "--if-missing",
         action="store_true",

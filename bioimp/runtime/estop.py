@@ -19,11 +19,11 @@ from collections.abc import Callable
 import zenoh
 from pydantic import BaseModel
 
-from bioimp import bus
+from bioimp.runtime import bus
 from schemas import keys
 from schemas.messages import ErrorReply, EStop, EStopReport
 
-log = logging.getLogger("bioimp.estop")
+log = logging.getLogger("bioimp.runtime.estop")
 RESET_KEY_HINT = "bioimp/{robot}/estop/reset"
 STARTUP_QUERY_S = 2.0
 """How long a starting process waits for the e-stop queryables. They answer in milliseconds and
@@ -93,7 +93,13 @@ def serve_estop(
     """Serve ``estop`` (get; set engages only) and ``estop/reset`` (set: reset or engage)."""
     return [
         bus.serve(
-            session, keys.estop(robot), EStop, get_estop, engage_only(side, set_estop), rejects, side
+            session,
+            keys.estop(robot),
+            EStop,
+            get_estop,
+            engage_only(side, set_estop),
+            rejects,
+            side,
         ),
         bus.serve(session, keys.estop_reset(robot), EStop, get_estop, set_estop, rejects, side),
     ]

@@ -13,13 +13,13 @@ import threading
 import zenoh
 from pydantic import Field
 
-from bioimp.bus import listen_endpoints, make_config, open_session
-from bioimp.cli_common import settings_from_args
-from bioimp.process import setup_logging, stop_on_signals
-from bioimp.realtime import prioritise_io
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.bus import listen_endpoints, make_config, open_session
+from bioimp.runtime.cli import settings_from_args
+from bioimp.runtime.realtime import prioritise_io
+from bioimp.runtime.service import setup_logging, stop_on_signals
+from bioimp.runtime.settings import ServiceSettings
 
-log = logging.getLogger("bioimp.router")
+log = logging.getLogger("bioimp.ops.router")
 
 
 class RouterSettings(ServiceSettings):
@@ -27,7 +27,7 @@ class RouterSettings(ServiceSettings):
     connect: list[str] = Field(default_factory=list, description="Other routers to peer with.")
     realtime: bool = Field(
         default=True,
-        description="Run the router's threads at SCHED_FIFO (bioimp.realtime.IO_PRIORITY) "
+        description="Run the router's threads at SCHED_FIFO (bioimp.runtime.realtime.IO_PRIORITY) "
         "where permitted: every state and command of the loop passes through it.",
     )
 
@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(settings: RouterSettings, stop: threading.Event) -> int:
     # Zenoh's own log (stdout) only when asked for, e.g. the ACL's refusals: RUST_LOG=info,
-    # zenoh::net::routing::interceptor::access_control=debug (bioimp.secure.ROUTER_RUST_LOG).
+    # zenoh::net::routing::interceptor::access_control=debug (bioimp.ops.secure.ROUTER_RUST_LOG).
     zenoh.try_init_log_from_env()
     endpoints = ", ".join(listen_endpoints(make_config(settings, mode="router"), "router"))
     if settings.realtime:

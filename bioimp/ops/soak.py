@@ -33,9 +33,9 @@ from typing import Any
 
 from pydantic import Field
 
-from bioimp.cli_common import keep_env_to_self, settings_from_args
 from bioimp.experiments.launcher import PORT_ATTEMPTS, Process, free_port, port_taken
-from bioimp.settings import CommandSettings
+from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.settings import CommandSettings
 
 PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
 SERVICES = ("router", "sim", "controller", "supervisor")
@@ -164,8 +164,8 @@ class Stack:
 def soak(settings: SoakSettings, log_dir: Path) -> Figures:
     import httpx
 
-    from bioimp import bus
-    from bioimp.settings import ServiceSettings
+    from bioimp.runtime import bus
+    from bioimp.runtime.settings import ServiceSettings
     from schemas import keys
     from schemas.messages import Perturbation, Vec3
     from schemas.presets import preset

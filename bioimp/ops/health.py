@@ -17,8 +17,8 @@ import urllib.request
 
 from pydantic import Field
 
-from bioimp.cli_common import add_service_arguments, settings_from_args
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.settings import ServiceSettings
 from schemas.keys import SERVICES
 
 
@@ -50,7 +50,7 @@ def http_ok(url: str, timeout: float) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bioimp.bus import alive, open_session
+    from bioimp.runtime.bus import alive, open_session
     from schemas.keys import PREFIX, parse_health
 
     unknown = [name for name in args.services if name not in SERVICES]

@@ -21,11 +21,12 @@ from typing import Generic, TypeVar
 import zenoh
 from pydantic import BaseModel
 
-from bioimp.settings import ServiceSettings
+from bioimp.runtime.rejects import RejectCounter
+from bioimp.runtime.settings import ServiceSettings
 from schemas.codec import Rejected, decode, encode, encoding_of
 from schemas.messages import ErrorReply, Message
 
-log = logging.getLogger("bioimp.bus")
+log = logging.getLogger("bioimp.runtime.bus")
 M = TypeVar("M", bound=BaseModel)
 S = TypeVar("S", bound=Message)
 T = TypeVar("T")
@@ -146,38 +147,6 @@ TELEMETRY = QoS(zenoh.Priority.DATA, zenoh.CongestionControl.DROP, express=False
 """Adaptation, scenario: for plots and records; batching is fine, losing one under load too."""
 STATUS = QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, express=False)
 """1 Hz status: the lowest priority so it never delays the loop."""
-
-
-# --- rejected input ----------------------------------------------------------------------
-
-
-class RejectCounter:
-    """Counts rejected inputs by reason; logs the first of each burst, not every one."""
-
-    def __init__(self, name: str, quiet_s: float = 1.0) -> None:
-        self.name = name
-        self.counts: dict[str, int] = {}
-        self._quiet_ns = int(quiet_s * 1e9)
-        self._last_ns = 0
-        self._lock = threading.Lock()
-
-    def reject(self, reason: str, detail: str = "") -> None:
-        now = time.monotonic_ns()
-        with self._lock:
-            self.counts[reason] = self.counts.get(reason, 0) + 1
-            new_burst = now - self._last_ns > self._quiet_ns
-            self._last_ns = now
-        if new_burst:
-            log.warning("%s: rejected input (%s): %s", self.name, reason, detail[:300])
-
-    def snapshot(self) -> dict[str, int]:
-        with self._lock:
-            return dict(self.counts)
-
-    @property
-    def total(self) -> int:
-        with self._lock:
-            return sum(self.counts.values())
 
 
 # --- publish -----------------------------------------------------------------------------
