@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Final, Literal, TypeVar
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -15,12 +15,40 @@ MAX_PAYLOAD_BYTES: Final = 64 * 1024
 RejectReason = Literal["too_large", "malformed", "validation", "wrong_schema"]
 
 
+class Violation(BaseModel):
+    """One broken rule, structured: which field (dotted, ``effort.3``) and pydantic's error type
+    (``finite_number``, ``too_short``, ...), so no receiver ever parses ``message``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    field: str = Field(max_length=64)
+    type: str = Field(max_length=64)
+    message: str = Field(default="", max_length=300)
+
+
+MAX_VIOLATIONS: Final = 32
+"""A refusal names at most this many broken rules (a 7-vector of NaN is 7)."""
+
+
+def violations_of(exc: ValidationError) -> tuple[Violation, ...]:
+    return tuple(
+        Violation(
+            field=(".".join(str(p) for p in err["loc"]) or "(body)")[:64],
+            type=err["type"][:64],
+            message=err["msg"][:300],
+        )
+        for err in exc.errors(include_url=False)[:MAX_VIOLATIONS]
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Rejected:
-    """A payload that could not become a model; ``reason`` is a counter label."""
+    """A payload that could not become a model; ``reason`` is a counter label, ``violations``
+    the rules broken (for ``validation``)."""
 
     reason: RejectReason
     detail: str
+    violations: tuple[Violation, ...] = ()
 
 
 def encoding_of(model: type[BaseModel]) -> str:
@@ -45,7 +73,7 @@ def decode(
         errors = exc.errors(include_url=False)
         if errors and errors[0]["type"] in ("json_invalid", "json_type"):
             return Rejected("malformed", errors[0]["msg"])
-        return Rejected("validation", describe(exc))
+        return Rejected("validation", describe(exc), violations_of(exc))
     except (ValueError, TypeError, UnicodeDecodeError) as exc:  # defensive: never escape
         return Rejected("malformed", str(exc))
 

@@ -11,6 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
+from schemas.codec import MAX_VIOLATIONS, Violation
 from schemas.robot import (
     EFFORT_LIMIT,
     EFFORT_RATE_LIMIT,
@@ -389,4 +390,9 @@ class ErrorReply(Model):
         default=None,
         max_length=64,
         description="The field the refused rule is about, dotted (eta.6: joint W2's eta).",
+    )
+    violations: list[Violation] = Field(
+        default_factory=list,
+        max_length=MAX_VIOLATIONS,
+        description="For a validation refusal: each broken rule with its field and error type.",
     )

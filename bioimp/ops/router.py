@@ -14,9 +14,8 @@ import zenoh
 from pydantic import Field
 
 from bioimp.runtime.bus import listen_endpoints, make_config, open_session
-from bioimp.runtime.cli import settings_from_args
 from bioimp.runtime.realtime import prioritise_io
-from bioimp.runtime.service import setup_logging, stop_on_signals
+from bioimp.runtime.service import run_service
 from bioimp.runtime.settings import ServiceSettings
 
 log = logging.getLogger("bioimp.ops.router")
@@ -66,8 +65,4 @@ def main(settings: RouterSettings, stop: threading.Event) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    settings = settings_from_args(RouterSettings, args)
-    setup_logging(settings.log_level, "router")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    return main(settings, stop)
+    return run_service(RouterSettings, args, main, "router")

@@ -193,10 +193,6 @@ class Publisher(Generic[S]):
         self._seq += 1
         return self._seq
 
-    @property
-    def last_seq(self) -> int:
-        return self._seq
-
     def put(self, message: S) -> None:
         self._pub.put(encode(message))
 
@@ -269,10 +265,6 @@ class Latest(Generic[T]):
             self._fresh = False
             return self._value
 
-    def peek(self) -> T | None:
-        with self._cond:
-            return self._value
-
     def wake(self) -> None:
         """Release a waiting ``take`` (used on shutdown and e-stop)."""
         with self._cond:
@@ -320,7 +312,12 @@ def serve(
             if isinstance(decoded, Rejected):
                 rejects.reject(decoded.reason, f"{key}: {decoded.detail}")
                 code = "validation" if decoded.reason == "validation" else "malformed"
-                result = ErrorReply(error=code, detail=decoded.detail[:4000], side=side)  # type: ignore[arg-type]
+                result = ErrorReply(
+                    error=code,
+                    detail=decoded.detail[:4000],
+                    side=side,  # type: ignore[arg-type]
+                    violations=list(decoded.violations),
+                )
             else:
                 result = on_set(decoded)
         if isinstance(result, ErrorReply):
@@ -424,3 +421,174 @@ def watch_liveliness(
             log.exception("liveliness handler for %s failed", key_expr)
 
     return session.liveliness().declare_subscriber(key_expr, callback, history=True)
+
+
+# --- a node: one session that owns its declarations ---------------------------------------
+
+
+class Node:
+    """One session and everything declared on it, undeclared in reverse order on exit.
+
+    ``with Node.open(settings, stop=stop) as node:`` then ``node.publisher(...)``,
+    ``node.subscriber(...)``, ``node.serve(...)``, ``node.token(...)``: each declaration is
+    registered as it is made, so leaving the block (normally or by an exception) stops serving,
+    undeclares subscribers and tokens and closes the session, last declared first. ``own`` adds
+    any other cleanup (a thread to join) to the same stack.
+    """
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._cleanups: list[tuple[str, Callable[[], object]]] = []
+
+    @classmethod
+    def open(
+        cls,
+        settings: ServiceSettings,
+        *,
+        stop: threading.Event | None = None,
+        wait_s: float = 30.0,
+        mode: str | None = None,
+        extra: Mapping[str, str] | None = None,
+    ) -> Node:
+        return cls(open_session(settings, stop=stop, wait_s=wait_s, mode=mode, extra=extra))
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def own(self, what: str, cleanup: Callable[[], object]) -> None:
+        """Run ``cleanup`` when the node closes (before anything declared earlier)."""
+        self._cleanups.append((what, cleanup))
+
+    def publisher(
+        self, key: str, model: type[S], qos: QoS, *, track_matching: bool = False
+    ) -> Publisher[S]:
+        pub = Publisher(self.session, key, model, qos, track_matching=track_matching)
+        self.own(f"publisher {key}", pub.undeclare)
+        return pub
+
+    def subscriber(
+        self,
+        key: str,
+        model: type[S],
+        handler: Callable[[S, zenoh.Sample], None],
+        rejects: RejectCounter,
+    ) -> zenoh.Subscriber:
+        """A typed subscriber (``subscribe``): ``handler(message, sample)`` for valid ones."""
+        sub = subscribe(self.session, key, model, handler, rejects)
+        self.own(f"subscriber {key}", sub.undeclare)
+        return sub
+
+    def raw_subscriber(
+        self, key: str, callback: Callable[[zenoh.Sample], None]
+    ) -> zenoh.Subscriber:
+        """A subscriber that decodes on its own (the 1 kHz paths hand raw samples over)."""
+        sub = self.session.declare_subscriber(key, callback)
+        self.own(f"subscriber {key}", sub.undeclare)
+        return sub
+
+    def serve(
+        self,
+        key: str,
+        request_model: type[M],
+        on_get: Callable[[], BaseModel],
+        on_set: Callable[[M], BaseModel | ErrorReply],
+        rejects: RejectCounter,
+        side: str | None = None,
+    ) -> None:
+        self.own(
+            f"queryable {key}",
+            serve(self.session, key, request_model, on_get, on_set, rejects, side),
+        )
+
+    def token(self, key: str) -> zenoh.LivelinessToken:
+        token = declare_token(self.session, key)
+        self.own(f"token {key}", token.undeclare)
+        return token
+
+    def watch_liveliness(self, key_expr: str, on_change: Callable[[str, bool], None]) -> None:
+        sub = watch_liveliness(self.session, key_expr, on_change)
+        self.own(f"liveliness {key_expr}", sub.undeclare)
+
+    def status_log(
+        self, key: str, model: type[S], rejects: RejectCounter, *, keep: int | None = None
+    ) -> StatusLog[S]:
+        status = StatusLog(self.session, key, model, rejects, keep=keep)
+        self.own(f"subscriber {key}", status.undeclare)
+        return status
+
+    def close(self) -> None:
+        """Undeclare in reverse, then close the session; a failing cleanup does not stop the rest."""
+        while self._cleanups:
+            what, cleanup = self._cleanups.pop()
+            try:
+                cleanup()
+            except Exception:
+                log.exception("closing %s failed", what)
+        with contextlib.suppress(Exception):
+            self.session.close()
+
+
+# --- statuses (and any other stream) kept in a field ----------------------------------------
+
+
+class StatusLog(Generic[S]):
+    """Every valid message on ``key`` kept in arrival order (the last ``keep`` with ``keep``),
+    for whoever reads statuses after the fact or waits for one: experiments, soak, benchmarks,
+    tests. ``latest`` is the newest; ``wait(predicate, timeout_s)`` blocks until one matches.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        model: type[S],
+        rejects: RejectCounter,
+        *,
+        keep: int | None = None,
+    ) -> None:
+        self.key = key
+        self._messages: list[S] = []
+        self._keep = keep
+        self._changed = threading.Condition()
+        self._sub = subscribe(session, key, model, self._on_message, rejects)
+
+    def _on_message(self, message: S, _sample: zenoh.Sample) -> None:
+        with self._changed:
+            self._messages.append(message)
+            if self._keep is not None and len(self._messages) > self._keep:
+                del self._messages[: len(self._messages) - self._keep]
+            self._changed.notify_all()
+
+    @property
+    def latest(self) -> S | None:
+        with self._changed:
+            return self._messages[-1] if self._messages else None
+
+    def all(self) -> list[S]:
+        with self._changed:
+            return list(self._messages)
+
+    def __len__(self) -> int:
+        with self._changed:
+            return len(self._messages)
+
+    def wait(self, predicate: Callable[[S], bool], timeout_s: float) -> S | None:
+        """The first message (already kept or arriving within ``timeout_s``) that matches."""
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        with self._changed:
+            while True:
+                for message in self._messages[seen:]:
+                    if predicate(message):
+                        return message
+                seen = len(self._messages)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._changed.wait(left)
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()

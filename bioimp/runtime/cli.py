@@ -34,11 +34,6 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def not_implemented(args: argparse.Namespace) -> int:
-    print(f"bioimp {args.command}: not implemented yet", file=sys.stderr)
-    return 2
-
-
 def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:
     """CLI values (those given) override BIOIMP_* env; exit 2 with a readable error if invalid.
 

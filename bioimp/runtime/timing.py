@@ -42,19 +42,6 @@ class Window:
         )
 
 
-def percentiles_us(
-    samples_ns: np.ndarray, qs: tuple[float, ...] = (50, 99, 99.9)
-) -> dict[str, float]:
-    """Benchmark helper: p50/p99/p99.9/max of ns samples, in us."""
-    if samples_ns.size == 0:
-        return {}
-    values = np.percentile(samples_ns, qs)
-    out = {f"p{q:g}_us": float(v) / 1e3 for q, v in zip(qs, values, strict=True)}
-    out["max_us"] = float(samples_ns.max()) / 1e3
-    out["count"] = int(samples_ns.size)
-    return out
-
-
 _BUCKET_NS = LATENCY_BUCKET_US * 1000
 
 

@@ -16,10 +16,9 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
-import threading
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
-from bioimp.runtime.service import setup_logging, stop_on_signals
+from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.service import run_service
 
 EXIT_NO_ROS = 3
 
@@ -85,11 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from .service import main
     from .settings import GatewaySettings
 
-    settings = settings_from_args(GatewaySettings, args)
-    setup_logging(settings.log_level, "gateway")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    code = main(settings, stop)
+    code = run_service(GatewaySettings, args, main, "gateway")
     exit_quickly()
     return code
 

@@ -9,10 +9,9 @@ tell a simulator from a real arm. See docs/controller.md.
 from __future__ import annotations
 
 import argparse
-import threading
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
-from bioimp.runtime.service import setup_logging, stop_on_signals
+from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.service import run_service
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,8 +72,4 @@ def run(args: argparse.Namespace) -> int:
     from .service import main
     from .settings import ControllerSettings
 
-    settings = settings_from_args(ControllerSettings, args)
-    setup_logging(settings.log_level, "controller")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    return main(settings, stop)
+    return run_service(ControllerSettings, args, main, "controller")

@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 from pathlib import Path
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.cli import add_service_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,12 +61,8 @@ def run(args: argparse.Namespace) -> int:
             return 1
         return 0
 
-    from bioimp.runtime.service import setup_logging, stop_on_signals
+    from bioimp.runtime.service import run_service
     from services.recorder.service import main
     from services.recorder.settings import RecorderSettings
 
-    settings = settings_from_args(RecorderSettings, args)
-    setup_logging(settings.log_level, "recorder")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    return main(settings, stop)
+    return run_service(RecorderSettings, args, main, "recorder")

@@ -11,10 +11,9 @@ publishes bioimp/{robot}/status/robot once per second. See docs/robot_sim.md.
 from __future__ import annotations
 
 import argparse
-import threading
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
-from bioimp.runtime.service import setup_logging, stop_on_signals
+from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.service import run_service
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,8 +92,4 @@ def run(args: argparse.Namespace) -> int:
     from .service import main
     from .settings import SimSettings
 
-    settings = settings_from_args(SimSettings, args)
-    setup_logging(settings.log_level, "sim")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    return main(settings, stop)
+    return run_service(SimSettings, args, main, "sim")

@@ -4,9 +4,8 @@ telemetry, audit log. Writes need a bearer token; see docs/operations.md."""
 from __future__ import annotations
 
 import argparse
-import threading
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.cli import add_service_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,12 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bioimp.runtime.service import setup_logging, stop_on_signals
+    from bioimp.runtime.service import run_service
     from services.supervisor.service import main
     from services.supervisor.settings import SupervisorSettings
 
-    settings = settings_from_args(SupervisorSettings, args)
-    setup_logging(settings.log_level, "supervisor")
-    stop = threading.Event()
-    stop_on_signals(stop)
-    return main(settings, stop)
+    return run_service(SupervisorSettings, args, main, "supervisor")

@@ -11,7 +11,9 @@ from pydantic import BaseModel
 
 from bioimp.runtime.bus import (
     CONTROL,
+    STATUS,
     Latest,
+    Node,
     Publisher,
     RejectCounter,
     alive,
@@ -27,6 +29,7 @@ from bioimp.runtime.bus import (
 from bioimp.runtime.settings import ServiceSettings
 from schemas import Ack, ErrorReply, Gains, keys, preset
 from schemas.messages import Message
+from tests.conftest import client_settings
 from tests.schemas.test_messages import examples
 from tests.support import Proc, on_free_port, wait_until
 
@@ -119,6 +122,8 @@ def test_queryable_get_set_and_refusals(session_factory: Callable[[], zenoh.Sess
         assert (
             bad.error is not None and bad.error.error == "validation" and "pi" in bad.error.detail
         )
+        # Structured end to end: the field and pydantic's error type, no text to parse.
+        assert ("pi", "missing") in {(v.field, v.type) for v in bad.error.violations}
         assert rejects.snapshot() == {"validation": 1}
         assert current["gains"].beta == preset("disturbance").beta
     finally:
@@ -175,3 +180,49 @@ def test_a_config_files_endpoints_stand_unless_a_flag_overrides_them(
     assert listen_endpoints(make_config(flagged, mode="router"), "router") == ["tcp/127.0.0.1:1"]
     client = make_config(ServiceSettings(zenoh_config=config, connect=["tcp/h:2"]), mode="client")
     assert json.loads(client.get_json("connect/endpoints")) == ["tcp/h:2"]
+
+
+def test_a_node_undeclares_in_reverse_and_a_failing_cleanup_stops_nothing(router: str) -> None:
+    order: list[str] = []
+    node = Node.open(client_settings(router), wait_s=5)
+    with node:
+        pub = node.publisher(keys.status(ROBOT, "controller"), Ack, STATUS)
+        node.own("first", lambda: order.append("first"))
+        node.own("broken", lambda: 1 / 0)
+        node.own("last", lambda: order.append("last"))
+    assert order == ["last", "first"]  # last declared first; the broken one in between
+    assert not node._cleanups
+    try:  # the publisher was undeclared with the rest, and the session closed
+        pub.put(Ack(side="controller", revision=1))
+        raised = False
+    except zenoh.ZError:
+        raised = True
+    assert raised
+
+
+def test_a_status_log_keeps_messages_in_order_and_waits_for_one(router: str) -> None:
+    key = keys.status(ROBOT, "robot")
+    rejects = RejectCounter("status")
+    with (
+        Node.open(client_settings(router), wait_s=5) as watcher,
+        Node.open(client_settings(router), wait_s=5) as sender,
+    ):
+        log = watcher.status_log(key, Ack, rejects, keep=3)
+        pub = sender.publisher(key, Ack, STATUS)
+        revision = iter(range(1, 10_000))
+
+        def first_arrived() -> bool:
+            pub.put(Ack(side="robot", revision=next(revision)))  # until the route exists
+            return log.latest is not None
+
+        wait_until(first_arrived, 10, "the first status")
+        start = log.latest.revision  # type: ignore[union-attr]
+        for r in range(start + 1_000, start + 1_005):
+            pub.put(Ack(side="robot", revision=r))
+        got = log.wait(lambda m: m.revision == start + 1_004, timeout_s=10)
+        assert got is not None and got.revision == start + 1_004
+        assert [m.revision for m in log.all()] == [start + 1_002, start + 1_003, start + 1_004]
+        assert log.wait(lambda m: m.revision < 0, timeout_s=0.05) is None
+        sender.session.put(key, b"{not json")
+        wait_until(lambda: rejects.total == 1, 10, "the malformed status to be counted")
+        assert len(log) == 3

@@ -6,10 +6,9 @@ Expected values are worked out by hand with linear interpolation between closest
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from bioimp.runtime.timing import Window, percentiles_us
+from bioimp.runtime.timing import Window
 from schemas.status import Summary
 
 
@@ -42,15 +41,3 @@ def test_a_negative_sample_is_reported_as_zero_not_as_a_negative_time() -> None:
     window = Window()
     window.add(-5_000)
     assert window.summary() == Summary(count=1, p50_us=0.0, p99_us=0.0, max_us=0.0)
-
-
-def test_benchmark_percentiles() -> None:
-    samples = np.array([4_000, 1_000, 3_000, 2_000, 10_000], dtype=np.int64)
-    # Sorted 1, 2, 3, 4, 10 us; ranks 2 (p50), 3.96 (p99), 3.996 (p99.9).
-    assert percentiles_us(samples) == pytest.approx(
-        {"p50_us": 3.0, "p99_us": 9.76, "p99.9_us": 9.976, "max_us": 10.0, "count": 5}
-    )
-    assert percentiles_us(samples, (0, 100)) == pytest.approx(
-        {"p0_us": 1.0, "p100_us": 10.0, "max_us": 10.0, "count": 5}
-    )
-    assert percentiles_us(np.array([], dtype=np.int64)) == {}
