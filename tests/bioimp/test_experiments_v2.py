@@ -1,7 +1,9 @@
 """Claims v2 over the real processes on the non-ideal arm with the partner with a body (the
 default of ``bioimp experiment``), with every negative control (``--controls``): each
-designated control must fail its claim. Short runs: disturbance 21 s (D2 needs release + 5 s),
-sawing 10 s; and ``--seeds`` on two very short runs.
+designated control must fail its claim. Short runs: disturbance 21 s (D2 needs release + 5 s)
+and ``--seeds`` on two very short runs. The sawing claims' controls are judged in-process
+(tests/bioimp/test_claims_v2.py): the ``--controls`` path over the stack is the same code for
+both experiments, so it runs once here, on the disturbance (CI time).
 
 The claims' own verdicts are not asserted here: on this arm several do not hold (that is a
 finding, reported in docs/experiments.md), and the test must not pretend otherwise. What is
@@ -55,18 +57,6 @@ def test_disturbance_claims_v2_fail_under_each_control(
     assert summary["runs"]["beta0"]["beta"] == [0.0] * 7
     report = (out / "report.md").read_text()
     assert "## Negative controls" in report and "| kfixed |" in report
-
-
-@pytest.mark.timeout(8 * RUN_TIMEOUT_S)
-def test_sawing_claims_v2_fail_under_each_control(
-    procs: Callable[..., Proc], tmp_path: Path
-) -> None:
-    _code, summary = experiment(
-        procs, tmp_path / "s", "sawing", "--duration", "10", "--controls", timeout=6 * RUN_TIMEOUT_S
-    )
-    check_controls(summary, ("S1", "S2", "S3", "S4"))
-    s3 = next(c for c in summary["claims"] if c["id"] == "S3")
-    assert s3["values"]["fixed_k_min_return_m"] is not None  # judged against fixed K_min
 
 
 @pytest.mark.timeout(4 * RUN_TIMEOUT_S)
