@@ -15,6 +15,11 @@ LATENCY_BUCKET_US = 25
 LATENCY_BUCKETS = 200
 """Buckets of 25 us up to 5 ms, then one for everything slower."""
 
+RobotMode = Literal["torque", "safe", "estop"]
+"""A robot side's mode. torque: applying commands; safe: watchdog hold; estop: latched stop."""
+RobotBackend = Literal["sim", "gateway"]
+"""Which robot side: the simulator or the Baxter gateway."""
+
 
 class Summary(Model):
     """Distribution of a timing figure over the last status period, microseconds."""
@@ -79,9 +84,9 @@ class ControllerStatus(Message):
 
 
 class RobotStatus(Message):
-    backend: Literal["sim", "gateway"]
+    backend: RobotBackend
     clock: Literal["lockstep", "realtime", "robot"]
-    mode: Literal["torque", "safe", "estop"] = Field(
+    mode: RobotMode = Field(
         description="torque: applying commands; safe: watchdog hold; estop: latched stop."
     )
     scenario: str = Field(default="none", max_length=32)

@@ -5,14 +5,17 @@ Threads:
 - rospy's receive threads: /robot/joint_states is mapped by name to a JointState (S0..W2) and
   published on Zenoh at once, at the robot's rate; /robot/state updates the robot's flags
   and turns a stop asserted on the robot into an EStop on Zenoh.
-- Zenoh's receive thread: each JointCommand is checked, saturated to the SafetyLimits and
-  published on /robot/limb/<side>/joint_command (TORQUE_MODE) in the same callback, under
-  the lock that e-stop and shutdown take, so nothing is forwarded after either.
-- The query threads of ``bus.serve``: limits and e-stop queryables.
+- Zenoh's receive thread (through the robot-side shell, services/robot_side): each
+  JointCommand is decoded, checked and saturated to the SafetyLimits under ``Gateway.lock``,
+  then published on /robot/limb/<side>/joint_command (TORQUE_MODE) in the same callback,
+  outside the lock. No lock is ever held across ROS I/O: a publish that stalls must not stall
+  the watchdog or the exit. The e-stop's stop and the exit hold wait (on the lock's condition)
+  until no torque is being published, so nothing is forwarded after either.
+- The shell's query threads (limits, e-stop) and its status thread (RobotStatus once per
+  second; this backend also asks the ROS master if it is there).
 - A robot-actions thread: the SDK's stop / reset / enable sequences (publish at 100 Hz until
   /robot/state confirms, bounded), so no callback ever waits on the robot.
 - The main thread: the command watchdog, the suppress topics while commanding, health.
-- A status thread: RobotStatus once per second (it also asks the ROS master if it is there).
 
 Safe mode is "stop forwarding": Baxter's own command timeout (set from command_timeout_s)
 then drops it out of torque mode into holding its current angles. Over-speed does not wait
@@ -25,28 +28,16 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Literal
-
-import zenoh
+from typing import Any, Final, Literal
 
 from bioimp.runtime import bus
-from bioimp.runtime.bus import CONTROL, SAFETY, STATUS, Publisher
-from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_engage
-from bioimp.runtime.rejects import RejectCounter
-from bioimp.runtime.timing import AnsweredShare, AnswerLatency, Window
+from bioimp.runtime.bus import CONTROL, SAFETY
+from bioimp.runtime.timing import Window
 from schemas import keys
-from schemas.messages import (
-    Ack,
-    ErrorReply,
-    EStop,
-    EStopReport,
-    JointCommand,
-    JointState,
-    LimitsReport,
-    SafetyLimits,
-)
+from schemas.messages import ErrorReply, EStop, JointCommand, JointState, SafetyLimits
 from schemas.robot import N_JOINTS, joint_names
-from schemas.status import RobotStatus
+from schemas.status import RobotBackend, RobotMode
+from services.robot_side import CommandWatchdog, RobotShell
 
 from .baxter_msgs import ESTOP_BUTTON_NAMES, ESTOP_SOURCE_NAMES, AssemblyState
 from .bridge import ArmIndex, ArmSample, StateStamps, overspeed, saturate
@@ -54,7 +45,6 @@ from .settings import GatewaySettings
 
 log = logging.getLogger("bioimp.gateway")
 
-Mode = Literal["torque", "safe", "estop"]
 WATCHDOG_PERIOD_S = 0.002
 """Main loop period: the watchdog trips at most this much after command_timeout_s."""
 GRAVITY_SUPPRESS_PERIOD_S = 0.05
@@ -70,6 +60,8 @@ EXIT_COMMAND_TIMEOUT_S = 0.2
 """Baxter's default command timeout, restored on exit (like exit_control_mode)."""
 EXIT_FLUSH_S = 0.1
 """rospy writes queued messages from its own threads: time for the exit commands to go out."""
+QUIET_WAIT_S = 1.0
+"""Longest wait for a torque publish in progress before the exit hold goes out anyway."""
 
 
 def describe_stop(state: AssemblyState) -> str:
@@ -92,6 +84,8 @@ class RobotActions:
         self._generation = 0
         self.link: Any = None
         self.robot: Callable[[], AssemblyState | None] = lambda: None
+        self.quiet: Callable[[], None] = lambda: None
+        """Returns once no torque command is being published (the stop goes after it)."""
         self._thread = threading.Thread(target=self._run, name="robot-actions", daemon=True)
 
     def start(self) -> None:
@@ -139,6 +133,7 @@ class RobotActions:
     def _perform(self, action: str, generation: int) -> None:
         link = self.link
         if action == "stop":
+            self.quiet()
             self._repeat("stop", link.super_stop, lambda s: s.stopped, STOP_TIMEOUT_S, generation)
             return
         if action == "reset_enable":
@@ -156,23 +151,28 @@ class RobotActions:
 
 
 class Gateway:
-    """The robot side of the contract (safety layer 2) over Baxter's ROS interface."""
+    """The backend of the robot-side shell (safety layer 2) over Baxter's ROS interface."""
 
-    def __init__(self, settings: GatewaySettings, session: zenoh.Session, stop: threading.Event):
+    backend: Final[RobotBackend] = "gateway"
+
+    def __init__(self, settings: GatewaySettings, node: bus.Node, stop: threading.Event):
         self.settings = settings
         self.names = joint_names(settings.side)
         self.index = ArmIndex(settings.side)
-        self.rejects = RejectCounter("gateway")
         self.lock = threading.Lock()
+        self._quiet = threading.Condition(self.lock)
+        self._publishing = 0
+        """Torque commands decided under the lock and being published outside it."""
         self.limits = SafetyLimits()
-        self.mode: Mode = "safe"
+        self.mode: RobotMode = "safe"
         self.estop_reason = ""
         self.estop_source = ""
         self.closing = False
         self.robot: AssemblyState | None = None
         self.sample: ArmSample | None = None
         self.sample_ns = 0
-        self.last_command_ns = 0
+        self.command_watchdog = CommandWatchdog()
+        """Fed (monotonic ns) by every forwarded command."""
         self.last_efforts = [0.0] * N_JOINTS
         """The torques forwarded last (in torque mode): the reference of the rate limit."""
         self.stamps = StateStamps()
@@ -180,16 +180,20 @@ class Gateway:
         self.forwarded = 0
         self.forwarded_since_state = True
         self.missed_commands = 0
-        self.watchdog_trips = 0
         self.limit_ticks: dict[str, int] = {}
         self.state_delay = Window()
-        self.answers = AnswerLatency()
-        self.answered = AnsweredShare()
         self.link: Any = None
         self.actions = RobotActions(stop)
         self.actions.robot = lambda: self.robot
-        self.state_pub = Publisher(session, keys.joint_state(settings.robot), JointState, CONTROL)
-        self.estop_pub = Publisher(session, keys.estop(settings.robot), EStop, SAFETY)
+        self.actions.quiet = self.wait_quiet
+        self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
+        self.estop_pub = node.publisher(keys.estop(settings.robot), EStop, SAFETY)
+        self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
+        self.rejects = self.shell.rejects
+        self.answers = self.shell.answers
+        self._ros_connected = False
+        self._rate_from = (0, time.monotonic())
+        self._warned_rate = False
 
     def attach(self, link: Any) -> None:
         self.link = link
@@ -205,6 +209,7 @@ class Gateway:
             self.rejects.reject(f"ros_{sample}", f"/robot/joint_states: names {list(msg.name)}")
             return
         now = time.monotonic_ns()
+        hold = False
         with self.lock:
             seq = self.state_pub.next_seq()
             self.sample, self.sample_ns = sample, now
@@ -217,7 +222,10 @@ class Gateway:
             if fast is not None and self.mode == "torque":
                 self.limit_ticks["velocity"] = self.limit_ticks.get("velocity", 0) + 1
                 self._enter_safe(f"{self.names[fast]} over velocity_max: holding position")
-                self.link.hold(self.names, sample.position)
+                self._quiet.wait_for(lambda: self._publishing == 0, QUIET_WAIT_S)
+                hold = True
+        if hold:  # after the last torque published, outside the lock
+            self.link.hold(self.names, sample.position)
         stamp_ns = time.time_ns()
         self.answers.published(seq, stamp_ns)
         header_ns = msg.header.stamp.secs * 1_000_000_000 + msg.header.stamp.nsecs
@@ -259,17 +267,16 @@ class Gateway:
 
     # --- Zenoh side ----------------------------------------------------------------------
 
-    def on_command(self, command: JointCommand, _sample: object = None) -> None:
-        arrived_ns = time.time_ns()
+    def apply(self, command: JointCommand) -> str | None:
+        """Forward ``command`` saturated, or say why not (Zenoh's thread, via the shell)."""
         now = time.monotonic_ns()
         with self.lock:
             reason = self._refusal(command, now)
             if reason is not None:
-                self.rejects.reject(reason, f"command for state {command.state_seq}")
-                return
+                return reason
             assert self.sample is not None
             if self.mode == "torque":
-                previous, elapsed_s = self.last_efforts, (now - self.last_command_ns) / 1e9
+                previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
             else:  # entering torque mode: from zero torque, one state period ago
                 previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint
             efforts, acted = saturate(
@@ -281,11 +288,22 @@ class Gateway:
             if self.mode != "torque":
                 log.info("forwarding torque commands (TORQUE_MODE on %s)", self.names[0][:-3])
                 self.mode = "torque"
-            self.last_command_ns = now
+            self.command_watchdog.fed(now)
             self.forwarded += 1
             self.forwarded_since_state = True
-            self.answers.answered(command.state_seq, arrived_ns)
+            self._publishing += 1
+        try:
             self.link.torques(self.names, efforts)
+        finally:
+            with self.lock:
+                self._publishing -= 1
+                self._quiet.notify_all()
+        return None
+
+    def wait_quiet(self) -> None:
+        """Until no torque command is being published (bounded by QUIET_WAIT_S)."""
+        with self.lock:
+            self._quiet.wait_for(lambda: self._publishing == 0, QUIET_WAIT_S)
 
     def _refusal(self, command: JointCommand, now: int) -> str | None:
         """Why ``command`` must not reach the motors, or None. Caller holds the lock."""
@@ -312,10 +330,6 @@ class Gateway:
         expected rate if longer (a slower robot must not trip it between two states)."""
         return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint)
 
-    def on_estop(self, message: EStop) -> None:
-        """A published e-stop: it only ever engages (resets are queries, set_estop)."""
-        self.engage(message.reason, message.source)
-
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
             if self.mode == "estop":
@@ -323,7 +337,7 @@ class Gateway:
             self._latch(reason, source)
         self.actions.request("stop")
 
-    def reset(self) -> Ack | ErrorReply:
+    def reset(self, source: str) -> ErrorReply | None:
         with self.lock:
             robot = self.robot
             if robot is not None and robot.estop_button == AssemblyState.ESTOP_BUTTON_PRESSED:
@@ -333,11 +347,14 @@ class Gateway:
                     side="robot",
                 )
             if self.mode == "estop":
-                log.warning("e-stop reset: resetting and enabling Baxter; safe until commanded")
+                log.warning(
+                    "e-stop reset by %s: resetting and enabling Baxter; safe until commanded",
+                    source,
+                )
             self.mode = "safe"
             self.estop_reason = self.estop_source = ""
         self.actions.request("reset_enable")
-        return Ack(side="robot")
+        return None
 
     def _latch(self, reason: str, source: str) -> None:
         self.mode = "estop"
@@ -348,33 +365,22 @@ class Gateway:
         self.mode = "safe"
         log.warning("safe mode: %s; Baxter holds its angles", why)
 
-    def get_limits(self) -> LimitsReport:
+    def limits_in_force(self) -> SafetyLimits:
         with self.lock:
-            return LimitsReport(side="robot", limits=self.limits)
+            return self.limits
 
-    def set_limits(self, limits: SafetyLimits) -> Ack:
+    def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:
             self.limits = limits
-            if self.link is not None:  # else attach() sends it once ROS is up
-                self.link.set_command_timeout(limits.command_timeout_s)
+            link = self.link
             applied = self.stamps.last_seq + 1
-        log.info("limits revision %d in force", limits.revision)
-        return Ack(side="robot", revision=limits.revision, applied_at_state_seq=applied)
+        if link is not None:  # else attach() sends it once ROS is up
+            link.set_command_timeout(limits.command_timeout_s)
+        return applied
 
-    def get_estop(self) -> EStopReport:
+    def estop(self) -> tuple[bool, str, str]:
         with self.lock:
-            return EStopReport(
-                side="robot",
-                engaged=self.mode == "estop",
-                reason=self.estop_reason,
-                source=self.estop_source,
-            )
-
-    def set_estop(self, message: EStop) -> Ack | ErrorReply:
-        if message.engaged:
-            self.engage(message.reason, message.source)
-            return Ack(side="robot")
-        return self.reset()
+            return self.mode == "estop", self.estop_reason, self.estop_source
 
     # --- main loop -----------------------------------------------------------------------
 
@@ -383,8 +389,7 @@ class Gateway:
         with self.lock:
             if self.mode != "torque":
                 return False
-            if now - self.last_command_ns > self.limits.command_timeout_s * 1e9:
-                self.watchdog_trips += 1
+            if self.command_watchdog.expired(now, self.limits.command_timeout_s * 1e9):
                 self._enter_safe(
                     f"no command for {self.limits.command_timeout_s * 1e3:.0f} ms, stopped forwarding"
                 )
@@ -399,85 +404,62 @@ class Gateway:
         with self.lock:
             self.closing = True
             self.mode = "safe" if self.mode == "torque" else self.mode
-            self.link.set_command_timeout(EXIT_COMMAND_TIMEOUT_S)
-            if self.sample is not None:
-                self.link.hold(self.names, self.sample.position)
+            self._quiet.wait_for(lambda: self._publishing == 0, QUIET_WAIT_S)
+            sample = self.sample
+        self.link.set_command_timeout(EXIT_COMMAND_TIMEOUT_S)
+        if sample is not None:
+            self.link.hold(self.names, sample.position)
 
-    def status(self, seq: int, ros_connected: bool) -> RobotStatus:
+    def status(self, final: bool) -> dict[str, Any]:
+        from .ros_link import master_reachable
+
+        if not final:  # the last status, on exit, does not wait for the master
+            self._ros_connected = master_reachable(self.settings.ros_master_uri)
+            self._warn_rate()
         with self.lock:
             commanding = self.mode == "torque"
-            return RobotStatus(
-                seq=seq,
-                stamp_ns=time.time_ns(),
-                backend="gateway",
-                clock="robot",
-                mode=self.mode,
-                gravity_compensation=not (
+            return {
+                "clock": "robot",
+                "mode": self.mode,
+                "gravity_compensation": not (
                     commanding and self.settings.suppress_gravity_compensation
                 ),
-                steps=self.steps,
-                lateness=self.state_delay.summary(),
-                missed_commands=self.missed_commands,
-                watchdog_trips=self.watchdog_trips,
-                answered_pct=self.answered.update(self.steps, self.missed_commands),
-                command_latency=self.answers.window.summary(),
-                command_latency_histogram=self.answers.histogram.tolist(),
-                limit_ticks=dict(self.limit_ticks),
-                commands_forwarded=self.forwarded,
-                rejected=self.rejects.snapshot(),
-                limits_revision=self.limits.revision,
-                estop_engaged=self.mode == "estop",
-                robot_enabled=None if self.robot is None else bool(self.robot.enabled),
-                ros_connected=ros_connected,
-            )
+                "steps": self.steps,
+                "lateness": self.state_delay.summary(),
+                "missed_commands": self.missed_commands,
+                "watchdog_trips": self.command_watchdog.trips,
+                "limit_ticks": dict(self.limit_ticks),
+                "commands_forwarded": self.forwarded,
+                "limits_revision": self.limits.revision,
+                "robot_enabled": None if self.robot is None else bool(self.robot.enabled),
+                "ros_connected": self._ros_connected,
+            }
 
-
-def _status_loop(gateway: Gateway, session: zenoh.Session, stop: threading.Event) -> None:
-    from .ros_link import master_reachable
-
-    publisher = Publisher(
-        session, keys.status(gateway.settings.robot, "robot"), RobotStatus, STATUS
-    )
-    last_steps, last_t = 0, time.monotonic()
-    warned_rate = False
-    while not stop.wait(1.0):
-        connected = master_reachable(gateway.settings.ros_master_uri)
-        publisher.put(gateway.status(publisher.next_seq(), connected))
-        now, steps = time.monotonic(), gateway.steps
+    def _warn_rate(self) -> None:
+        """Once: the robot's state rate is far from --state-rate-hint (the rate limit and the
+        freshness bound assume it)."""
+        (last_steps, last_t), now, steps = self._rate_from, time.monotonic(), self.steps
+        self._rate_from = (steps, now)
         rate = (steps - last_steps) / (now - last_t)
-        last_steps, last_t = steps, now
-        hint = gateway.settings.state_rate_hint
-        if steps and not warned_rate and abs(rate - hint) > 0.25 * hint:
+        hint = self.settings.state_rate_hint
+        if steps and not self._warned_rate and abs(rate - hint) > 0.25 * hint:
             log.warning(
                 "/robot/joint_states arrives at %.0f Hz, not the %.0f Hz of --state-rate-hint",
                 rate,
                 hint,
             )
-            warned_rate = True
+            self._warned_rate = True
 
 
 def main(settings: GatewaySettings, stop: threading.Event) -> int:
     from .ros_link import BaxterLink, wait_for_master
 
-    with bus.open_session(settings, stop=stop) as session:
-        gateway = Gateway(settings, session, stop)
-        robot = settings.robot
+    with bus.Node.open(settings, stop=stop) as node:
+        gateway = Gateway(settings, node, stop)
         # Started under an engaged e-stop: latched, and Baxter is stopped once ROS is up.
-        if (latched := latched_at_startup(session, robot)) is not None:
-            gateway.engage(latched.reason, latched.source)
-        stop_serving = [
-            bus.serve(session, keys.limits(robot), SafetyLimits, gateway.get_limits,
-                      gateway.set_limits, gateway.rejects, side="robot"),
-            *serve_estop(session, robot, gateway.get_estop, gateway.set_estop, gateway.rejects,
-                         "robot"),
-        ]  # fmt: skip
-        subscribers = [subscribe_engage(session, robot, gateway.on_estop, gateway.rejects)]
-        status = threading.Thread(
-            target=_status_loop, args=(gateway, session, stop), name="status", daemon=True
-        )
-        status.start()
+        gateway.shell.start()
         if not wait_for_master(settings.ros_master_uri, stop):
-            return _close(stop_serving, subscribers, status)
+            return 0
         link = BaxterLink(
             settings.side,
             settings.ros_master_uri,
@@ -486,35 +468,25 @@ def main(settings: GatewaySettings, stop: threading.Event) -> int:
             gateway.on_ros_robot_state,
         )
         gateway.attach(link)
-        subscribers.append(
-            bus.subscribe(
-                session,
-                keys.joint_command(robot),
-                JointCommand,
-                gateway.on_command,
-                gateway.rejects,
-            )
-        )
         log.info(
             "gateway ready: %s arm of the Baxter at %s <-> Zenoh %s",
             settings.side,
             settings.ros_master_uri,
-            keys.joint_state(robot).rsplit("/", 1)[0],
+            keys.joint_state(settings.robot).rsplit("/", 1)[0],
         )
         try:
-            _run(gateway, session, link, stop)
+            _run(gateway, link, stop)
         finally:
             gateway.leave_torque_mode()
             time.sleep(EXIT_FLUSH_S)
             link.shutdown()
             gateway.actions.wake()
-        return _close(stop_serving, subscribers, status)
+    return 0
 
 
-def _run(gateway: Gateway, session: zenoh.Session, link: Any, stop: threading.Event) -> None:
+def _run(gateway: Gateway, link: Any, stop: threading.Event) -> None:
     settings = gateway.settings
-    token = None
-    enable_checked = False
+    declared = enable_checked = False
     next_gravity = next_cuff = 0
     while not stop.wait(WATCHDOG_PERIOD_S):
         now = time.monotonic_ns()
@@ -525,8 +497,9 @@ def _run(gateway: Gateway, session: zenoh.Session, link: Any, stop: threading.Ev
         if commanding and now >= next_cuff:
             link.suppress_cuff_interaction()
             next_cuff = now + int(CUFF_SUPPRESS_PERIOD_S * 1e9)
-        if token is None and gateway.sample is not None:
-            token = bus.declare_token(session, keys.health(settings.robot, "robot"))
+        if not declared and gateway.sample is not None:
+            declared = True
+            gateway.shell.ready()
             log.info("robot joint states arriving: health/robot declared")
         if not enable_checked and gateway.robot is not None:
             enable_checked = True
@@ -535,16 +508,3 @@ def _run(gateway: Gateway, session: zenoh.Session, link: Any, stop: threading.Ev
             if not state.stopped and not state.enabled and gateway.mode != "estop":
                 log.info("Baxter is disabled: enabling it")
                 gateway.actions.request("enable")
-    if token is not None:
-        token.undeclare()
-
-
-def _close(
-    stop_serving: list[Callable[[], None]], subscribers: list[Any], status: threading.Thread
-) -> int:
-    for stop_one in stop_serving:
-        stop_one()
-    for subscriber in subscribers:
-        subscriber.undeclare()
-    status.join(timeout=2.0)
-    return 0

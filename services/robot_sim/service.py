@@ -1,10 +1,11 @@
-"""The robot side over Zenoh: wraps ``ArmSim`` with the contract's keys and both clocks.
+"""The simulator's backend of the robot-side shell: ``ArmSim`` stepped by one of two clocks.
 
-Threads: the loop (owns the physics, publishes state and scenario), Zenoh's callback threads
-(decode and hand over: commands to the ``CommandInbox``, e-stop and perturbations straight to
-the sim under ``lock``), the queryable threads (limits, e-stop) and a 1 Hz status thread.
-The loop holds ``lock`` while it steps and publishes, so a handler's change lands between
-two steps, never inside one.
+The shell (services/robot_side) serves limits and e-stop, takes commands and e-stops and
+publishes the status; this module is what only the simulator knows. Threads: the loop (owns
+the physics, publishes state and scenario), Zenoh's callback threads (commands handed to the
+``CommandInbox``, e-stop, limits and perturbations straight to the sim under ``lock``) and the
+shell's query and status threads. The loop holds ``lock`` while it steps and publishes, so a
+handler's change lands between two steps, never inside one.
 """
 
 from __future__ import annotations
@@ -13,30 +14,26 @@ import gc
 import logging
 import threading
 import time
+from typing import Any, Final
 
 import numpy as np
-import zenoh
 
 from bioimp.runtime import bus
-from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_engage
 from bioimp.runtime.realtime import DeadlineTimer, acquire_realtime, prioritise_io
-from bioimp.runtime.timing import AnsweredShare, AnswerLatency, Window
+from bioimp.runtime.timing import Window
 from schemas import keys
-from schemas.codec import Rejected, decode, encode
+from schemas.codec import encode
 from schemas.messages import (
-    Ack,
-    EStop,
-    EStopReport,
     JointCommand,
     JointState,
-    LimitsReport,
     Perturbation,
     SafetyLimits,
     ScenarioState,
     Vec3,
 )
 from schemas.robot import joint_names
-from schemas.status import RobotStatus
+from schemas.status import RobotBackend
+from services.robot_side import RobotShell
 from services.robot_sim.core import ArmSim
 from services.robot_sim.nonideal import parse_effects
 from services.robot_sim.settings import SimSettings
@@ -48,20 +45,6 @@ SCENARIO_PERIOD_S = 0.01
 partner."""
 
 
-def classify(rejected: Rejected) -> str:
-    """A counter label for a refused JointCommand: which rule it broke."""
-    if rejected.reason != "validation":
-        return rejected.reason
-    parts = rejected.detail.split("; ")
-    if any("finite number" in p for p in parts):
-        return "non_finite"
-    if any(p.startswith("mode:") for p in parts):
-        return "wrong_mode"
-    if any(p.startswith("effort:") and ("at least" in p or "at most" in p) for p in parts):
-        return "wrong_length"
-    return "validation"
-
-
 class CommandInbox:
     """Hands JointCommands from Zenoh's thread to the loop; refuses those that answer no state.
 
@@ -69,9 +52,8 @@ class CommandInbox:
     freshest command answering one of the last ``window`` states, each state's at most once.
     """
 
-    def __init__(self, rejects: bus.RejectCounter, lockstep: bool, window: int) -> None:
+    def __init__(self, lockstep: bool, window: int) -> None:
         self._cond = threading.Condition()
-        self._rejects = rejects
         self._lockstep = lockstep
         self.window = window
         self.published = -1
@@ -85,8 +67,9 @@ class CommandInbox:
             if self._command is not None and self._lockstep and self._command.state_seq != seq:
                 self._command = None
 
-    def put(self, command: JointCommand) -> bool:
-        """True if accepted (it answers one of the states the loop may still apply)."""
+    def put(self, command: JointCommand) -> str | None:
+        """None if accepted (it answers one of the states the loop may still apply), else why
+        not."""
         with self._cond:
             seq = command.state_seq
             if seq > self.published:
@@ -101,9 +84,8 @@ class CommandInbox:
                 if self._command is None or seq >= self._command.state_seq:
                     self._command = command
                 self._cond.notify_all()
-                return True
-        self._rejects.reject(reason, f"command for state {seq}, latest state {self.published}")
-        return False
+                return None
+        return reason
 
     def take(self, timeout: float) -> JointCommand | None:
         """The accepted command, waiting up to ``timeout`` s; None on timeout or ``wake``."""
@@ -122,88 +104,94 @@ class CommandInbox:
             self._cond.notify_all()
 
 
-class RobotSide:
+class SimBackend:
+    """The simulator behind the robot-side shell: ``ArmSim`` stepped by one of two clocks."""
+
+    backend: Final[RobotBackend] = "sim"
+
     def __init__(
-        self, settings: SimSettings, session: zenoh.Session, sim: ArmSim, stop: threading.Event
+        self, settings: SimSettings, node: bus.Node, sim: ArmSim, stop: threading.Event
     ) -> None:
         self.settings = settings
-        self.session = session
         self.sim = sim
         self.stop = stop
         self.lock = threading.Lock()
-        self.rejects = bus.RejectCounter("sim")
-        self.inbox = CommandInbox(self.rejects, settings.clock == "lockstep", sim.timeout_ticks)
+        self.inbox = CommandInbox(settings.clock == "lockstep", sim.timeout_ticks)
         self.lateness = Window()
-        self.answers = AnswerLatency()
-        self.answered = AnsweredShare()
         self.deadline_misses = 0
         self.limits_revision = sim.limits.revision
         self._scenario_every = max(1, round(SCENARIO_PERIOD_S / sim.period_s))
+        self._rate_from = (time.monotonic(), sim.sim_time)
         robot = settings.robot
-        self.state_pub = bus.Publisher(session, keys.joint_state(robot), JointState, bus.CONTROL)
-        self.telemetry_pub = bus.Publisher(
-            session, keys.telemetry(robot, "joint_state"), JointState, bus.TELEMETRY
+        self.state_pub = node.publisher(keys.joint_state(robot), JointState, bus.CONTROL)
+        self.telemetry_pub = node.publisher(
+            keys.telemetry(robot, "joint_state"), JointState, bus.TELEMETRY
         )
         self.telemetry_every = keys.telemetry_every(1000.0)
-        self.scenario_pub = bus.Publisher(
-            session, keys.scenario(robot), ScenarioState, bus.TELEMETRY
+        self.scenario_pub = node.publisher(keys.scenario(robot), ScenarioState, bus.TELEMETRY)
+        self.shell = RobotShell(node, robot, self)
+        self.answers = self.shell.answers
+
+    def start(self, node: bus.Node) -> None:
+        self.shell.start()
+        node.subscriber(
+            keys.perturb(self.settings.robot),
+            Perturbation,
+            lambda m, _s: self._perturb(m),
+            self.shell.rejects,
         )
-        self.status_pub = bus.Publisher(
-            session, keys.status(robot, "robot"), RobotStatus, bus.STATUS
-        )
-        # Started under an engaged e-stop (a restart, or engaged before this id ever ran):
-        # hold from the first step; asked before subscribing, as the controller does.
-        if (latched := latched_at_startup(session, robot)) is not None:
-            sim.engage_estop(latched.reason, latched.source)
-        self._undeclare = [
-            session.declare_subscriber(keys.joint_command(robot), self._on_command).undeclare,
-            subscribe_engage(session, robot, self._on_estop, self.rejects).undeclare,
-            bus.subscribe(
-                session,
-                keys.perturb(robot),
-                Perturbation,
-                lambda m, _s: self._perturb(m),
-                self.rejects,
-            ).undeclare,
-            bus.serve(
-                session,
-                keys.limits(robot),
-                SafetyLimits,
-                self._get_limits,
-                self._set_limits,
-                self.rejects,
-                "robot",
-            ),
-            *serve_estop(session, robot, self._get_estop, self._set_estop, self.rejects, "robot"),
-        ]
-        self.token = bus.declare_token(session, keys.health(robot, "robot"))
+        self.shell.ready()
 
-    # --- inputs (Zenoh threads) ---------------------------------------------------------
+    # --- the backend (Zenoh threads) ----------------------------------------------------
 
-    def _on_command(self, sample: zenoh.Sample) -> None:
-        arrived_ns = time.time_ns()
-        result = decode(JointCommand, sample.payload.to_bytes(), str(sample.encoding))
-        if isinstance(result, Rejected):
-            self.rejects.reject(classify(result), f"{sample.key_expr}: {result.detail}")
-            return
-        if self.inbox.put(result):
-            self.answers.answered(result.state_seq, arrived_ns)
+    def apply(self, command: JointCommand) -> str | None:
+        return self.inbox.put(command)
 
-    def _on_estop(self, message: EStop) -> None:
-        self._estop(message)
-
-    def _estop(self, message: EStop) -> Ack:
+    def engage(self, reason: str, source: str) -> None:
         with self.lock:
-            if message.engaged:
-                self.sim.engage_estop(message.reason, message.source)
-            else:
-                self.sim.reset_estop()
-        if message.engaged:
-            log.warning("e-stop engaged by %s: %s", message.source, message.reason)
-            self.inbox.wake()
-        else:
-            log.info("e-stop reset by %s: holding until fresh commands", message.source)
-        return Ack(side="robot")
+            self.sim.engage_estop(reason, source)
+        log.warning("e-stop engaged by %s: %s", source, reason)
+        self.inbox.wake()
+
+    def reset(self, source: str) -> None:
+        with self.lock:
+            self.sim.reset_estop()
+        log.info("e-stop reset by %s: holding until fresh commands", source)
+
+    def estop(self) -> tuple[bool, str, str]:
+        sim = self.sim
+        return sim.estop_engaged, sim.estop_reason, sim.estop_source
+
+    def limits_in_force(self) -> SafetyLimits:
+        return self.sim.limits
+
+    def set_limits(self, limits: SafetyLimits) -> int:
+        with self.lock:
+            self.sim.set_limits(limits)
+            self.inbox.window = self.sim.timeout_ticks
+            self.limits_revision = limits.revision
+            return max(self.inbox.published, 0)
+
+    def status(self, final: bool) -> dict[str, Any]:
+        sim = self.sim
+        now, now_sim = time.monotonic(), sim.sim_time
+        wall, sim_time = self._rate_from
+        self._rate_from = (now, now_sim)
+        return {
+            "clock": self.settings.clock,
+            "mode": sim.mode,
+            "scenario": sim.scenario.name,
+            "gravity_compensation": sim.gravity_compensation,
+            "steps": sim.steps,
+            "sim_time": now_sim,
+            "real_time_factor": None if final else (now_sim - sim_time) / (now - wall),
+            "lateness": self.lateness.summary(),
+            "deadline_misses": self.deadline_misses,
+            "missed_commands": sim.missed_commands,
+            "watchdog_trips": sim.watchdog_trips,
+            "limit_ticks": dict(sim.limit_ticks),
+            "limits_revision": self.limits_revision,
+        }
 
     def _perturb(self, message: Perturbation) -> None:
         f, t = message.force, message.torque
@@ -212,31 +200,7 @@ class RobotSide:
                 message.link, (f.x, f.y, f.z), (t.x, t.y, t.z), message.duration_s
             )
         if not ok:
-            self.rejects.reject("unknown_link", f"perturbation on {message.link!r}")
-
-    def _get_limits(self) -> LimitsReport:
-        return LimitsReport(side="robot", limits=self.sim.limits)
-
-    def _set_limits(self, limits: SafetyLimits) -> Ack:
-        with self.lock:
-            self.sim.set_limits(limits)
-            self.inbox.window = self.sim.timeout_ticks
-            self.limits_revision = limits.revision
-            applied = max(self.inbox.published, 0)
-        log.info("limits revision %d in force from state %d", limits.revision, applied)
-        return Ack(side="robot", revision=limits.revision, applied_at_state_seq=applied)
-
-    def _get_estop(self) -> EStopReport:
-        sim = self.sim
-        return EStopReport(
-            side="robot",
-            engaged=sim.estop_engaged,
-            reason=sim.estop_reason,
-            source=sim.estop_source,
-        )
-
-    def _set_estop(self, message: EStop) -> Ack:
-        return self._estop(message)
+            self.shell.rejects.reject("unknown_link", f"perturbation on {message.link!r}")
 
     # --- outputs ------------------------------------------------------------------------
 
@@ -283,42 +247,6 @@ class RobotSide:
                 perturbation_active=sim.perturbation_active,
             )
         )
-
-    def status(self, real_time_factor: float | None) -> RobotStatus:
-        sim = self.sim
-        return RobotStatus(
-            seq=self.status_pub.next_seq(),
-            stamp_ns=time.time_ns(),
-            backend="sim",
-            clock=self.settings.clock,
-            mode=sim.mode,
-            scenario=sim.scenario.name,
-            gravity_compensation=sim.gravity_compensation,
-            steps=sim.steps,
-            sim_time=sim.sim_time,
-            real_time_factor=real_time_factor,
-            lateness=self.lateness.summary(),
-            deadline_misses=self.deadline_misses,
-            missed_commands=sim.missed_commands,
-            watchdog_trips=sim.watchdog_trips,
-            answered_pct=self.answered.update(sim.steps, sim.missed_commands),
-            command_latency=self.answers.window.summary(),
-            command_latency_histogram=self.answers.histogram.tolist(),
-            limit_ticks=dict(sim.limit_ticks),
-            rejected=self.rejects.snapshot(),
-            limits_revision=self.limits_revision,
-            estop_engaged=sim.estop_engaged,
-        )
-
-    def _status_loop(self) -> None:
-        wall, sim_time = time.monotonic(), self.sim.sim_time
-        while not self.stop.wait(1.0):
-            now, now_sim = time.monotonic(), self.sim.sim_time
-            try:
-                self.status_pub.put(self.status((now_sim - sim_time) / (now - wall)))
-            except Exception:
-                log.exception("status publish failed")
-            wall, sim_time = now, now_sim
 
     # --- the loop -----------------------------------------------------------------------
 
@@ -367,8 +295,6 @@ class RobotSide:
             self._step(self.inbox.take(0.0))
 
     def run(self) -> None:
-        status = threading.Thread(target=self._status_loop, name="sim-status", daemon=True)
-        status.start()
         threading.Thread(target=self._wake_on_stop, name="sim-stop", daemon=True).start()
         log.info(
             "sim ready: robot %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
@@ -389,18 +315,6 @@ class RobotSide:
                 self.run_realtime()
         finally:
             self.stop.set()
-            status.join(timeout=2.0)
-            self.status_pub.put(self.status(None))
-
-    def close(self) -> None:
-        for undeclare in self._undeclare:
-            try:
-                undeclare()
-            except Exception:
-                log.debug("undeclare failed", exc_info=True)
-        self.token.undeclare()
-        for pub in (self.state_pub, self.telemetry_pub, self.scenario_pub, self.status_pub):
-            pub.undeclare()
 
 
 def main(settings: SimSettings, stop: threading.Event) -> int:
@@ -422,18 +336,17 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
     if settings.clock == "realtime":  # before the session: Zenoh's threads inherit it
         log.info("scheduler: %s", prioritise_io())
     try:
-        with bus.open_session(settings, stop=stop) as session:
-            side = RobotSide(settings, session, sim, stop)
+        with bus.Node.open(settings, stop=stop) as node:
+            side = SimBackend(settings, node, sim, stop)
+            side.start(node)
+            if settings.clock == "realtime":
+                log.info("scheduler: %s", acquire_realtime(lock_memory=False, freeze_gc=False))
+                gc.freeze()
             try:
-                if settings.clock == "realtime":
-                    log.info("scheduler: %s", acquire_realtime(lock_memory=False, freeze_gc=False))
-                    gc.freeze()
                 side.run()
             except FloatingPointError as exc:
                 log.error("%s", exc)
                 return 1
-            finally:
-                side.close()
         log.info("sim stopped at %.3f s simulated after %d steps", sim.sim_time, sim.steps)
         return 0
     except ConnectionError as exc:
