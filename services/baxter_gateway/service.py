@@ -458,6 +458,7 @@ def main(settings: GatewaySettings, stop: threading.Event) -> int:
         gateway = Gateway(settings, node, stop)
         # Started under an engaged e-stop: latched, and Baxter is stopped once ROS is up.
         gateway.shell.start()
+        gateway.shell.publish_status()
         if not wait_for_master(settings.ros_master_uri, stop):
             return 0
         link = BaxterLink(

@@ -131,7 +131,7 @@ class RobotShell:
 
     def start(self) -> None:
         """Latch an e-stop some side reports engaged (asked before anything is taken), then
-        take commands and e-stops, serve limits and e-stop, and publish status at 1 Hz."""
+        take commands and e-stops and serve limits and e-stop."""
         node, robot, rejects = self.node, self.robot, self.rejects
         if (latched := latched_at_startup(node.session, robot)) is not None:
             self.backend.engage(latched.reason, latched.source)
@@ -146,9 +146,12 @@ class RobotShell:
             strict=True,
         ):
             node.own(f"queryable {key}", stop_serving)
+
+    def publish_status(self) -> None:
+        """Publish RobotStatus at 1 Hz from a thread of its own, and a last one on exit."""
         thread = threading.Thread(target=self._status_loop, name="robot-status", daemon=True)
         thread.start()
-        node.own("status thread", lambda: self._stop_status(thread))
+        self.node.own("status thread", lambda: self._stop_status(thread))
 
     def ready(self) -> None:
         """Declare health/robot: this side is serving the robot's state (once)."""

@@ -295,6 +295,10 @@ class SimBackend:
             self._step(self.inbox.take(0.0))
 
     def run(self) -> None:
+        # Threads started here inherit the loop's scheduler: a status thread at normal
+        # priority, preempted while it holds the GIL, stalled the realtime loop (commands
+        # went stale by seconds on a loaded machine).
+        self.shell.publish_status()
         threading.Thread(target=self._wake_on_stop, name="sim-stop", daemon=True).start()
         log.info(
             "sim ready: robot %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
