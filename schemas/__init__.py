@@ -2,6 +2,7 @@
 
 from schemas import keys
 from schemas.codec import Rejected, decode, encode, encoding_of
+from schemas.description import RobotDescription
 from schemas.messages import (
     Ack,
     AdaptationState,
@@ -37,6 +38,7 @@ __all__ = [
     "Perturbation",
     "RecorderStatus",
     "Rejected",
+    "RobotDescription",
     "RobotStatus",
     "SafetyLimits",
     "ScenarioState",
@@ -70,6 +72,7 @@ ALL_MODELS = {
         RobotStatus,
         SupervisorStatus,
         RecorderStatus,
+        RobotDescription,
     )
 }
 

@@ -105,3 +105,8 @@ def parse_health(key: str) -> tuple[str, str] | None:
     if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "health":
         return parts[1], parts[3]
     return None
+
+
+def description(robot: str) -> str:
+    """The robot's ``RobotDescription``: a query without payload, answered by the robot side."""
+    return _key(robot, "description")

@@ -11,7 +11,8 @@ import numpy as np
 import pybullet as pb
 
 from bioimp.arm.figures import ARM_JOINTS
-from bioimp.arm.urdf import ModelVariant, urdf_text
+from bioimp.arm.models import ArmModel, figures_model
+from bioimp.arm.urdf import ModelVariant
 
 DT = 0.001
 """s, the physics step at the paper's 1 kHz control rate (the default)."""
@@ -52,17 +53,19 @@ def connect(gui: bool = False, dt: float = DT) -> int:
 
 @dataclass
 class ArmHandle:
-    """The loaded arm. Joint vectors are numpy arrays of seven, S0..W2."""
+    """The loaded arm. Joint vectors are numpy arrays in the model's command order."""
 
     client: int
     body: int
-    tool: str
     joints: tuple[int, ...]
-    """pybullet joint indices of S0..W2."""
+    """pybullet joint indices in command order (Baxter left: S0..W2)."""
     links: dict[str, int]
-    """pybullet link index by link name (the root ``base`` is -1)."""
+    """pybullet link index by link name (the root link is -1)."""
     damping: np.ndarray = field(default_factory=lambda: np.array([j.damping for j in ARM_JOINTS]))
     """Nm s/rad, viscous joint damping applied by ``passive_torques`` (the source's 0.7)."""
+    order: np.ndarray | None = None
+    """Command index of each of pybullet's degrees of freedom (they come in joint-index order),
+    None when the command order is pybullet's (no reordering on the 1 kHz path)."""
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles (rad) and velocities (rad/s)."""
@@ -80,16 +83,29 @@ class ArmHandle:
     def gravity_torques(self, q: Vector) -> np.ndarray:
         """Nm, the joint torques that hold the arm (and tool) static at ``q`` against gravity."""
         zeros = [0.0] * len(self.joints)
+        if self.order is not None:
+            q = np.asarray(q)[self.order]
         tau = pb.calculateInverseDynamics(
             self.body, [float(a) for a in q], zeros, zeros, physicsClientId=self.client
         )
-        return np.array(tau)
+        if self.order is None:
+            return np.array(tau)
+        out = np.empty(len(self.joints))
+        out[self.order] = tau
+        return out
 
     def mass_matrix(self, q: Vector) -> np.ndarray:
-        """kg m^2, the 7x7 joint-space inertia matrix at ``q``."""
-        return np.array(
+        """kg m^2, the n x n joint-space inertia matrix at ``q``."""
+        if self.order is not None:
+            q = np.asarray(q)[self.order]
+        m = np.array(
             pb.calculateMassMatrix(self.body, [float(a) for a in q], physicsClientId=self.client)
         )
+        if self.order is None:
+            return m
+        out = np.empty_like(m)
+        out[np.ix_(self.order, self.order)] = m
+        return out
 
     def passive_torques(self, qd: np.ndarray) -> np.ndarray:
         """Nm, joint damping at velocity ``qd`` (the joints' own losses, not a motor's)."""
@@ -164,16 +180,22 @@ class ArmHandle:
 def load(
     client: int, tool: str = "gripper", q: Vector | None = None, variant: ModelVariant | None = None
 ) -> ArmHandle:
-    """Load the arm with ``tool`` into ``client``, fixed base at the world origin.
+    """The project's Baxter left arm (the figures) with ``tool``: ``load_model`` of
+    ``figures_model(tool, variant)``."""
+    return load_model(client, figures_model(tool, variant), q)
+
+
+def load_model(client: int, model: ArmModel, q: Vector | None = None) -> ArmHandle:
+    """Load ``model`` into ``client``, fixed base at the world origin.
 
     Torque-control setup: the default velocity motors are disabled (force 0), Bullet's own
     link and joint damping are zeroed (``passive_torques`` supplies the joint damping instead,
-    explicitly), and the inertias come from the figures, not from the collision shapes.
+    explicitly), and the inertias come from the URDF, not from the collision shapes.
     """
-    fd, path = tempfile.mkstemp(prefix="baxter_left_", suffix=".urdf")
+    fd, path = tempfile.mkstemp(prefix="arm_", suffix=".urdf")
     try:
         with os.fdopen(fd, "w") as f:
-            f.write(urdf_text(tool, variant))
+            f.write(model.urdf)
         body = pb.loadURDF(
             path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
         )
@@ -193,11 +215,19 @@ def load(
             jointDamping=0.0,
             physicsClientId=client,
         )
-    joints = tuple(by_name[j.name] for j in ARM_JOINTS)
+    joints = tuple(by_name[name] for name in model.joints)
     pb.setJointMotorControlArray(
         body, joints, pb.VELOCITY_CONTROL, forces=[0.0] * len(joints), physicsClientId=client
     )
-    arm = ArmHandle(client, body, tool, joints, links)
+    order = np.argsort(joints)
+    arm = ArmHandle(
+        client,
+        body,
+        joints,
+        links,
+        np.array(model.damping),
+        None if (order == np.arange(len(joints))).all() else order,
+    )
     if q is not None:
         arm.reset(q)
     return arm
