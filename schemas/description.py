@@ -34,7 +34,9 @@ def sha256_of(text: str) -> str:
 
 
 class RobotDescription(Model):
-    model: Name = Field(description="Model name: baxter-left, baxter-right, baxter, panda, ur5, ...")
+    model: Name = Field(
+        description="Model name: baxter-left, baxter-right, baxter, panda, ur5, ..."
+    )
     joint_names: Annotated[list[Name], Field(min_length=1, max_length=MAX_JOINTS)] = Field(
         description="The actuated joints in command order: every per-joint vector of this robot."
     )
@@ -75,7 +77,9 @@ class RobotDescription(Model):
         for i, joint in enumerate(self.joint_names):
             lo, hi, q = self.position_min[i], self.position_max[i], self.default_posture[i]
             if not lo < hi:
-                raise ValueError(f"position_min[{i}]={lo} must be below position_max={hi} ({joint})")
+                raise ValueError(
+                    f"position_min[{i}]={lo} must be below position_max={hi} ({joint})"
+                )
             if not lo <= q <= hi:
                 raise ValueError(f"default_posture[{i}]={q} outside [{lo}, {hi}] ({joint})")
             if not (self.velocity_max[i] > 0.0 and self.effort_max[i] > 0.0):
@@ -83,4 +87,3 @@ class RobotDescription(Model):
         if sha256_of(self.urdf) != self.urdf_sha256:
             raise ValueError("urdf_sha256: does not match the sha256 of urdf")
         return self
-

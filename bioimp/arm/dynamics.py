@@ -41,8 +41,10 @@ class Dynamics:
         full = np.triu(upper) + np.triu(upper, 1).T  # crba fills the upper triangle only
         return full[np.ix_(self._index, self._index)]
 
-    def frame_pose(self, q: Sequence[float] | np.ndarray, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    def frame_pose(
+        self, q: Sequence[float] | np.ndarray, frame: str
+    ) -> tuple[np.ndarray, np.ndarray]:
         """World position (m) and 3x3 rotation of the URDF frame (link) ``frame`` at ``q``."""
         pin.framesForwardKinematics(self.model, self.data, self._q(q))
-        placement = self.data.oMf[self.model.getFrameId(frame)]
+        placement = self.data.oMf[self.model.getFrameId(frame, pin.FrameType.BODY)]
         return np.array(placement.translation), np.array(placement.rotation)

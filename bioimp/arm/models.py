@@ -127,13 +127,18 @@ def reduce(text: str, arm_joints: tuple[str, ...], drop: tuple[str, ...] = ()) -
         inertial = link.find("inertial")
         reduced.append(inertial if inertial is not None else ET.fromstring(TOKEN_INERTIAL))
     for joint in robot.findall("joint"):
-        if joint.find("child").get("link") not in keep or joint.find("parent").get("link") not in keep:  # type: ignore[union-attr]
+        if (
+            joint.find("child").get("link") not in keep
+            or joint.find("parent").get("link") not in keep
+        ):  # type: ignore[union-attr]
             continue
         if joint.get("name") not in arm_joints and joint.get("type") in MOVABLE:
             joint.set("type", "fixed")
         out.append(joint)
     for element in out.iter():
         element.text = element.tail = None
+    # One element a line: pybullet's URDF reader mangles some files written as one long line.
+    ET.indent(out, space="")
     return ET.tostring(out, encoding="unicode")
 
 

@@ -1,8 +1,8 @@
 """The simulated robot side, without any transport: physics, partner, Baxter's own rules.
 
 ``ArmSim.step(command)`` advances the simulation by one control period (1 ms at the default
-``rate_hz`` 1000). ``command`` is seven joint torques (Nm) for this period, or None when no
-fresh command arrived. The physics steps at most 1 ms at a time: a longer period (a control
+``rate_hz`` 1000). ``command`` is n joint torques (Nm; Baxter's seven S0..W2) for this period,
+or None when no fresh command arrived. The physics steps at most 1 ms at a time: a longer period (a control
 rate below 1 kHz) is several physics steps with the command held, as a motor driver holds it,
 while steps 2-5 below (the robot's own channels, the partner) run on every physics step. Per
 control period:
@@ -49,9 +49,12 @@ from typing import Final, Literal
 import numpy as np
 import pybullet as pb
 
-from bioimp.arm import DT, ArmHandle, connect, load
+from bioimp.arm import DT, ArmHandle, connect
+from bioimp.arm.bullet import load_model
+from bioimp.arm.models import ArmModel, figures_model
+from bioimp.arm.models import model as arm_model
 from schemas.messages import SafetyLimits
-from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
+from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, JOINT_SUFFIXES
 from services.robot_sim.nonideal import NonIdeal
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
@@ -64,7 +67,12 @@ still pulling 85 N mid-stroke (E1 and W1 need ~10 Nm each to hold the saw) and w
 a stroke's ~1 rad/s, inside the torque caps. With 150 / 40 Nm/rad on E1 / W1 the same kill
 let them drift 0.10 / 0.08 rad, with 400 / 150 up to 0.046 rad, with these 0.021-0.031 rad
 (the arm keeps moving at up to ~1 rad/s through the 20 ms timeout before the hold starts).
-Critically damped; at 1 kHz even the wrist's omega dt stays under 0.07."""
+Critically damped; at 1 kHz even the wrist's omega dt stays under 0.07. Baxter's arms only:
+other arms get ``hold_stiffness``'s rule."""
+HOLD_ERROR_RAD: Final = 0.05
+"""Other arms: the hold spring reaches the joint's effort cap 0.05 rad from the hold..."""
+HOLD_OMEGA_DT_MAX: Final = 0.07
+"""...unless that makes sqrt(K / M_ii) dt exceed 0.07 (Baxter's wrist's) at the default posture."""
 HOLD_DAMPING_RATIO: Final = 1.0
 BRAKE_TIME_S: Final = 0.01
 """Overspeed brake: Kv = M_ii / BRAKE_TIME_S removes an overspeed in about 10 ms."""
@@ -80,8 +88,31 @@ class Perturbing:
     until_step: int
 
 
+def is_baxter(model: ArmModel) -> bool:
+    """Baxter arms: joints {left,right}_s0..w2, seven per arm."""
+    return model.n % 7 == 0 and all(
+        name.split("_", 1)[0] in ("left", "right") and name.endswith("_" + JOINT_SUFFIXES[i % 7])
+        for i, name in enumerate(model.joints)
+    )
+
+
+def hold_stiffness(model: ArmModel, inertia: np.ndarray, dt: float) -> np.ndarray:
+    """Nm/rad per joint, the safe-mode hold and joint-limit wall: Baxter's table per arm, for
+    other arms effort_max / HOLD_ERROR_RAD capped at M_ii (HOLD_OMEGA_DT_MAX / dt)^2."""
+    if is_baxter(model):
+        return np.tile(HOLD_STIFFNESS, model.n // 7)
+    return np.minimum(
+        np.array(model.effort_max) / HOLD_ERROR_RAD, inertia * (HOLD_OMEGA_DT_MAX / dt) ** 2
+    )
+
+
 class ArmSim:
-    """One simulated Baxter left arm with its partner. Not thread-safe: callers serialise."""
+    """One simulated arm with its partner: Baxter's left (the figures, the default) or any
+    ``bioimp.arm.models`` model. Not thread-safe: callers serialise.
+
+    A model other than ``baxter-left`` runs the ``none`` scenario on the ideal arm, with the
+    model's own limits (``limits`` is then only the timeouts: length-n limits come with the
+    description wiring)."""
 
     def __init__(
         self,
@@ -95,6 +126,7 @@ class ArmSim:
         gui: bool = False,
         rate_hz: float = 1000.0,
         effects: frozenset[str] = frozenset(),
+        model: str | ArmModel = "baxter-left",
     ) -> None:
         if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ:
             raise ValueError(f"rate {rate_hz} Hz must be within {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
@@ -113,24 +145,41 @@ class ArmSim:
         )
         if self.scenario.dt != self.dt:
             raise ValueError(f"the scenario steps {self.scenario.dt} s, the physics {self.dt} s")
-        start = self.scenario.start_pose if start is None else start
-        self.client = connect(gui=gui, dt=self.dt)
         self.nonideal = (
             NonIdeal(self.effects, seed, self.dt, self.scenario.tool) if effects else None
         )
         point_masses = getattr(self.scenario, "point_masses", ())
         variant = None if self.nonideal is None else self.nonideal.arm_variant(point_masses)
-        self.arm: ArmHandle = load(self.client, self.scenario.tool, start, variant)
+        self._figures = model == "baxter-left"
+        """Baxter left from the project's figures: the paper's arm, with scenarios and limits."""
+        if self._figures:
+            self.model = figures_model(self.scenario.tool, variant)
+            start = self.scenario.start_pose if start is None else start
+        else:
+            self.model = arm_model(model) if isinstance(model, str) else model
+            if self.scenario.name != "none" or self.nonideal is not None or limits is not None:
+                raise ValueError(
+                    f"model {self.model.name}: scenarios, effects and limits are Baxter left's "
+                    "until the description wiring; run scenario none, ideal, default limits"
+                )
+            start = self.model.default_posture if start is None else start
+        self.n = self.model.n
+        self.client = connect(gui=gui, dt=self.dt)
+        self.arm: ArmHandle = load_model(self.client, self.model, start)
         self._model_client: int | None = None
         self._model = self.arm
         """The robot side's own model for its gravity channel (the plant's own when ideal)."""
         if self.nonideal is not None:
             self._model_client = connect(dt=self.dt)
-            self._model = load(
-                self._model_client, self.scenario.tool, start, self.nonideal.gravity_variant()
+            self._model = load_model(
+                self._model_client,
+                figures_model(self.scenario.tool, self.nonideal.gravity_variant()),
+                start,
             )
         self.scenario.setup(self.arm)
         self.gravity_compensation = gravity_compensation
+        inertia = np.diag(self.arm.mass_matrix(start))
+        self._hold_stiffness = hold_stiffness(self.model, inertia, self.dt)
         self.set_limits(limits or SafetyLimits())
         self.steps = 0
         """Control periods simulated (the published states' seq)."""
@@ -144,10 +193,10 @@ class ArmSim:
         self.perturbation: Perturbing | None = None
         self.partner = PartnerSample("idle", np.zeros(3), np.zeros(3), "")
         self._since_command = 0
-        self._last_command = np.zeros(N_JOINTS)
-        self._channel = np.zeros(N_JOINTS)
+        self._last_command = np.zeros(self.n)
+        self._channel = np.zeros(self.n)
         """The command channel's torque on the last physics step: the rate limit's reference."""
-        self._brake_gain = np.diag(self.arm.mass_matrix(start)) / BRAKE_TIME_S
+        self._brake_gain = inertia / BRAKE_TIME_S
         self.q, self.qd = self.arm.state()
         self._hold(self.q)
         self.effort = self._gravity(self.q)
@@ -172,6 +221,16 @@ class ArmSim:
 
     def set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
+        if not self._figures:  # SafetyLimits' vectors are Baxter left's
+            m = self.model
+            self._position_min, self._position_max = (
+                np.array(m.position_min),
+                np.array(m.position_max),
+            )
+            self._velocity_max = np.array(m.velocity_max)
+            self._effort_cap = np.array(m.effort_max)
+            self._effort_step = np.full(self.n, EFFORT_RATE_LIMIT[0] * self.dt)
+            return
         self._position_min = np.array(limits.position_min)
         self._position_max = np.array(limits.position_max)
         self._velocity_max = np.array(limits.velocity_max)
@@ -242,7 +301,7 @@ class ArmSim:
         if command is None:
             return None
         array = np.asarray(command, dtype=float)
-        if array.shape != (N_JOINTS,) or not np.all(np.isfinite(array)):
+        if array.shape != (self.n,) or not np.all(np.isfinite(array)):
             return None
         return array
 
@@ -281,8 +340,7 @@ class ArmSim:
     def _hold(self, q: np.ndarray) -> None:
         self._q_hold = np.clip(q, self._position_min, self._position_max)
         inertia = np.diag(self.arm.mass_matrix(self._q_hold))
-        self._hold_stiffness = HOLD_STIFFNESS
-        self._hold_damping = 2.0 * HOLD_DAMPING_RATIO * np.sqrt(HOLD_STIFFNESS * inertia)
+        self._hold_damping = 2.0 * HOLD_DAMPING_RATIO * np.sqrt(self._hold_stiffness * inertia)
 
     def _joint_limits(self, tau: np.ndarray) -> np.ndarray:
         low = self.q < self._position_min
@@ -292,7 +350,7 @@ class ArmSim:
             tau = np.where(low, np.maximum(tau, 0.0), tau)
             tau = np.where(high, np.minimum(tau, 0.0), tau)
             target = np.clip(self.q, self._position_min, self._position_max)
-            wall = HOLD_STIFFNESS * (target - self.q) - self._hold_damping * self.qd
+            wall = self._hold_stiffness * (target - self.q) - self._hold_damping * self.qd
             tau = np.where(low | high, tau + wall, tau)
         over = np.abs(self.qd) - self._velocity_max
         if (over > 0).any():
@@ -302,7 +360,7 @@ class ArmSim:
 
     def _gravity(self, q: np.ndarray) -> np.ndarray:
         if not self.gravity_compensation:
-            return np.zeros(N_JOINTS)
+            return np.zeros(self.n)
         return self._model.gravity_torques(q)
 
     def _apply_perturbation(self) -> None:
