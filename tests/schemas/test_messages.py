@@ -34,6 +34,7 @@ from schemas import (
     preset,
 )
 from schemas.codec import Rejected, encoding_of
+from schemas.description import RobotDescription, sha256_of
 from schemas.export import DEFAULT_DIR, render
 from schemas.messages import Vec3
 from schemas.robot import joint_names
@@ -41,6 +42,25 @@ from schemas.robot import joint_names
 SEVEN = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7]
 NAMES = list(joint_names("left"))
 HEAD = {"seq": 3, "stamp_ns": 1_700_000_000_000_000_000}
+
+
+def description_example(**changes: object) -> RobotDescription:
+    urdf = '<robot name="two"><link name="a"/></robot>'
+    fields: dict[str, object] = {
+        "model": "two",
+        "joint_names": ["j0", "j1"],
+        "n": 2,
+        "position_min": [-1.0, -2.0],
+        "position_max": [1.0, 2.0],
+        "velocity_max": [2.0, 2.0],
+        "effort_max": [40.0, 10.0],
+        "default_posture": [0.0, 0.5],
+        "gravity_compensated": True,
+        "tool_frame": "a",
+        "urdf": urdf,
+        "urdf_sha256": sha256_of(urdf),
+    }
+    return RobotDescription.model_validate({**fields, **changes})
 
 
 def examples() -> dict[str, BaseModel]:
@@ -127,6 +147,7 @@ def examples() -> dict[str, BaseModel]:
         "RecorderStatus": RecorderStatus(
             **HEAD, path="/tmp/x.mcap", messages=10, dropped=0, channels=3, bytes_written=100
         ),
+        "RobotDescription": description_example(),
     }
 
 
@@ -269,6 +290,7 @@ def test_keys() -> None:
     assert keys.joint_state("baxter-left") == "bioimp/baxter-left/joint_state"
     assert keys.perturb("r1") == "bioimp/r1/scenario/perturb"
     assert keys.health("r1", "robot") == "bioimp/r1/health/robot"
+    assert keys.description("r1") == "bioimp/r1/description"
     assert keys.parse_health("bioimp/r1/health/controller") == ("r1", "controller")
     for bad in ("a/b", "*", "", "a b", "x$y"):
         with pytest.raises(ValueError, match="one key chunk"):
