@@ -61,7 +61,7 @@ class RobotDescription(Model):
 
     @model_validator(mode="after")
     def _consistent(self) -> RobotDescription:
-        vectors = {
+        vectors: dict[str, list[float] | list[str]] = {
             "joint_names": self.joint_names,
             "position_min": self.position_min,
             "position_max": self.position_max,

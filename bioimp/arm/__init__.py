@@ -1,6 +1,7 @@
-"""The project's Baxter left-arm model, shared by the simulator and the gateway's emulator.
-
-Written from Rethink's baxter_description figures (``bioimp.arm.figures``); primitives only.
+"""Arm models, shared by the simulator and the gateway's emulator: the project's Baxter left
+arm, written from Rethink's baxter_description figures (``bioimp.arm.figures``; primitives
+only), and any arm by name or URDF (``bioimp.arm.models``; Pinocchio dynamics in
+``bioimp.arm.dynamics``, imported on demand).
 
 API (stable):
 
@@ -15,11 +16,13 @@ API (stable):
     Load the arm into a pybullet client, fixed base at the origin, ready for torque control:
     default velocity motors disabled (force 0), Bullet's damping zeroed, inertias from the
     figures (``URDF_USE_INERTIA_FROM_FILE``). Optionally teleport to ``q``.
+``load_model(client, model, q=None) -> ArmHandle``
+    The same for any ``bioimp.arm.models.ArmModel`` (n joints, command order by name).
 ``ArmHandle``
-    ``joints`` (pybullet joint indices, S0..W2 order), ``links`` (name → link index),
+    ``joints`` (pybullet joint indices in command order: S0..W2 for Baxter), ``links`` (name → link index),
     ``state() -> (q, qd)``, ``reset(q, qd=None)``, ``gravity_torques(q)`` (Nm, via
     ``calculateInverseDynamics(q, 0, 0)``: the torque that holds the arm at ``q``),
-    ``mass_matrix(q)`` (7x7), ``passive_torques(qd)`` (the joints' viscous damping, to be
+    ``mass_matrix(q)`` (n x n), ``passive_torques(qd)`` (the joints' viscous damping, to be
     added by the caller), ``apply_torques(tau)`` (TORQUE_CONTROL for the next step only: call
     every step before ``stepSimulation``), ``link_pose(name)``, ``link_state(name)`` (pose and velocity),
     ``apply_force(name, force, point)``, ``apply_torque(name, torque)``, ``link_mass(name)``.
@@ -30,7 +33,7 @@ Constants: ``DT`` (1 ms), ``ARM_JOINTS`` (figures of S0..W2), ``MOVING_MASS`` (1
 upper shoulder to hand, without tool), ``TOOLS``.
 """
 
-from bioimp.arm.bullet import DT, ArmHandle, connect, load
+from bioimp.arm.bullet import DT, ArmHandle, connect, load, load_model
 from bioimp.arm.figures import ARM_JOINTS, JOINTS, LINKS, MOVING_LINKS, MOVING_MASS
 from bioimp.arm.kinematics import link_frames
 from bioimp.arm.tools import GRIPPER, SAW, TOOLS
@@ -51,5 +54,6 @@ __all__ = [
     "connect",
     "link_frames",
     "load",
+    "load_model",
     "urdf_text",
 ]

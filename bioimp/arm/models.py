@@ -92,6 +92,15 @@ def robots_dir() -> Path:
     raise FileNotFoundError("example-robot-data ships no URDF here")
 
 
+def _end(joint: ET.Element, tag: str) -> str:
+    """The link a joint's ``parent`` or ``child`` names."""
+    element = joint.find(tag)
+    link = None if element is None else element.get("link")
+    if link is None:
+        raise ValueError(f"joint {joint.get('name')} names no {tag} link")
+    return link
+
+
 def reduce(text: str, arm_joints: tuple[str, ...], drop: tuple[str, ...] = ()) -> str:
     """The URDF ``text`` reduced to the root-to-arm chains and what the arm joints carry (less
     the subtrees below the joints in ``drop``), other joints fixed, no meshes (module doc)."""
@@ -100,37 +109,34 @@ def reduce(text: str, arm_joints: tuple[str, ...], drop: tuple[str, ...] = ()) -
     missing = [name for name in arm_joints if name not in joints]
     if missing:
         raise ValueError(f"the URDF has no joint {missing}")
-    parent_joint = {j.find("child").get("link"): j for j in joints.values()}  # type: ignore[union-attr]
+    parent_joint = {_end(j, "child"): j for j in joints.values()}
     children: dict[str, list[ET.Element]] = {}
     for j in joints.values():
-        children.setdefault(j.find("parent").get("link"), []).append(j)  # type: ignore[union-attr, arg-type]
+        children.setdefault(_end(j, "parent"), []).append(j)
     keep: set[str] = set()
     for name in arm_joints:
-        link = joints[name].find("parent").get("link")  # type: ignore[union-attr]
+        link: str | None = _end(joints[name], "parent")
         while link is not None and link not in keep:  # up to the root
             keep.add(link)
             up = parent_joint.get(link)
-            link = None if up is None else up.find("parent").get("link")  # type: ignore[union-attr]
+            link = None if up is None else _end(up, "parent")
         below = [joints[name]]
         while below:  # everything the arm joint carries
             j = below.pop()
             if j.get("name") in drop:
                 continue
-            child = j.find("child").get("link")  # type: ignore[union-attr]
-            keep.add(child)  # type: ignore[arg-type]
-            below.extend(children.get(child, []))  # type: ignore[arg-type]
+            child = _end(j, "child")
+            keep.add(child)
+            below.extend(children.get(child, []))
     out = ET.Element("robot", name=robot.get("name", "arm"))
-    for link in robot.findall("link"):
-        if link.get("name") not in keep:
+    for element in robot.findall("link"):
+        if element.get("name") not in keep:
             continue
-        reduced = ET.SubElement(out, "link", name=link.get("name", ""))
-        inertial = link.find("inertial")
+        reduced = ET.SubElement(out, "link", name=element.get("name", ""))
+        inertial = element.find("inertial")
         reduced.append(inertial if inertial is not None else ET.fromstring(TOKEN_INERTIAL))
     for joint in robot.findall("joint"):
-        if (
-            joint.find("child").get("link") not in keep
-            or joint.find("parent").get("link") not in keep
-        ):  # type: ignore[union-attr]
+        if _end(joint, "child") not in keep or _end(joint, "parent") not in keep:
             continue
         if joint.get("name") not in arm_joints and joint.get("type") in MOVABLE:
             joint.set("type", "fixed")
