@@ -64,7 +64,8 @@ class LinkConfig:
     """The joints bioimp controls, in its order; () means all the description's."""
     command_joints: tuple[str, ...] = ()
     """The forward controller's joint order (its ``joints`` parameter); () means the URDF's."""
-    domain_id: int = 0
+    domain_id: int | None = None
+    """The ROS domain; None: $ROS_DOMAIN_ID, as every ROS node (0 without it)."""
     state_reliability: Reliability = "best_effort"
     """best_effort takes the newest state and drops late ones (a reliable publisher, as
     joint_state_broadcaster's, matches either); reliable queues them."""
