@@ -136,10 +136,8 @@ class Client:
     def stop(self) -> None:
         if self.alive():
             self.popen.terminate()
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 self.popen.wait(5)
-            except subprocess.TimeoutExpired:
-                pass
         self.kill()
         self._log.close()
 
