@@ -95,8 +95,10 @@ def test_closing_the_link_zeroes_the_efforts(ros2: Ros2) -> None:
 
 
 def test_bad_joint_states_and_efforts_are_refused_and_counted(ros2: Ros2) -> None:
-    emulator = ros2.emulator(print_commands=True)
-    client = ros2.client()
+    # A slow emulator and a reliable, deep queue: every message must reach the link to be
+    # counted (at 500 Hz a busy rclpy executor skips states, as best effort is meant to).
+    emulator = ros2.emulator(print_commands=True, rate_hz=50.0)
+    client = ros2.client(state_reliability="reliable", state_depth=100)
     client.ask("description", "description", timeout=60)
     good = {"name": URDF_ORDER, "position": [0.0] * 7, "velocity": [0.0] * 7}
     bad = [
