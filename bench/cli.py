@@ -103,8 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(parsed: argparse.Namespace) -> int:
     from bench import costs, law, lockstep, loop, transport, up
-    from bench.procs import BenchProcessError, children, start_router
     from bench.report import machine, print_table, write_json
+    from bioimp.ops.process import ChildFailed, Group, router_on_free_port
 
     settings = settings_from_args(BenchSettings, parsed)
     keep_env_to_self(BenchSettings)
@@ -124,10 +124,12 @@ def run(parsed: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
         log_dir = settings.keep_logs or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
-        with children(log_dir) as group:
+        with Group(log_dir) as group:
             try:
                 if over_zenoh:
-                    endpoint, _router = start_router(group)
+                    endpoint, _router = router_on_free_port(
+                        lambda at: group.bioimp("router", "router", "--listen", at)
+                    )
                     # loop and lockstep are divided by this: it is measured whenever they run.
                     paced_s, b2b_s = (2.0, 1.0) if settings.quick else (15.0, 10.0)
                     results["transport"] = transport.measure_all(group, endpoint, paced_s, b2b_s)
@@ -164,7 +166,7 @@ def run(parsed: argparse.Namespace) -> int:
                         settings.backend,
                     )
                     print_table("up: the deployed stack + dashboard", up.rows(results["up"]))
-            except BenchProcessError as exc:
+            except ChildFailed as exc:
                 print(f"bioimp bench: {exc}", file=sys.stderr)
                 results["error"] = str(exc)[:4000]
                 failed = True

@@ -17,8 +17,8 @@ from typing import Any
 
 from bench.loop import Link, start_stack, window_summaries
 from bench.observer import Observer
-from bench.procs import Children, ensure_alive, wait_for
 from bench.report import ratio
+from bioimp.ops.process import Group, ensure_alive, wait_for
 from bioimp.runtime.bus import open_session
 from bioimp.runtime.settings import ServiceSettings
 from schemas.keys import DEFAULT_ROBOT
@@ -29,7 +29,7 @@ SCENARIOS = ("sawing", "disturbance")
 
 
 def one_scenario(
-    group: Children, endpoint: str, scenario: str, duration_s: float, link: Link = "router"
+    group: Group, endpoint: str, scenario: str, duration_s: float, link: Link = "router"
 ) -> dict[str, Any]:
     pause = threading.Event()
     with open_session(ServiceSettings(connect=[endpoint]), wait_s=10) as session:
@@ -86,7 +86,7 @@ def one_scenario(
 
 
 def run(
-    group: Children,
+    group: Group,
     endpoint: str,
     transport: dict[str, Any],
     costs: dict[str, Any],

@@ -20,9 +20,8 @@ from typing import Any, Literal
 import numpy as np
 
 from bench.observer import Observer
-from bench.procs import Child, Children, ensure_alive, wait_for
 from bench.report import ratio, rss_kib, tails_us
-from bioimp.experiments.launcher import DIRECT_LINK, chain_setup
+from bioimp.ops.process import DIRECT_LINK, Child, Group, chain_setup, ensure_alive, wait_for
 from bioimp.runtime.bus import open_session
 from bioimp.runtime.realtime import prioritise_io
 from bioimp.runtime.settings import ServiceSettings
@@ -38,7 +37,7 @@ Link = Literal["router", "direct", "chain"]
 
 
 def start_stack(
-    group: Children,
+    group: Group,
     endpoint: str,
     clock: str,
     scenario: str,
@@ -102,7 +101,7 @@ def counter_delta(statuses: list[Any], field: str, start_ns: int, end_ns: int) -
 
 
 def run(
-    group: Children,
+    group: Group,
     endpoint: str,
     transport: dict[str, Any],
     costs: dict[str, Any],

@@ -8,15 +8,13 @@ of samples costs it a few microseconds each. Status samples (1 Hz) are decoded i
 from __future__ import annotations
 
 import re
-import threading
 import time
 from array import array
-from typing import Any
 
 import numpy as np
 import zenoh
 
-from bioimp.runtime.bus import subscribe
+from bioimp.runtime.bus import StatusLog
 from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
 from schemas.status import ControllerStatus, RobotStatus
@@ -28,7 +26,6 @@ _STATE_SEQ = re.compile(rb'"state_seq":(\d+)')
 
 class Observer:
     def __init__(self, session: zenoh.Session, robot: str, *, streams: bool = True) -> None:
-        self._lock = threading.Lock()
         self.recording = False
         self.state_seq = array("q")
         self.state_stamp = array("q")
@@ -37,8 +34,6 @@ class Observer:
         self.command_arrival = array("q")
         self.command_bytes = array("q")
         self.commands_seen = 0
-        self.controller_status: list[ControllerStatus] = []
-        self.robot_status: list[RobotStatus] = []
         self._rejects = RejectCounter("bench observer")
         self._subs: list[zenoh.Subscriber] = []
         if streams:
@@ -46,28 +41,12 @@ class Observer:
             self._subs.append(
                 session.declare_subscriber(keys.joint_command(robot), self._on_command)
             )
-        self._subs.append(
-            subscribe(
-                session,
-                keys.status(robot, "controller"),
-                ControllerStatus,
-                lambda m, _s: self._keep(self.controller_status, m),
-                self._rejects,
-            )
+        self.controller_status = StatusLog(
+            session, keys.status(robot, "controller"), ControllerStatus, self._rejects
         )
-        self._subs.append(
-            subscribe(
-                session,
-                keys.status(robot, "robot"),
-                RobotStatus,
-                lambda m, _s: self._keep(self.robot_status, m),
-                self._rejects,
-            )
+        self.robot_status = StatusLog(
+            session, keys.status(robot, "robot"), RobotStatus, self._rejects
         )
-
-    def _keep(self, into: list[Any], message: Any) -> None:
-        with self._lock:
-            into.append(message)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         if not self.recording:
@@ -92,12 +71,13 @@ class Observer:
             self.command_bytes.append(len(payload))
 
     def statuses(self) -> tuple[list[ControllerStatus], list[RobotStatus]]:
-        with self._lock:
-            return list(self.controller_status), list(self.robot_status)
+        return self.controller_status.all(), self.robot_status.all()
 
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()
+        self.controller_status.undeclare()
+        self.robot_status.undeclare()
 
     def pairs(self) -> dict[str, np.ndarray]:
         """Per observed state (in seq order): stamp, its command's arrival (-1 if none).

@@ -22,10 +22,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from bench.procs import Children, start_router
 from bench.report import tails_us
-from bioimp.experiments.launcher import chain_setup
-from bioimp.ops.launcher import ChildSetup
+from bioimp.ops.process import ChildFailed, ChildSetup, Group, chain_setup, router_on_free_port
 from bioimp.runtime.bus import Latest
 from bioimp.runtime.realtime import DeadlineTimer
 from schemas.codec import encode
@@ -125,7 +123,7 @@ def thread_hop(seconds: float) -> dict[str, Any]:
 
 
 def measure(
-    group: Children,
+    group: Group,
     endpoint: str,
     paced_s: float,
     b2b_s: float,
@@ -172,7 +170,8 @@ def measure(
         str(out),
         setup=setup,
     )
-    ping.wait_exit(timeout=paced_s + b2b_s + 60)
+    if ping.wait_exit(paced_s + b2b_s + 60) is None:
+        raise ChildFailed(f"ping still running after {paced_s + b2b_s + 60:.0f} s:\n{ping.tail()}")
     pong.stop()
     raw = json.loads(Path(out).read_text())
     paced, b2b = raw["paced"], raw["back_to_back"]
@@ -198,12 +197,14 @@ def measure(
     }
 
 
-def run(group: Children, quick: bool) -> dict[str, Any]:
-    endpoint, _router = start_router(group)
+def run(group: Group, quick: bool) -> dict[str, Any]:
+    endpoint, _router = router_on_free_port(
+        lambda at: group.bioimp("router", "router", "--listen", at)
+    )
     return measure_all(group, endpoint, *((2.0, 1.0) if quick else (15.0, 10.0)))
 
 
-def measure_all(group: Children, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
+def measure_all(group: Group, endpoint: str, paced_s: float, b2b_s: float) -> dict[str, Any]:
     """Through the router, the OS and thread-hop floors, the direct link, and the direct
     link placed as the experiments' lockstep chain."""
     result = measure(group, endpoint, paced_s, b2b_s)

@@ -28,13 +28,20 @@ from typing import Any
 
 import numpy as np
 
-from bench.procs import BenchProcessError, Child, Children, ensure_alive, wait_for
 from bench.report import ratio
 from bench.transport import measure
-from bioimp.experiments.launcher import free_port
-from bioimp.ops.launcher import ChildSetup, pair_placement
+from bioimp.ops.process import (
+    Child,
+    ChildFailed,
+    ChildSetup,
+    Group,
+    ensure_alive,
+    free_port,
+    pair_placement,
+    wait_for,
+)
 from bioimp.ops.up import Plan, UpSettings, plan, ros_python
-from bioimp.runtime.bus import open_session, subscribe
+from bioimp.runtime.bus import Node
 from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.settings import ServiceSettings
 from bioimp.runtime.timing import histogram_percentile_us
@@ -56,41 +63,23 @@ def free_endpoint() -> str:
 
 
 class Statuses:
-    """The robot side's and the controller's 1 Hz statuses, through a session of our own."""
+    """The robot side's and the controller's 1 Hz statuses, through a node of our own."""
 
     def __init__(self, endpoint: str) -> None:
-        self.robot: list[RobotStatus] = []
-        self.controller: list[ControllerStatus] = []
-        self._session = open_session(ServiceSettings(connect=[endpoint]), wait_s=60)
+        self._node = Node.open(ServiceSettings(connect=[endpoint]), wait_s=60)
         rejects = RejectCounter("bench up")
-        self._subs = [
-            subscribe(
-                self._session,
-                keys.status(DEFAULT_ROBOT, "robot"),
-                RobotStatus,
-                lambda m, _s: self._keep(self.robot, m),
-                rejects,
-            ),
-            subscribe(
-                self._session,
-                keys.status(DEFAULT_ROBOT, "controller"),
-                ControllerStatus,
-                lambda m, _s: self._keep(self.controller, m),
-                rejects,
-            ),
-        ]
-
-    def _keep(self, into: list[Any], message: Any) -> None:
-        into.append(message)  # atomic under the GIL; no lock held in a Zenoh callback
+        self.robot = self._node.status_log(
+            keys.status(DEFAULT_ROBOT, "robot"), RobotStatus, rejects
+        )
+        self.controller = self._node.status_log(
+            keys.status(DEFAULT_ROBOT, "controller"), ControllerStatus, rejects
+        )
 
     def latest_robot(self) -> RobotStatus | None:
-        robot = self.robot
-        return robot[-1] if robot else None
+        return self.robot.latest
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-        self._session.close()
+        self._node.close()
 
 
 class StreamClient:
@@ -158,8 +147,10 @@ def _window(statuses: Statuses, seconds: float, watch: list[Child]) -> dict[str,
     )
     last = statuses.latest_robot()
     assert last is not None
-    inside = [s for s in statuses.robot if first.stamp_ns < s.stamp_ns <= last.stamp_ns]
-    controller = [s for s in statuses.controller if first.stamp_ns < s.stamp_ns <= last.stamp_ns]
+    inside = [s for s in statuses.robot.all() if first.stamp_ns < s.stamp_ns <= last.stamp_ns]
+    controller = [
+        s for s in statuses.controller.all() if first.stamp_ns < s.stamp_ns <= last.stamp_ns
+    ]
     return figures(first, last, inside, controller)
 
 
@@ -214,7 +205,7 @@ def _median(values: list[float]) -> float | None:
     return round(float(np.median(values)), 1) if values else None
 
 
-def start_robot(group: Children, python: str, log_dir: Path, cpus: frozenset[int] | None) -> None:
+def start_robot(group: Group, python: str, log_dir: Path, cpus: frozenset[int] | None) -> None:
     """The robot a gateway drives: a real rosmaster and the Baxter emulator (on the CPUs that
     are not the pair's: on hardware they are another machine). Their environment becomes ours,
     so the gateways started later find them."""
@@ -267,7 +258,7 @@ def _stack_settings(
     return settings, [*argv, "--log-level", "warning"]
 
 
-def loop_alone(group: Children, seconds: float, stack: Plan, router: str) -> dict[str, Any]:
+def loop_alone(group: Group, seconds: float, stack: Plan, router: str) -> dict[str, Any]:
     """The router, robot side and controller of ``bioimp up``'s plan, nothing else."""
     services = {s.name: s for s in stack.services}
     started: list[Child] = []
@@ -287,7 +278,7 @@ def loop_alone(group: Children, seconds: float, stack: Plan, router: str) -> dic
 
 
 def deployed(
-    group: Children,
+    group: Group,
     seconds: float,
     state_dir: Path,
     record: bool,
@@ -318,7 +309,7 @@ def deployed(
 
 
 def run(
-    group: Children,
+    group: Group,
     seconds: float,
     baseline_s: float,
     record: bool,
@@ -332,9 +323,7 @@ def run(
         if backend == "gateway":
             ros = ros_python(None)
             if ros is None:
-                raise BenchProcessError(
-                    "--backend gateway needs ROS 1's rospy (see docs/gateway.md)"
-                )
+                raise ChildFailed("--backend gateway needs ROS 1's rospy (see docs/gateway.md)")
             start_robot(group, ros, Path(tmp), other_cpus)
         alone_settings, _argv = _stack_settings(Path(tmp) / "alone", None, ros)
         alone_plan_first = plan(alone_settings)  # placed while this process may use every CPU
@@ -435,4 +424,4 @@ def rows(result: dict[str, Any]) -> list[tuple[str, Any, str]]:
     return out
 
 
-__all__ = ["BenchProcessError", "rows", "run"]
+__all__ = ["rows", "run"]

@@ -1,11 +1,8 @@
-"""Test support: wait on conditions, run bioimp subprocesses and always stop them."""
+"""Test support: wait on conditions, run bioimp subprocesses (bioimp.ops.process) and always
+stop them."""
 
 from __future__ import annotations
 
-import contextlib
-import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -13,7 +10,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
-from bioimp.experiments.launcher import PORT_ATTEMPTS, free_port, port_taken
+from bioimp.ops.process import Child, ChildFailed, PortTaken, free_port, on_free_port
+
+__all__ = ["REPO", "PortTaken", "Proc", "free_port", "gone", "on_free_port", "wait_until"]
 
 T = TypeVar("T")
 REPO = Path(__file__).resolve().parents[1]
@@ -41,27 +40,9 @@ def gone(pid: int) -> bool:
         return True
 
 
-class PortTaken(AssertionError):
-    """A child could not listen: another process took the port ``free_port()`` had found."""
-
-
-def on_free_port(start: Callable[[int], T], attempts: int = PORT_ATTEMPTS) -> T:
-    """``start(port)`` on a free port, again on another one while it raises PortTaken.
-
-    ``start`` starts the child and waits until it listens (``Proc.wait_output`` raises
-    PortTaken when the child says the port was taken).
-    """
-    for attempt in range(1, attempts + 1):
-        try:
-            return start(free_port())
-        except PortTaken:
-            if attempt == attempts:
-                raise
-    raise AssertionError("unreachable")
-
-
-class Proc:
-    """A ``bioimp`` subprocess whose output is captured to a file and which is always stopped."""
+class Proc(Child):
+    """A ``bioimp`` subprocess for tests: a :class:`bioimp.ops.process.Child` run from the
+    repository, its output in ``log_dir/<name>.log``; the ``procs`` fixture always stops it."""
 
     def __init__(
         self,
@@ -76,73 +57,25 @@ class Proc:
         """Run ``python -m module *args``; ``python`` defaults to this interpreter (the gateway
         tests pass a ROS-capable one), ``module`` to the ``bioimp`` CLI. ``prefix`` must exec
         the rest in the same process (e.g. ``ip netns exec NS``), so stopping still works."""
-        self.name = name
-        self.log_path = log_dir / f"{name}.log"
-        self._log = self.log_path.open("wb")
-        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        self.popen = subprocess.Popen(
-            [*prefix, python or sys.executable, "-m", module, *args],
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            env=full_env,
-            cwd=REPO,
-            start_new_session=True,
-        )
+        argv = [*prefix, python or sys.executable, "-m", module, *args]
+        super().__init__(name, argv, log_dir / f"{name}.log", env=env, cwd=REPO)
 
-    @property
-    def output(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text(errors="replace")
+    def wait_output(  # type: ignore[override]
+        self, text: str, timeout: float = 20.0, stop: threading.Event | None = None
+    ) -> None:
+        """Wait until it prints ``text``: PortTaken if it could not listen, AssertionError if
+        it exited or the time ran out."""
+        try:
+            super().wait_output(text, timeout, stop)
+        except PortTaken:
+            raise
+        except ChildFailed as exc:
+            raise AssertionError(str(exc)) from None
 
-    def alive(self) -> bool:
-        return self.popen.poll() is None
-
-    def wait_output(self, text: str, timeout: float = 20.0) -> None:
-        """Wait until it prints ``text``; PortTaken (and stopped) if it could not listen."""
-        wait_until(
-            lambda: text in (out := self.output) or not self.alive() or port_taken(out),
-            timeout,
-            f"{self.name} to print {text!r}",
-        )
-        out = self.output
-        if text not in out and port_taken(out):
-            self.stop()
-            raise PortTaken(f"{self.name}: its port was taken:\n{out[-1500:]}")
-        assert text in out, f"{self.name} exited early:\n{out[-3000:]}"
+    def stop(self, timeout: float = 5.0) -> int:  # type: ignore[override]
+        return super().stop(timeout)
 
     def signal(self, sig: int) -> None:
+        """``sig`` to it alone (not its group), e.g. the SIGINT of a Ctrl-C."""
         if self.alive():
             self.popen.send_signal(sig)
-
-    def _exited(self) -> bool:
-        """Whether it exited, without reaping it: until reaped, its zombie keeps the process
-        group id from being reused, so a SIGKILL to the group reaches only its own."""
-        if self.popen.returncode is not None:
-            return True
-        try:
-            return (
-                os.waitid(os.P_PID, self.popen.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
-                is not None
-            )
-        except ChildProcessError:
-            return self.popen.poll() is not None
-
-    def stop(self, timeout: float = 5.0) -> int:
-        """SIGTERM, SIGKILL after ``timeout``; then SIGKILL to what is left of its process
-        group (what it started and left behind). Returns its exit code."""
-        if not self._exited():
-            self.popen.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + timeout
-            pause = threading.Event()
-            while not self._exited() and time.monotonic() < deadline:
-                pause.wait(0.01)
-        with contextlib.suppress(ProcessLookupError, PermissionError):  # nothing left
-            os.killpg(self.popen.pid, signal.SIGKILL)
-        self.popen.wait(5)
-        self._log.close()
-        return int(self.popen.returncode)
-
-    def kill(self) -> None:
-        if not self._exited():
-            os.killpg(self.popen.pid, signal.SIGKILL)
-            self.popen.wait(5)

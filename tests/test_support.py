@@ -49,8 +49,9 @@ def test_a_child_failing_for_another_reason_is_not_started_again(
 
 
 def test_stop_kills_what_the_process_left_in_its_group(procs: Callable[..., Proc]) -> None:
-    # sh leaves a grandchild in the group, then becomes a server that SIGTERM ends.
-    left = 'sleep 600 & echo "grandchild $!"; exec "$@"'
+    # sh leaves a grandchild that ignores SIGTERM in the group, then becomes a server that
+    # SIGTERM ends: only the SIGKILL to the group after it ends the grandchild.
+    left = '(trap "" TERM; exec sleep 600) & echo "grandchild $!"; exec "$@"'
     server = procs(
         "0", "--bind", "127.0.0.1", module="http.server", prefix=("sh", "-c", left, "sh")
     )

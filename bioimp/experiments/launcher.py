@@ -12,24 +12,28 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import os
-import resource
-import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO
 
 import zenoh
 from pydantic import BaseModel
 
-from bioimp.ops.launcher import DIRECT_LINK, ChildSetup, pair_placement
-from bioimp.runtime.bus import alive, open_session, query, subscribe
+from bioimp.ops.process import (  # noqa: F401 (tests/services/baxter_gateway/conftest.py still imports them from here)
+    DIRECT_LINK,
+    PORT_ATTEMPTS,
+    Child,
+    ChildFailed,
+    bioimp_argv,
+    ensure_alive,
+    pair_placement,
+    port_taken,
+    router_on_free_port,
+    wait_for,
+)
+from bioimp.runtime.bus import Node, query
 from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
@@ -71,104 +75,17 @@ class StackError(RuntimeError):
     """A process of the stack failed to start or died: the run is not an experiment."""
 
 
-def free_port() -> int:
-    """A loopback port free now. Another process may take it before the child listens on it:
-    start the child with ``port_taken`` in mind (pick another port and start it again)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-PORT_ATTEMPTS = 5
-
-
-def port_taken(output: str) -> bool:
-    """Whether a child's output says it could not listen because the port was taken.
-
-    Zenoh and uvicorn report the bind failure only as text; both quote the OS's EADDRINUSE
-    message, which is what this looks for.
-    """
-    return "address already in use" in output.lower()
-
-
 def _cpu_list(cpus: frozenset[int] | None) -> str:
     return "any CPU" if cpus is None else "CPU " + ",".join(map(str, sorted(cpus)))
 
 
-def chain_setup() -> ChildSetup:
-    """The pre-exec setup of a lockstep-chain process, placed as ``run_stack`` places it
-    (for processes started by other launchers, e.g. the benchmarks').
-
-    The chain also runs SCHED_BATCH: a woken thread then waits for the running one to block
-    instead of preempting it, so a hand-off is one context switch, not three (the woken
-    thread would preempt the waker only to wait for the GIL it holds); ~15 % more steps/s on
-    this VM."""
-    return ChildSetup(pair_placement()[0], batch=True)
-
-
-class Process:
-    """One ``bioimp`` subprocess in its own process group, output to ``log_dir/<name>.log``."""
-
-    def __init__(
-        self,
-        name: str,
-        args: Sequence[str],
-        log_dir: Path,
-        cpus: frozenset[int] | None = None,
-        batch: bool = False,
-    ) -> None:
-        self.name = name
-        self.args = list(args)
-        self.cpus = cpus
-        """The CPUs it (every thread of it) runs on; None: wherever the OS puts it."""
-        self.log_path = log_dir / f"{name}.log"
-        self._log: IO[bytes] = self.log_path.open("wb")
-        self.popen = subprocess.Popen(
-            [sys.executable, "-m", "bioimp.cli", *args],
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            start_new_session=True,  # Ctrl-C reaches the experiment only; it stops us in order
-            preexec_fn=ChildSetup(cpus, batch),
-        )
-        self.started = time.monotonic()
-        self.cpu_s: float | None = None
-        """CPU seconds (user + system) the process used, known once it is reaped."""
-
-    def _reap(self, wait: float | None) -> int | None:
-        """poll/wait; the process's CPU time is the children's-usage delta across the reap."""
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        code = self.popen.poll() if wait is None else self.popen.wait(wait)
-        if code is not None and self.cpu_s is None:
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            self.cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        return code
-
-    def alive(self) -> bool:
-        return self._reap(None) is None
-
-    def output(self) -> str:
-        if not self._log.closed:  # stop() closes it; its output stays readable from the file
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def tail(self, lines: int = 25) -> str:
-        return "\n".join(self.output().splitlines()[-lines:])
-
-    def stop(self, timeout: float = STOP_TIMEOUT_S) -> int:
-        if self.alive():
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.popen.pid, signal.SIGTERM)
-            try:
-                self._reap(timeout)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop within %.0f s: killing it", self.name, timeout)
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.popen.pid, signal.SIGKILL)
-                self._reap(5)
-        self._log.close()
-        return int(self.popen.returncode)
+@contextlib.contextmanager
+def _stack_errors() -> Iterator[None]:
+    """A child that failed (exited, never ready) makes the run no experiment: StackError."""
+    try:
+        yield
+    except ChildFailed as exc:
+        raise StackError(str(exc)) from exc
 
 
 @dataclass
@@ -181,7 +98,7 @@ class StackRun:
     cpu_s: dict[str, float] = field(default_factory=dict)
     """CPU seconds each process used over its whole life (start-up included)."""
     cpus: dict[str, list[int]] = field(default_factory=dict)
-    """The CPUs each pinned process ran on (empty: none pinned, see bioimp.ops.launcher.pair_placement)."""
+    """The CPUs each pinned process ran on (empty: none pinned, see bioimp.ops.process.pair_placement)."""
 
 
 @dataclass(frozen=True)
@@ -205,34 +122,12 @@ Progress = Callable[[float, float], None]
 """Called with (simulated seconds done, simulated seconds planned)."""
 
 
-def _wait(
-    what: str,
-    condition: Callable[[], object],
-    procs: Sequence[Process],
-    stop: threading.Event,
-    timeout: float = STARTUP_TIMEOUT_S,
-) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        for proc in procs:
-            if not proc.alive():
-                raise StackError(
-                    f"{proc.name} exited ({proc.popen.returncode}) while waiting for "
-                    f"{what}:\n{proc.tail()}"
-                )
-        if stop.is_set():
-            raise KeyboardInterrupt
-        if time.monotonic() > deadline:
-            raise StackError(f"timed out after {timeout:.0f} s waiting for {what}")
-        stop.wait(0.05)
-
-
 def run_stack(
     config: StackConfig, stop: threading.Event, progress: Progress | None = None
 ) -> StackRun:
     """Run the stack once; raises StackError if any part fails, KeyboardInterrupt on ``stop``."""
     config.log_dir.mkdir(parents=True, exist_ok=True)
-    started: list[Process] = []
+    started: list[Child] = []
     chain_cpus, other_cpus = pair_placement()
     if chain_cpus is not None:
         log.info(
@@ -241,41 +136,41 @@ def run_stack(
             _cpu_list(other_cpus),
         )
 
-    def start(name: str, *args: str, chain: bool = False) -> Process:
-        proc = Process(name, args, config.log_dir, chain_cpus if chain else other_cpus, chain)
-        started.append(proc)
-        return proc
+    def start(name: str, *args: str, chain: bool = False) -> Child:
+        cpus = chain_cpus if chain else other_cpus
+        child = Child(
+            name, bioimp_argv(*args), config.log_dir / f"{name}.log", cpus=cpus, batch=chain
+        )
+        started.append(child)
+        return child
 
     exit_codes: dict[str, int] = {}
     try:
         router_config = config.log_dir / "router.json5"
         router_config.write_text(ROUTER_CONFIG)
         direct = (*DIRECT_LINK, "--zenoh-config", str(router_config))
-        endpoint, router = _start_router(start, router_config, stop)
+        with _stack_errors():
+            endpoint, router = router_on_free_port(
+                lambda at: start(
+                    "router", "router", "--listen", at, "--zenoh-config", str(router_config)
+                ),
+                STARTUP_TIMEOUT_S,
+                stop,
+            )
         connect = ["--connect", endpoint, "--robot", config.robot]
-        with open_session(ServiceSettings(connect=[endpoint]), stop=stop, wait_s=10) as session:
-            recorder_status: list[RecorderStatus] = []
-            robot_status: list[RobotStatus] = []
+        with Node.open(ServiceSettings(connect=[endpoint]), stop=stop, wait_s=10) as node:
             rejects = RejectCounter("experiment")
-            subs = [
-                subscribe(
-                    session,
-                    keys.status(config.robot, "recorder"),
-                    RecorderStatus,
-                    lambda m, _s: recorder_status.append(m),
-                    rejects,
-                ),
-                subscribe(
-                    session,
-                    keys.status(config.robot, "robot"),
-                    RobotStatus,
-                    lambda m, _s: robot_status.append(m),
-                    rejects,
-                ),
-            ]
+            recorder_status = node.status_log(
+                keys.status(config.robot, "recorder"), RecorderStatus, rejects, keep=16
+            )
+            robot_status = node.status_log(
+                keys.status(config.robot, "robot"), RobotStatus, rejects, keep=16
+            )
 
-            def token(service: keys.ServiceName) -> Callable[[], bool]:
-                return lambda: bool(alive(session, keys.health(config.robot, service), 0.5))
+            def ready(child: Child, service: keys.ServiceName) -> None:
+                with _stack_errors():
+                    key = keys.health(config.robot, service)
+                    child.wait_alive(node.session, key, STARTUP_TIMEOUT_S, stop, started)
 
             recorder = start(
                 "recorder",
@@ -285,7 +180,7 @@ def run_stack(
                 *connect,
                 *direct,
             )
-            _wait("the recorder's subscription", token("recorder"), started, stop)
+            ready(recorder, "recorder")  # its subscription is routed once its token is seen
             controller = start(
                 "controller",
                 "controller",
@@ -298,14 +193,14 @@ def run_stack(
                 *direct,
                 chain=True,
             )
-            _wait("the controller", token("controller"), started, stop)
+            ready(controller, "controller")
             limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
-            _set(session, keys.limits(config.robot), limits, "limits", started, stop)
+            _set(node.session, keys.limits(config.robot), limits, "limits", started, stop)
             ack = None
             if config.gains is not None:
                 # immediate: the run starts from these gains, not from a filter towards them
                 gains = config.gains.model_copy(update={"immediate": True})
-                ack = _set(session, keys.gains(config.robot), gains, "gains", started, stop)
+                ack = _set(node.session, keys.gains(config.robot), gains, "gains", started, stop)
 
             sim = start(
                 "sim",
@@ -334,8 +229,9 @@ def run_stack(
                 _check_alive(others)
                 if stop.is_set():
                     raise KeyboardInterrupt
-                if progress is not None and robot_status and robot_status[-1].sim_time is not None:
-                    progress(min(robot_status[-1].sim_time, config.duration), config.duration)
+                latest = robot_status.latest
+                if progress is not None and latest is not None and latest.sim_time is not None:
+                    progress(min(latest.sim_time, config.duration), config.duration)
                 stop.wait(0.1)
             wall = time.monotonic() - sim_start
             exit_codes["sim"] = sim.stop()
@@ -343,26 +239,25 @@ def run_stack(
                 raise StackError(f"the sim exited with {exit_codes['sim']}:\n{sim.tail()}")
             if progress is not None:
                 progress(config.duration, config.duration)
-            exit_codes["controller"] = controller.stop()
+            exit_codes["controller"] = controller.stop(STOP_TIMEOUT_S)
             quiet_since = time.time_ns()
 
             # Everything the sim and controller sent has left them before they exited; a
             # recorder status stamped after that with an empty queue has it all in its writer.
             def caught_up() -> bool:
-                last = recorder_status[-1] if recorder_status else None
+                last = recorder_status.latest
                 return last is not None and last.stamp_ns > quiet_since and last.queue_depth == 0
 
-            _wait(
-                "the recorder to catch up",
-                caught_up,
-                [recorder, router],
-                stop,
-                timeout=RECORDER_CLOSE_TIMEOUT_S,
-            )
-            for sub in subs:
-                sub.undeclare()
+            with _stack_errors():
+                wait_for(
+                    caught_up,
+                    RECORDER_CLOSE_TIMEOUT_S,
+                    "the recorder to catch up",
+                    [recorder, router],
+                    stop,
+                )
         exit_codes["recorder"] = recorder.stop(RECORDER_CLOSE_TIMEOUT_S)
-        exit_codes["router"] = router.stop()
+        exit_codes["router"] = router.stop(STOP_TIMEOUT_S)
         if exit_codes["recorder"] != 0:
             raise StackError(
                 f"the recorder exited with {exit_codes['recorder']}:\n{recorder.tail()}"
@@ -372,37 +267,13 @@ def run_stack(
         return StackRun(config.mcap, wall, exit_codes, ack, cpu, cpus)
     finally:
         for proc in reversed(started):  # robot side first: never a commanded arm without a sim
-            if proc.alive():
+            if proc.returncode is None:
                 proc.stop(RECORDER_CLOSE_TIMEOUT_S if proc.name == "recorder" else STOP_TIMEOUT_S)
 
 
-def _start_router(
-    start: Callable[..., Process], config: Path, stop: threading.Event
-) -> tuple[str, Process]:
-    """The run's private router on a free port (another one if that was taken meanwhile)."""
-    for attempt in range(1, PORT_ATTEMPTS + 1):
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        router = start("router", "router", "--listen", endpoint, "--zenoh-config", str(config))
-
-        def ready(router: Process = router) -> bool:
-            return "router ready" in router.output()
-
-        try:
-            _wait("the router", ready, [router], stop)
-            return endpoint, router
-        except StackError:
-            if attempt == PORT_ATTEMPTS or not port_taken(router.output()):
-                raise
-            router.stop()
-    raise AssertionError("unreachable")
-
-
-def _check_alive(procs: Sequence[Process]) -> None:
-    for proc in procs:
-        if not proc.alive():
-            raise StackError(
-                f"{proc.name} died ({proc.popen.returncode}) during the run:\n{proc.tail()}"
-            )
+def _check_alive(procs: Sequence[Child]) -> None:
+    with _stack_errors():
+        ensure_alive(*procs)
 
 
 def _set(
@@ -410,7 +281,7 @@ def _set(
     key: str,
     value: BaseModel,
     what: str,
-    procs: Sequence[Process],
+    procs: Sequence[Child],
     stop: threading.Event,
 ) -> Ack:
     """Set ``value`` through the contract's queryable, the way an operator would."""

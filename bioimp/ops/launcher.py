@@ -1,31 +1,25 @@
 """A small process supervisor: start services, restart crashed ones with backoff, stop in order.
 
-Each service runs in a process group (a session) of its own, so that
-
-- a Ctrl-C in the terminal reaches only the launcher, which then stops the services in the
-  order it chooses (robot side first) instead of all of them at once, and
-- stopping a service signals its whole group: nothing it spawned is left behind.
-
-Children also get ``PR_SET_PDEATHSIG``: if the launcher itself is killed (SIGKILL, OOM), the
-kernel sends them SIGTERM, so a dead launcher does not leave a headless robot stack running.
-The kernel sends that signal when the *thread* that forked exits, which is why every start and
-restart happens on the thread that calls :meth:`Launcher.run`.
+Each service is a :class:`bioimp.ops.process.Child`: its own process group (a Ctrl-C in the
+terminal reaches only the launcher, which stops the services robot side first; stopping one
+signals its whole group) and ``PR_SET_PDEATHSIG`` (a launcher killed by SIGKILL or the OOM
+killer leaves no headless robot stack running). The kernel sends that signal when the
+*thread* that forked exits, which is why every start and restart happens on the thread that
+calls :meth:`Launcher.run`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import os
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-PR_SET_PDEATHSIG = 1
+from bioimp.ops.process import Child, describe_exit
+
 USAGE_ERROR = 2
 """Exit code of argparse and of invalid settings: restarting cannot fix it."""
 
@@ -62,115 +56,22 @@ class Service:
     fatal_exit_codes: frozenset[int] = frozenset({USAGE_ERROR})
     """Exit codes that restarting cannot fix (a bad command line, a missing dependency)."""
     cpus: frozenset[int] | None = None
-    """The CPUs it may run on (None: any); see ``pair_placement``."""
+    """The CPUs it may run on (None: any); see ``bioimp.ops.process.pair_placement``."""
     restart_argv: Callable[[int], list[str]] | None = None
     """The command line of start number n >= 2, when a restart must differ (a new file)."""
-    popen: subprocess.Popen[bytes] | None = field(default=None, repr=False)
-    started_at: float = 0.0
+    child: Child | None = field(default=None, repr=False)
+    """The running (or exited, not yet reaped) process; None between runs."""
     starts: int = 0
     crashes_in_a_row: int = 0
     restart_at: float | None = None
 
     @property
     def pid(self) -> int | None:
-        return None if self.popen is None else self.popen.pid
+        return None if self.child is None else self.child.pid
 
     def running(self) -> bool:
-        """True until the process has exited; never reaps it (see :func:`reap`)."""
-        if self.popen is None or self.popen.returncode is not None:
-            return False
-        try:
-            info = os.waitid(os.P_PID, self.popen.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
-        except ChildProcessError:
-            return self.popen.poll() is None
-        return info is None
-
-    def reap(self) -> int:
-        """Kill what is left of its group, then collect the exit code.
-
-        Until it is reaped, the exited leader's zombie keeps the group id reserved, so the
-        SIGKILL cannot reach an unrelated process that happens to reuse the number.
-        """
-        assert self.popen is not None
-        if self.popen.returncode is None:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.popen.pid, signal.SIGKILL)
-        return self.popen.wait()
-
-
-def describe_exit(code: int) -> str:
-    if code < 0:
-        try:
-            return f"killed by {signal.Signals(-code).name}"
-        except ValueError:
-            return f"killed by signal {-code}"
-    return f"exit code {code}"
-
-
-_libc = ctypes.CDLL(None, use_errno=True)
-_prctl = _libc.prctl
-_sched_setaffinity = _libc.sched_setaffinity
-_sched_setscheduler = _libc.sched_setscheduler
-"""Resolved in the parent: between fork and exec the child (forked from a process with Zenoh
-threads) must do as little as possible, so it makes these calls on ready-made arguments and
-nothing else."""
-_NO_PRIORITY = ctypes.c_int(0)
-"""struct sched_param for SCHED_BATCH, which takes priority 0."""
-
-
-def _cpu_mask(cpus: frozenset[int]) -> ctypes.Array[ctypes.c_uint64]:
-    mask = (ctypes.c_uint64 * (max(cpus) // 64 + 1))()
-    for cpu in cpus:
-        mask[cpu // 64] |= 1 << (cpu % 64)
-    return mask
-
-
-class ChildSetup:
-    """Runs in the child before exec: SIGTERM when the parent dies (leaving no stack behind;
-    exits at once if the parent died before prctl took effect), the CPUs it may use and, if
-    asked, SCHED_BATCH; every thread it starts inherits both."""
-
-    def __init__(self, cpus: frozenset[int] | None = None, batch: bool = False) -> None:
-        self._mask = None if cpus is None else _cpu_mask(cpus)
-        self._batch = batch
-        self._parent_pid = os.getpid()
-
-    def __call__(self) -> None:
-        _prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
-        if os.getppid() != self._parent_pid:
-            os._exit(1)
-        if self._mask is not None:
-            _sched_setaffinity(0, ctypes.sizeof(self._mask), self._mask)
-        if self._batch:
-            _sched_setscheduler(0, os.SCHED_BATCH, ctypes.byref(_NO_PRIORITY))
-
-
-DIRECT_LINK = ("--mode", "peer", "--listen", "tcp/127.0.0.1:0")
-"""The real-time pair (and the experiments' recorder) run as Zenoh peers: they find each
-other through the router (gossip), then every state, command and adaptation message takes a
-direct loopback link instead of two hops through the router, which then carries nothing of
-the loop (its CPU time over an experiment fell from 5.4 s to 0.4 s; lockstep ran ~30 % faster,
-the realtime loop's answered share rose from 92 % to 99.5 %: docs/benchmarks.md)."""
-
-
-def pair_placement(
-    allowed: frozenset[int] | None = None,
-) -> tuple[frozenset[int] | None, frozenset[int] | None]:
-    """(CPUs of the real-time pair, CPUs of everything else); (None, None) on one CPU.
-
-    The pair is the robot side and the controller. They hand each state and command to each
-    other and are never busy at the same time, so one CPU serves both; on one CPU every
-    hand-off (Zenoh's receive thread, the loop thread, the answer) is a local wake-up, while
-    across CPUs each one wakes another CPU, which on this 2-vCPU VM costs ~100 us (a raw Zenoh
-    ping-pong of two processes: 3 200 round trips/s free, 15 600/s on one CPU). The router,
-    supervisor and recorder take the other CPUs, so they never delay the pair. Used for the
-    lockstep experiments and for the realtime stack of ``bioimp up`` (docs/benchmarks.md).
-    """
-    allowed = frozenset(os.sched_getaffinity(0)) if allowed is None else allowed
-    if len(allowed) < 2:
-        return None, None
-    pair = frozenset({max(allowed)})
-    return pair, allowed - pair
+        """True until the process has exited; never reaps it."""
+        return self.child is not None and self.child.alive()
 
 
 class Launcher:
@@ -236,29 +137,25 @@ class Launcher:
         argv = service.argv
         if number > 1 and service.restart_argv is not None:
             argv = service.restart_argv(number)
-        with self.log_path(service).open("ab") as log:
-            log.write(f"--- start {number}: {' '.join(argv)}\n".encode())
-            log.flush()
-            try:
-                service.popen = subprocess.Popen(
-                    argv,
-                    stdin=subprocess.DEVNULL,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    env={**os.environ, "PYTHONUNBUFFERED": "1", **(service.env or {})},
-                    start_new_session=True,
-                    preexec_fn=ChildSetup(service.cpus),
-                )
-            except OSError as exc:  # no such program, not executable: no retry helps
-                self.say(f"{service.name}: cannot start {argv[0]}: {exc}")
-                service.restart_at = None
-                self.exit_code = 1
-                return
-        service.started_at = time.monotonic()
+        try:
+            service.child = Child(
+                service.name,
+                argv,
+                self.log_path(service),
+                env=service.env,
+                cpus=service.cpus,
+                append=True,
+                header=f"--- start {number}: {' '.join(argv)}\n",
+            )
+        except OSError as exc:  # no such program, not executable: no retry helps
+            self.say(f"{service.name}: cannot start {argv[0]}: {exc}")
+            service.restart_at = None
+            self.exit_code = 1
+            return
         service.starts += 1
         service.restart_at = None
         verb = "started" if service.starts == 1 else "restarted"
-        self.say(f"{service.name}: {verb} (pid {service.popen.pid})")
+        self.say(f"{service.name}: {verb} (pid {service.child.pid})")
 
     def _supervise_once(self) -> None:
         now = time.monotonic()
@@ -267,11 +164,11 @@ class Launcher:
                 if now >= service.restart_at:
                     self._start(service)
                 continue
-            if service.popen is None or service.running():
+            if service.child is None or service.running():
                 continue
-            code = service.reap()
-            service.popen = None
-            ran_s = now - service.started_at
+            code = service.child.reap()
+            ran_s = now - service.child.started_at
+            service.child = None
             last = self._last_log_line(service)
             detail = f" — last output: {last}" if last else ""
             if code in service.fatal_exit_codes or not service.restart:
@@ -304,37 +201,32 @@ class Launcher:
         for index, stage in enumerate(stages):
             members = [s for s in self.services if s.stage == stage and s.running()]
             for service in members:
-                self._kill_group(service, signal.SIGTERM)
+                if service.child is not None:
+                    service.child.signal_group(signal.SIGTERM)
             later = len(stages) - index - 1
             self._wait_exit(members, deadline - later * self.stage_reserve_s)
         self._wait_exit(self.services, deadline)
         for service in sorted(self.services, key=lambda s: s.stage):
-            if service.popen is not None:
+            if service.child is not None:
                 self.say(f"{service.name}: did not stop in time; killing it")
                 self._collect(service)
 
     # --- helpers --------------------------------------------------------------------------
 
     def _collect(self, service: Service) -> None:
-        self.say(f"{service.name}: stopped ({describe_exit(service.reap())})")
-        service.popen = None
+        assert service.child is not None
+        self.say(f"{service.name}: stopped ({describe_exit(service.child.reap())})")
+        service.child = None
 
     def _wait_exit(self, services: Sequence[Service], deadline: float) -> None:
         """Reap (and report) each of ``services`` as it exits, until all did or ``deadline``."""
         while not self.force.is_set():
             for service in services:
-                if service.popen is not None and not service.running():
+                if service.child is not None and not service.running():
                     self._collect(service)
-            if all(s.popen is None for s in services) or time.monotonic() >= deadline:
+            if all(s.child is None for s in services) or time.monotonic() >= deadline:
                 return
             self.force.wait(0.01)
-
-    @staticmethod
-    def _kill_group(service: Service, sig: int) -> None:
-        if service.popen is None or service.popen.returncode is not None:
-            return
-        with contextlib.suppress(ProcessLookupError, PermissionError):  # gone already
-            os.killpg(service.popen.pid, sig)
 
     def _last_log_line(self, service: Service) -> str:
         try:

@@ -26,19 +26,23 @@ import statistics
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field
 
-from bioimp.experiments.launcher import PORT_ATTEMPTS, Process, free_port, port_taken
+from bioimp.ops.health import http_ok
+from bioimp.ops.process import Child, Group, on_free_port, router_on_free_port, wait_for
+from bioimp.runtime.bus import Node
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
-from bioimp.runtime.settings import CommandSettings
+from bioimp.runtime.settings import CommandSettings, ServiceSettings
+from schemas import keys
 
 PERTURB_LINKS = ("left_lower_forearm", "left_upper_forearm", "left_lower_elbow")
 SERVICES = ("router", "sim", "controller", "supervisor")
+ROBOT = keys.DEFAULT_ROBOT
+STARTUP_TIMEOUT_S = 90.0
 
 
 class SoakSettings(CommandSettings):
@@ -102,71 +106,66 @@ class Figures:
 
 
 class Stack:
+    """Router, sim, controller, supervisor; each ready by its liveliness token (the router by
+    its ready line: it declares none), the supervisor once its HTTP API answers too."""
+
     def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
+        self.group = Group(log_dir)
         self.endpoint = ""
         self.http_port = 0
-        self.procs: dict[str, Process] = {}
+        self.procs: dict[str, Child] = {}
         self.token = "soak-" + os.urandom(16).hex()
 
-    def start(self, name: str, args: list[str], ready: str, timeout: float = 90.0) -> None:
-        proc = self.procs[name] = Process(name, args, self.log_dir)
-        deadline = time.monotonic() + timeout
-        stop = threading.Event()
-        while ready not in proc.output():
-            if not proc.alive() or time.monotonic() > deadline:
-                raise RuntimeError(f"{name} did not start; see {proc.log_path}")
-            stop.wait(0.05)
+    def start(self, name: str, args: list[str]) -> Child:
+        proc = self.procs[name] = self.group.bioimp(name, *args)
+        return proc
 
-    def start_listening(self, name: str, args: Callable[[int], list[str]], ready: str) -> int:
-        """``start`` on a free port, another one if that was taken meanwhile; returns it."""
-        for attempt in range(1, PORT_ATTEMPTS + 1):
-            port = free_port()
-            try:
-                self.start(name, args(port), ready)
-                return port
-            except RuntimeError:
-                output = self.procs[name].output()
-                self.procs[name].stop()
-                if attempt == PORT_ATTEMPTS or not port_taken(output):
-                    raise
-        raise AssertionError("unreachable")
+    def start_all(self) -> Node:
+        """Start everything; returns a node on the stack's router (the caller closes it)."""
 
-    def start_all(self) -> None:
-        router_port = self.start_listening(
-            "router", lambda port: ["router", "--listen", f"tcp/127.0.0.1:{port}"], "router ready"
+        self.endpoint, _router = router_on_free_port(
+            lambda at: self.start("router", ["router", "--listen", at]), STARTUP_TIMEOUT_S
         )
-        self.endpoint = f"tcp/127.0.0.1:{router_port}"
-        connect = ["--connect", self.endpoint]
-        self.start(
-            "sim", ["sim", "--clock", "realtime", "--scenario", "sawing", *connect], "sim ready"
-        )
-        self.start("controller", ["controller", "--preset", "sawing", *connect], "controller ready")
-        tokens = self.log_dir / "tokens"
-        tokens.write_text(f"soak:{self.token}\n")
-        tokens.chmod(0o600)
-        args = ["supervisor", "--token-file", str(tokens)]
-        args += ["--state-dir", str(self.log_dir / "supervisor"), *connect]
-        self.http_port = self.start_listening(
-            "supervisor", lambda port: [*args, "--port", str(port)], "supervisor ready"
-        )
+        node = Node.open(ServiceSettings(connect=[self.endpoint]), wait_s=10)
+        try:
+            connect = ["--connect", self.endpoint]
+            sim = self.start(
+                "sim", ["sim", "--clock", "realtime", "--scenario", "sawing", *connect]
+            )
+            sim.wait_alive(node.session, keys.health(ROBOT, "robot"), STARTUP_TIMEOUT_S)
+            controller = self.start("controller", ["controller", "--preset", "sawing", *connect])
+            controller.wait_alive(node.session, keys.health(ROBOT, "controller"), STARTUP_TIMEOUT_S)
+            tokens = self.group.log_dir / "tokens"
+            tokens.write_text(f"soak:{self.token}\n")
+            tokens.chmod(0o600)
+            args = ["supervisor", "--token-file", str(tokens)]
+            args += ["--state-dir", str(self.group.log_dir / "supervisor"), *connect]
+
+            def supervisor(port: int) -> None:
+                self.http_port = port
+                proc = self.start("supervisor", [*args, "--port", str(port)])
+                proc.wait_alive(node.session, keys.health(ROBOT, "supervisor"), STARTUP_TIMEOUT_S)
+                # Its token comes with the app's start-up, before uvicorn listens.
+                url = f"http://127.0.0.1:{port}/api/v1/healthz"
+                wait_for(lambda: http_ok(url, 1.0), STARTUP_TIMEOUT_S, "its HTTP API", [proc])
+
+            on_free_port(supervisor)
+        except BaseException:
+            node.close()
+            raise
+        return node
 
     def exited(self) -> dict[str, int]:
-        return {n: int(p.popen.returncode) for n, p in self.procs.items() if not p.alive()}
+        return {n: p.reap() for n, p in self.procs.items() if p.exited()}
 
     def stop(self) -> None:
-        for name in reversed(SERVICES):
-            proc = self.procs.get(name)
-            if proc is not None:
-                proc.stop(5.0)
+        self.group.stop_all(5.0)  # supervisor, controller, sim, router: the reverse of start
 
 
 def soak(settings: SoakSettings, log_dir: Path) -> Figures:
     import httpx
 
     from bioimp.runtime import bus
-    from bioimp.runtime.settings import ServiceSettings
-    from schemas import keys
     from schemas.messages import Perturbation, Vec3
     from schemas.presets import preset
     from schemas.status import ControllerStatus, RobotStatus
@@ -174,29 +173,17 @@ def soak(settings: SoakSettings, log_dir: Path) -> Figures:
     figures = Figures()
     stack = Stack(log_dir)
     rng = random.Random(settings.seed)
-    robot = "baxter-left"
-    latest: dict[str, Any] = {}
+    robot = ROBOT
     try:
-        stack.start_all()
-        with bus.open_session(ServiceSettings(connect=[stack.endpoint]), wait_s=10) as session:
+        with stack.start_all() as node:
             rejects = bus.RejectCounter("soak")
-            subs = [
-                bus.subscribe(
-                    session,
-                    keys.status(robot, "controller"),
-                    ControllerStatus,
-                    lambda m, _s: latest.__setitem__("controller", m),
-                    rejects,
-                ),
-                bus.subscribe(
-                    session,
-                    keys.status(robot, "robot"),
-                    RobotStatus,
-                    lambda m, _s: latest.__setitem__("robot", m),
-                    rejects,
-                ),
-            ]
-            perturb = bus.Publisher(session, keys.perturb(robot), Perturbation, bus.TELEMETRY)
+            controller_status = node.status_log(
+                keys.status(robot, "controller"), ControllerStatus, rejects, keep=1
+            )
+            robot_status = node.status_log(
+                keys.status(robot, "robot"), RobotStatus, rejects, keep=1
+            )
+            perturb = node.publisher(keys.perturb(robot), Perturbation, bus.TELEMETRY)
             gains = [preset("sawing"), preset("sawing").model_copy(update={"a": 0.5, "b": 10.0})]
             api = httpx.Client(
                 base_url=f"http://127.0.0.1:{stack.http_port}/api/v1",
@@ -250,15 +237,14 @@ def soak(settings: SoakSettings, log_dir: Path) -> Figures:
                 if now >= next_rss:
                     next_rss += 1.0
                     for name, proc in stack.procs.items():
-                        value = rss_mb(proc.popen.pid)
+                        value = rss_mb(proc.pid)
                         if value is not None:
                             samples[name].append(value)
                 ticker.wait(max(0.0, min(next_gain, next_perturb, next_rss) - time.monotonic()))
             figures.duration_s = time.monotonic() - started
             figures.exited = stack.exited()
             api.close()
-            for sub in subs:
-                sub.undeclare()
+            latest_controller, latest_robot = controller_status.latest, robot_status.latest
     finally:
         stack.stop()
     if latencies:
@@ -279,8 +265,7 @@ def soak(settings: SoakSettings, log_dir: Path) -> Figures:
                 "late": round(late, 1),
             }
             figures.rss_growth_mb[name] = round(late - early, 1)
-    if "controller" in latest:
-        c = latest["controller"]
+    if (c := latest_controller) is not None:
         figures.controller = {
             "lifecycle": c.lifecycle,
             "ticks": c.ticks,
@@ -291,8 +276,7 @@ def soak(settings: SoakSettings, log_dir: Path) -> Figures:
             "gains_revision": c.gains_revision,
             "rejected": c.rejected,
         }
-    if "robot" in latest:
-        r = latest["robot"]
+    if (r := latest_robot) is not None:
         figures.robot = {
             "mode": r.mode,
             "steps": r.steps,

@@ -35,7 +35,8 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from bioimp.ops.launcher import DIRECT_LINK, USAGE_ERROR, Backoff, Launcher, Service, pair_placement
+from bioimp.ops.launcher import USAGE_ERROR, Backoff, Launcher, Service
+from bioimp.ops.process import DIRECT_LINK, bioimp_argv, pair_placement
 from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, RobotId
@@ -163,11 +164,6 @@ EXIT_NO_ROS = 3
 PROJECT = Path(__file__).resolve().parents[1]
 
 
-def bioimp_command(*args: str, python: str | None = None) -> list[str]:
-    """Run a bioimp subcommand with this very interpreter (the same environment as `up`)."""
-    return [python or sys.executable, "-m", "bioimp.cli", *args]
-
-
 def has_rospy(python: str) -> bool:
     # Locating the packages is enough: importing rospy takes seconds on a busy machine.
     probe = (
@@ -208,7 +204,7 @@ def plan(settings: UpSettings) -> Plan:
     if settings.backend == "sim":
         robot_side = Service(
             "robot",
-            bioimp_command(
+            bioimp_argv(
                 "sim",
                 "--clock",
                 "realtime",
@@ -223,7 +219,7 @@ def plan(settings: UpSettings) -> Plan:
     else:
         robot_side = Service(
             "robot",
-            bioimp_command(
+            bioimp_argv(
                 "gateway",
                 *common,
                 *identity("robot"),
@@ -236,7 +232,7 @@ def plan(settings: UpSettings) -> Plan:
     services = [
         Service(
             "router",
-            bioimp_command("router", "--listen", router, *identity(ROUTER)),
+            bioimp_argv("router", "--listen", router, *identity(ROUTER)),
             # Zenoh's log shows every message the ACL refuses.
             env={"RUST_LOG": ROUTER_RUST_LOG} if settings.secure else None,
             cpus=other_cpus,
@@ -244,7 +240,7 @@ def plan(settings: UpSettings) -> Plan:
         robot_side,
         Service(
             "controller",
-            bioimp_command(
+            bioimp_argv(
                 "controller",
                 *("--preset", PRESET_OF_SCENARIO[settings.scenario]),
                 # The law's increments are per 1 ms tick: Baxter publishes state at ~100 Hz,
@@ -258,7 +254,7 @@ def plan(settings: UpSettings) -> Plan:
         ),
         Service(
             "supervisor",
-            bioimp_command(
+            bioimp_argv(
                 "supervisor",
                 *("--host", settings.host, "--port", str(settings.port)),
                 *("--state-dir", str(supervisor_dir)),
@@ -272,7 +268,7 @@ def plan(settings: UpSettings) -> Plan:
         out = Path(settings.record).expanduser().resolve()
 
         def recorder(path: Path) -> list[str]:
-            return bioimp_command("record", "--out", str(path), *common, *identity("recorder"))
+            return bioimp_argv("record", "--out", str(path), *common, *identity("recorder"))
 
         services.append(
             Service(

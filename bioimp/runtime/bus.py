@@ -538,7 +538,14 @@ class StatusLog(Generic[S]):
     """Every valid message on ``key`` kept in arrival order (the last ``keep`` with ``keep``),
     for whoever reads statuses after the fact or waits for one: experiments, soak, benchmarks,
     tests. ``latest`` is the newest; ``wait(predicate, timeout_s)`` blocks until one matches.
+
+    No lock anywhere: appending to (and trimming) a list is atomic under the GIL, and a lock
+    shared with a Zenoh callback deadlocked the fault tests' observer (a garbage collection
+    ran Zenoh finalizers, which wait for callbacks, on a thread holding it). ``wait`` polls.
     """
+
+    POLL_S = 0.01
+    """How often ``wait`` looks again: statuses come at 1 Hz."""
 
     def __init__(
         self,
@@ -552,43 +559,43 @@ class StatusLog(Generic[S]):
         self.key = key
         self._messages: list[S] = []
         self._keep = keep
-        self._changed = threading.Condition()
         self._sub = subscribe(session, key, model, self._on_message, rejects)
 
     def _on_message(self, message: S, _sample: zenoh.Sample) -> None:
-        with self._changed:
-            self._messages.append(message)
-            if self._keep is not None and len(self._messages) > self._keep:
-                del self._messages[: len(self._messages) - self._keep]
-            self._changed.notify_all()
+        self._messages.append(message)
+        if self._keep is not None and len(self._messages) > self._keep:
+            del self._messages[: len(self._messages) - self._keep]
 
     @property
     def latest(self) -> S | None:
-        with self._changed:
-            return self._messages[-1] if self._messages else None
+        messages = self._messages
+        return messages[-1] if messages else None
 
     def all(self) -> list[S]:
-        with self._changed:
-            return list(self._messages)
+        return list(self._messages)
+
+    def since(self, stamp_ns: int) -> list[S]:
+        """The messages stamped at or after ``stamp_ns`` (wall clock, ns), in arrival order."""
+        return [m for m in self.all() if m.stamp_ns >= stamp_ns]
 
     def __len__(self) -> int:
-        with self._changed:
-            return len(self._messages)
+        return len(self._messages)
 
     def wait(self, predicate: Callable[[S], bool], timeout_s: float) -> S | None:
         """The first message (already kept or arriving within ``timeout_s``) that matches."""
         deadline = time.monotonic() + timeout_s
-        seen = 0
-        with self._changed:
-            while True:
-                for message in self._messages[seen:]:
+        pause = threading.Event()
+        tried: dict[int, S] = {}  # by id; holding them keeps their ids from being reused
+        while True:
+            for message in self.all():
+                if id(message) not in tried:
                     if predicate(message):
                         return message
-                seen = len(self._messages)
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._changed.wait(left)
+                    tried[id(message)] = message
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            pause.wait(min(left, self.POLL_S))
 
     def undeclare(self) -> None:
         self._sub.undeclare()

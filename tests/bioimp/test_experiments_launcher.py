@@ -5,9 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from bioimp.experiments.launcher import Process, port_taken
-from bioimp.ops.launcher import pair_placement
-from tests.support import PortTaken, on_free_port, wait_until
+from bioimp.ops.process import Child, bioimp_argv, pair_placement, router_on_free_port
 
 
 def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -> None:
@@ -19,20 +17,12 @@ def test_the_lockstep_chain_shares_one_cpu_and_the_listeners_take_the_others() -
 
 def router_on_a_free_port(
     log_dir: Path, cpus: frozenset[int] | None = None, batch: bool = False
-) -> Process:
-    def start(port: int) -> Process:
-        args = ["router", "--listen", f"tcp/127.0.0.1:{port}", "--no-realtime"]
-        router = Process("router", args, log_dir, cpus, batch=batch)
-        wait_until(lambda: "router ready" in router.output() or not router.alive(), 60, "router")
-        if not router.alive():
-            output = router.output()
-            router.stop()
-            if port_taken(output):
-                raise PortTaken(output[-1500:])
-            raise AssertionError(f"the router exited:\n{output[-3000:]}")
-        return router
+) -> Child:
+    def start(endpoint: str) -> Child:
+        args = bioimp_argv("router", "--listen", endpoint, "--no-realtime")
+        return Child("router", args, log_dir / "router.log", cpus=cpus, batch=batch)
 
-    return on_free_port(start)
+    return router_on_free_port(start)[1]
 
 
 def thread_cpus(pid: int) -> dict[int, frozenset[int]]:

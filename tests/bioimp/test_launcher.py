@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.experiments.launcher import port_taken
 from bioimp.ops.launcher import Backoff, Launcher, Service
+from bioimp.ops.process import port_taken
 from bioimp.runtime.bus import open_session
 from bioimp.runtime.settings import ServiceSettings
 from tests.support import REPO, PortTaken, free_port, gone, on_free_port, wait_until

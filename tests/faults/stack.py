@@ -13,7 +13,6 @@ from __future__ import annotations
 import bisect
 import os
 import signal
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -25,6 +24,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from bioimp.ops.health import http_ok
+from bioimp.ops.process import wait_for
 from bioimp.runtime import bus
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
@@ -62,53 +63,26 @@ class Observer:
     """Records the robot side's streams from the test process (never drives anything)."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = bus.open_session(ServiceSettings(connect=[endpoint]), wait_s=10)
+        self.node = bus.Node.open(ServiceSettings(connect=[endpoint]), wait_s=10)
+        self.session = self.node.session
         self.rejects = bus.RejectCounter("observer")
-        self._lock = threading.Lock()
+        # No lock in the callbacks: list.append is atomic under the GIL, and a garbage
+        # collection that runs Zenoh objects' finalizers while a Zenoh callback thread held
+        # our lock deadlocked this observer (every callback and the test waiting for 300 s).
         self.states: list[StateRecord] = []
         self.commands: list[CommandRecord] = []
-        self.robot_status: list[RobotStatus] = []
-        self.controller_status: list[ControllerStatus] = []
-        self.supervisor_status: list[SupervisorStatus] = []
-        self._subs = [
-            bus.subscribe(
-                self.session, keys.joint_state(ROBOT), JointState, self._on_state, self.rejects
-            ),
-            bus.subscribe(
-                self.session,
-                keys.joint_command(ROBOT),
-                JointCommand,
-                self._on_command,
-                self.rejects,
-            ),
-            bus.subscribe(
-                self.session,
-                keys.status(ROBOT, "robot"),
-                RobotStatus,
-                lambda m, _s: self._append(self.robot_status, m),
-                self.rejects,
-            ),
-            bus.subscribe(
-                self.session,
-                keys.status(ROBOT, "controller"),
-                ControllerStatus,
-                lambda m, _s: self._append(self.controller_status, m),
-                self.rejects,
-            ),
-            bus.subscribe(
-                self.session,
-                keys.status(ROBOT, "supervisor"),
-                SupervisorStatus,
-                lambda m, _s: self._append(self.supervisor_status, m),
-                self.rejects,
-            ),
-        ]
-
-    def _append(self, target: list[Any], value: Any) -> None:
-        # No lock: list.append is atomic under the GIL, and a garbage collection that runs
-        # Zenoh objects' finalizers while a Zenoh callback thread held our lock deadlocked
-        # this observer (every callback and the test waiting on it for 300 s).
-        target.append(value)
+        self.node.subscriber(keys.joint_state(ROBOT), JointState, self._on_state, self.rejects)
+        self.node.subscriber(
+            keys.joint_command(ROBOT), JointCommand, self._on_command, self.rejects
+        )
+        status = keys.status
+        self.robot_status = self.node.status_log(status(ROBOT, "robot"), RobotStatus, self.rejects)
+        self.controller_status = self.node.status_log(
+            status(ROBOT, "controller"), ControllerStatus, self.rejects
+        )
+        self.supervisor_status = self.node.status_log(
+            status(ROBOT, "supervisor"), SupervisorStatus, self.rejects
+        )
 
     def _on_state(self, state: JointState, _sample: zenoh.Sample) -> None:
         if state.sim_time is None or abs(time.time_ns() - state.stamp_ns) > 10**9:
@@ -120,51 +94,46 @@ class Observer:
             tuple(state.position),
             tuple(state.effort),
         )
-        self._append(self.states, record)
+        self.states.append(record)
 
     def _on_command(self, command: JointCommand, _sample: zenoh.Sample) -> None:
-        self._append(
-            self.commands,
-            CommandRecord(time.monotonic_ns(), command.state_seq, tuple(command.effort)),
+        self.commands.append(
+            CommandRecord(time.monotonic_ns(), command.state_seq, tuple(command.effort))
         )
 
     # --- reading ------------------------------------------------------------------------
 
     def states_since(self, since_ns: int) -> list[StateRecord]:
-        with self._lock:
-            states = list(self.states)
+        states = list(self.states)
         index = bisect.bisect_left([s.received_ns for s in states], since_ns)
         return states[index:]
 
     def commands_since(self, since_ns: int) -> list[CommandRecord]:
-        with self._lock:
-            return [c for c in self.commands if c.received_ns >= since_ns]
+        return [c for c in list(self.commands) if c.received_ns >= since_ns]
 
     def last_state(self) -> StateRecord | None:
-        with self._lock:
-            return self.states[-1] if self.states else None
+        states = self.states
+        return states[-1] if states else None
 
     def latest_robot_status(self) -> RobotStatus | None:
-        with self._lock:
-            return self.robot_status[-1] if self.robot_status else None
+        return self.robot_status.latest
 
     def latest_controller_status(self) -> ControllerStatus | None:
-        with self._lock:
-            return self.controller_status[-1] if self.controller_status else None
+        return self.controller_status.latest
 
     def robot_status_since(self, since_ns: int) -> list[RobotStatus]:
-        with self._lock:
-            return [s for s in self.robot_status if s.stamp_ns >= since_ns]
+        return self.robot_status.since(since_ns)
 
     def controller_status_since(self, since_ns: int) -> list[ControllerStatus]:
-        with self._lock:
-            return [s for s in self.controller_status if s.stamp_ns >= since_ns]
+        return self.controller_status.since(since_ns)
+
+    def supervisor_status_since(self, since_ns: int) -> list[SupervisorStatus]:
+        return self.supervisor_status.since(since_ns)
 
     def answering(self, last: int = 20) -> bool:
         """Each of the last ``last`` states received was answered by a command."""
-        with self._lock:
-            states = [s.seq for s in self.states[-last:]]
-            answered = {c.state_seq for c in self.commands[-3 * last :]}
+        states = [s.seq for s in self.states[-last:]]
+        answered = {c.state_seq for c in self.commands[-3 * last :]}
         return len(states) == last and all(seq in answered for seq in states[:-2])
 
     def commanding(self, since_ns: int, count: int = 50) -> bool:
@@ -193,9 +162,7 @@ class Observer:
         return {r.value.side: r.value for r in replies if r.value is not None}
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
-        self.session.close()
+        self.node.close()
 
 
 class Gravity:
@@ -259,11 +226,19 @@ class Stack:
     def state_dir(self) -> Path:
         return self.tmp_path / "supervisor-state"
 
-    def _start(self, name: str, args: list[str], ready: str, timeout: float = 90.0) -> Proc:
+    def _start(
+        self, name: str, args: list[str], service: keys.ServiceName | None, timeout: float = 90.0
+    ) -> Proc:
+        """Start it; ready once ``service``'s liveliness token is declared (the router, which
+        has none, once it prints its ready line)."""
         self.starts += 1
         proc = self.start_proc(*args, name=f"{name}-{self.starts}")
         self.procs[name] = proc
-        proc.wait_output(ready, timeout)
+        if service is None:
+            proc.wait_output("router ready", timeout)
+        else:
+            with bus.Node.open(ServiceSettings(connect=[self.endpoint]), wait_s=10) as node:
+                proc.wait_alive(node.session, keys.health(ROBOT, service), timeout)
         return proc
 
     def router(self) -> Proc:
@@ -271,19 +246,19 @@ class Stack:
 
         def start(port: int) -> Proc:
             self.port = port
-            return self._start("router", ["router", "--listen", self.endpoint], "router ready")
+            return self._start("router", ["router", "--listen", self.endpoint], None)
 
         return start(self.port) if self.port else on_free_port(start)
 
     def sim(self, *extra: str) -> Proc:
         args = ["sim", "--clock", "realtime", "--scenario", "sawing", "--connect", self.endpoint]
-        return self._start("sim", [*args, *extra], "sim ready")
+        return self._start("sim", [*args, *extra], "robot")
 
     def controller(self, *extra: str) -> Proc:
         # Real-time scheduling as deployed: without it, on a loaded 2-core machine the loop
         # starves and the robot side's 20 ms watchdog trips now and then.
         args = ["controller", "--preset", "sawing", "--connect", self.endpoint]
-        return self._start("controller", [*args, *extra], "controller ready")
+        return self._start("controller", [*args, *extra], "controller")
 
     @property
     def token_file(self) -> Path:
@@ -308,7 +283,10 @@ class Stack:
                 "--connect",
                 self.endpoint,
             ]
-            return self._start("supervisor", [*args, *extra], "supervisor ready")
+            proc = self._start("supervisor", [*args, *extra], "supervisor")
+            # Its token comes with the app's start-up, before uvicorn listens.
+            wait_for(lambda: http_ok(f"{self.url}/healthz", 1.0), 90, "its HTTP API", [proc])
+            return proc
 
         return start(self.http_port) if self.http_port else on_free_port(start)
 

@@ -77,8 +77,7 @@ class Env:
         def fresh() -> tuple[ControllerStatus, RobotStatus, SupervisorStatus] | None:
             c = [s for s in self.observer.controller_status_since(wall_ns)]
             r = [s for s in self.observer.robot_status_since(wall_ns)]
-            with self.observer._lock:
-                v = [s for s in self.observer.supervisor_status if s.stamp_ns >= wall_ns]
+            v = self.observer.supervisor_status_since(wall_ns)
             return (c[-1], r[-1], v[-1]) if c and r and v else None
 
         return wait_until(fresh, 15, "fresh status from controller, sim and supervisor")
@@ -285,7 +284,7 @@ def test_fuzzed_estop_and_perturb_samples(env: Env, corpora: Corpora, key: str) 
         latest = {
             "sim": env.observer.latest_robot_status(),
             "controller": env.observer.latest_controller_status(),
-            "supervisor": env.observer.supervisor_status[-1],
+            "supervisor": env.observer.supervisor_status.latest,
         }
         grown = {n: delta(latest[n].rejected, s.rejected) for n, s in receivers.items()}  # type: ignore[union-attr]
         return grown if all(total(g, reasons) >= COUNT for g in grown.values()) else None
