@@ -301,7 +301,7 @@ def deployed(
     finally:
         client.close()
         statuses.close()
-        code = up.stop(timeout=15)
+        code = up.stop(15)
     result["up_exit_code"] = code
     if out is not None:
         result["recording_bytes"] = out.stat().st_size if out.exists() else None

@@ -339,7 +339,12 @@ class Child:
         from bioimp.runtime.bus import watch_liveliness  # not for `bioimp up`'s start: no Zenoh
 
         up = threading.Event()
-        sub = watch_liveliness(session, key, lambda _key, is_alive: is_alive and up.set())
+
+        def on_change(_key: str, is_alive: bool) -> None:
+            if is_alive:
+                up.set()
+
+        sub = watch_liveliness(session, key, on_change)
         try:
             wait_for(up.is_set, timeout_s, f"{self.name}'s token {key}", [self, *watch], stop)
         finally:

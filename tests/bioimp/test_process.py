@@ -76,6 +76,7 @@ def test_a_child_follows_a_parent_killed_with_sigkill(tmp_path: Path) -> None:
             60,
             "the parent's child",
         )
+        assert line is not None
         pid = int(line.split()[1])
         assert not gone(pid)
         parent.kill()  # SIGKILL: the parent cannot stop its child itself
