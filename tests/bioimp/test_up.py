@@ -16,7 +16,7 @@ import httpx
 import pytest
 import zenoh
 
-from bioimp.ops.launcher import pair_placement
+from bioimp.ops.process import pair_placement
 from bioimp.ops.secure import CONFIG, ROUTER_RUST_LOG
 from bioimp.ops.up import UpSettings, add_arguments, plan
 from bioimp.runtime.bus import open_session, query, subscribe
