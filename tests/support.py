@@ -58,7 +58,10 @@ class Proc(Child):
         tests pass a ROS-capable one), ``module`` to the ``bioimp`` CLI. ``prefix`` must exec
         the rest in the same process (e.g. ``ip netns exec NS``), so stopping still works."""
         argv = [*prefix, python or sys.executable, "-m", module, *args]
-        super().__init__(name, argv, log_dir / f"{name}.log", env=env, cwd=REPO)
+        # No pre-exec code (as before the one process module): a controller forked from a
+        # test process with Zenoh threads hung before its exec in the fault tests.
+        path = log_dir / f"{name}.log"
+        super().__init__(name, argv, path, env=env, cwd=REPO, die_with_parent=False)
 
     def wait_output(  # type: ignore[override]
         self, text: str, timeout: float = 20.0, stop: threading.Event | None = None

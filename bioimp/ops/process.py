@@ -190,6 +190,8 @@ class Child:
 
     ``setup`` replaces the default ``ChildSetup(cpus, batch)``; ``header`` is written to the
     log before the child starts (with ``append``, one line per start of a restarted service).
+    ``die_with_parent=False`` (and no CPUs, no batch) runs no Python between fork and exec:
+    the tests' children, forked from a pytest process full of Zenoh threads, hung there.
     Raises OSError when the program cannot be started.
     """
 
@@ -206,8 +208,11 @@ class Child:
         setup: Callable[[], None] | None = None,
         append: bool = False,
         header: str | None = None,
+        die_with_parent: bool = True,
     ) -> None:
         self.name = name
+        if setup is None and (die_with_parent or cpus is not None or batch):
+            setup = ChildSetup(cpus, batch)
         self.argv = list(argv)
         self.cpus = cpus
         """The CPUs it (every thread of it) runs on; None: wherever the OS puts it."""
@@ -224,7 +229,7 @@ class Child:
                 env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
                 cwd=cwd,
                 start_new_session=True,
-                preexec_fn=setup or ChildSetup(cpus, batch),
+                preexec_fn=setup,
             )
         self.started_at = time.monotonic()
         self.cpu_s: float | None = None

@@ -28,7 +28,7 @@ from bioimp.runtime.bus import (
 )
 from bioimp.runtime.settings import ServiceSettings
 from schemas import Ack, ErrorReply, Gains, keys, preset
-from schemas.messages import Message
+from schemas.messages import Message, Perturbation, Vec3
 from tests.conftest import client_settings
 from tests.schemas.test_messages import examples
 from tests.support import Proc, on_free_port, wait_until
@@ -226,3 +226,25 @@ def test_a_status_log_keeps_messages_in_order_and_waits_for_one(router: str) -> 
         sender.session.put(key, b"{not json")
         wait_until(lambda: rejects.total == 1, 10, "the malformed status to be counted")
         assert len(log) == 3
+
+
+def test_a_status_log_reads_the_messages_stamped_since_a_time(router: str) -> None:
+    key = keys.perturb(ROBOT)
+    template = Perturbation(seq=0, stamp_ns=1, link="left_hand", force=Vec3(x=1.0), duration_s=0.1)
+    with (
+        Node.open(client_settings(router), wait_s=5) as watcher,
+        Node.open(client_settings(router), wait_s=5) as sender,
+    ):
+        log = watcher.status_log(key, Perturbation, RejectCounter("since"))
+        pub = sender.publisher(key, Perturbation, STATUS)
+        seq = iter(range(10_000))
+
+        def routed() -> bool:
+            pub.put(template.model_copy(update={"seq": next(seq), "stamp_ns": 1}))
+            return log.latest is not None
+
+        wait_until(routed, 10, "the first message")
+        for stamp_ns in (10, 20, 30):
+            pub.put(template.model_copy(update={"seq": next(seq), "stamp_ns": stamp_ns}))
+        assert log.wait(lambda m: m.stamp_ns == 30, timeout_s=10) is not None
+        assert [m.stamp_ns for m in log.since(20)] == [20, 30]
