@@ -21,15 +21,13 @@ from pathlib import Path
 import zenoh
 from pydantic import BaseModel
 
-from bioimp.ops.process import (  # noqa: F401 (tests/services/baxter_gateway/conftest.py still imports them from here)
+from bioimp.ops.process import (
     DIRECT_LINK,
-    PORT_ATTEMPTS,
     Child,
     ChildFailed,
     bioimp_argv,
     ensure_alive,
     pair_placement,
-    port_taken,
     router_on_free_port,
     wait_for,
 )

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bioimp.experiments.launcher import PORT_ATTEMPTS, port_taken
+from bioimp.ops.process import PORT_ATTEMPTS, port_taken
 from tests.services.baxter_gateway.ros_stack import STARTUP_S, RosMaster, master_answers
 from tests.support import REPO, free_port, wait_until
 
