@@ -1,6 +1,6 @@
 // bioimp operator dashboard: live per-joint plots from the telemetry WebSocket, services,
 // e-stop, gains (with presets and per-field validation errors), limits and the audit log.
-// Plain canvas drawing, no libraries: the page must work with no internet access.
+// Plots are uPlot, vendored in static/vendor/: the page must work with no internet access.
 "use strict";
 
 const API = "/api/v1";
@@ -23,6 +23,7 @@ const state = {
   frames: 0,
   last: null,
   shown: null, // the frame the readouts show (they update at READOUT_HZ, frames come faster)
+  plotted: null, // the frame the plots end with (they redraw at PLOT_HZ)
   services: {},
   estopEngaged: null,
   streamOpen: false,
@@ -107,32 +108,70 @@ function describe(result) {
 
 // --- plots ---------------------------------------------------------------------------------
 
-class Ring {
-  constructor() {
-    this.t = new Float64Array(CAPACITY);
-    this.series = {};
-    for (const k of ["q", "q0", "tau", "u", "k"]) this.series[k] = new Float64Array(CAPACITY);
-    this.head = 0;
-    this.count = 0;
-  }
-  push(t, values) {
-    this.t[this.head] = t;
-    for (const k in this.series) this.series[k][this.head] = values[k];
-    this.head = (this.head + 1) % CAPACITY;
-    this.count = Math.min(this.count + 1, CAPACITY);
-  }
-  *indices() {
-    const start = (this.head - this.count + CAPACITY) % CAPACITY;
-    for (let i = 0; i < this.count; i++) yield (start + i) % CAPACITY;
-  }
+// Each joint: three uPlot strips over one time axis, on plain arrays uPlot keeps by reference;
+// a redraw appends the frames since the last one and drops what is past CAPACITY.
+const STRIPS = [
+  { keys: ["q0", "q"], label: "rad", minSpan: 0.02, dashed: { q0: true } },
+  { keys: ["u", "tau"], label: "Nm", minSpan: 0.5, dashed: {} },
+  { keys: ["k"], label: "Nm/rad", minSpan: 1, dashed: {} },
+];
+const STRIP_HEIGHT_PX = 70;
+const KEYS = ["q", "q0", "tau", "u", "k"];
+
+const history = JOINTS.map(() => {
+  const h = { t: [] };
+  for (const k of KEYS) h[k] = [];
+  return h;
+});
+const plots = []; // plots[joint][strip]: the uPlot instances, for the browser test too
+state.plots = plots;
+state.capacity = CAPACITY;
+const readouts = [];
+const pending = []; // [arrival s, frame] since the last redraw
+let plotNow = 0; // the right edge of every plot's window, in seconds
+
+// At least minSpan tall (a still joint is a flat line, not amplified noise), padded by 8 %.
+function yRange(minSpan) {
+  return (u, lo, hi) => {
+    if (lo == null || hi == null || !isFinite(lo)) { lo = -minSpan / 2; hi = minSpan / 2; }
+    if (hi - lo < minSpan) {
+      const mid = (hi + lo) / 2;
+      lo = mid - minSpan / 2;
+      hi = mid + minSpan / 2;
+    }
+    const pad = (hi - lo) * 0.08;
+    return [lo - pad, hi + pad];
+  };
 }
 
-const rings = JOINTS.map(() => new Ring());
-const canvases = [];
-const readouts = [];
-let dirty = false;
+function makeStrip(strip, h, target, width) {
+  const opts = {
+    width,
+    height: STRIP_HEIGHT_PX,
+    legend: { show: false },
+    cursor: { show: false }, // no hover work: the renderer stays free for the operator's clicks
+    scales: {
+      x: { time: false, range: () => [plotNow - WINDOW_S, plotNow] },
+      y: { range: yRange(strip.minSpan) },
+    },
+    axes: [
+      { show: false },
+      {
+        label: strip.label, labelSize: 14, labelFont: "10px system-ui, sans-serif",
+        font: "10px system-ui, sans-serif", size: 40, stroke: "#6b7480",
+        grid: { stroke: "#e3e6ea", width: 1 }, ticks: { show: false },
+      },
+    ],
+    series: [{}, ...strip.keys.map((k) => ({
+      stroke: COLORS[k], width: 1.5, dash: strip.dashed[k] ? [5, 4] : undefined,
+    }))],
+  };
+  return new uPlot(opts, [h.t, ...strip.keys.map((k) => h[k])], target);
+}
 
 function buildJoints() {
+  const style = getComputedStyle(document.documentElement);
+  for (const k of KEYS) COLORS[k] = style.getPropertyValue("--" + k).trim();
   const grid = $("joint-grid");
   JOINTS.forEach((label, j) => {
     const card = document.createElement("div");
@@ -146,15 +185,20 @@ function buildJoints() {
         <div><span>K </span><b data-role="k">–</b></div>
         <div><span>u </span><b data-role="u">–</b></div>
       </div>
-      <canvas data-joint="${j}" aria-label="joint ${label} plots"></canvas>`;
+      <div class="plots" data-joint="${j}" aria-label="joint ${label} plots"></div>`;
     grid.appendChild(card);
-    canvases.push(card.querySelector("canvas"));
+    const box = card.querySelector(".plots");
+    plots.push(STRIPS.map((strip) => makeStrip(strip, history[j], box, box.clientWidth)));
     const r = {};
     card.querySelectorAll("[data-role]").forEach((el) => { r[el.dataset.role] = el; });
     readouts.push(r);
   });
-  const style = getComputedStyle(document.documentElement);
-  for (const k of ["q", "q0", "tau", "u", "k"]) COLORS[k] = style.getPropertyValue("--" + k).trim();
+  new ResizeObserver(() => {
+    plots.forEach((strips, j) => {
+      const width = grid.children[j].querySelector(".plots").clientWidth;
+      for (const u of strips) if (u.width !== width) u.setSize({ width, height: STRIP_HEIGHT_PX });
+    });
+  }).observe(grid);
 }
 
 function fmt(x, digits) {
@@ -164,24 +208,35 @@ function fmt(x, digits) {
 }
 
 function onFrame(frame) {
-  const js = frame.joint_state;
-  const ad = frame.adaptation;
-  if (!js || !ad) return;
+  if (!frame.joint_state || !frame.adaptation) return;
   state.frames += 1;
   state.last = frame;
-  const t = performance.now() / 1000;
-  for (let j = 0; j < JOINTS.length; j++) {
-    const values = {
-      q: js.position[j],
-      q0: ad.q_desired[j],
-      tau: ad.torque[j],
-      u: ad.feedforward[j],
-      k: ad.stiffness[j],
-    };
-    rings[j].push(t, values);
-  }
+  // Taken into the plots at their next redraw, so what uPlot holds is what it drew.
+  if (pending.length >= CAPACITY) pending.shift(); // a hidden tab draws nothing
+  pending.push([performance.now() / 1000, frame]);
   state.samples += 1;
-  dirty = true;
+}
+
+function takePending() {
+  for (const [t, frame] of pending) {
+    const js = frame.joint_state;
+    const ad = frame.adaptation;
+    for (let j = 0; j < JOINTS.length; j++) {
+      const h = history[j];
+      h.t.push(t);
+      h.q.push(js.position[j]);
+      h.q0.push(ad.q_desired[j]);
+      h.tau.push(ad.torque[j]);
+      h.u.push(ad.feedforward[j]);
+      h.k.push(ad.stiffness[j]);
+    }
+  }
+  state.plotted = pending[pending.length - 1][1];
+  pending.length = 0;
+  for (const h of history) {
+    const excess = h.t.length - CAPACITY;
+    if (excess > 0) for (const key in h) h[key].splice(0, excess);
+  }
 }
 
 function updateReadouts() {
@@ -207,43 +262,6 @@ function updateReadouts() {
     `${fmt(ad.tank_outflow_j * 1000, 3)} mJ per tick)`;
 }
 
-function sizeCanvas(canvas) {
-  const ratio = window.devicePixelRatio || 1;
-  const w = Math.round(canvas.clientWidth * ratio);
-  const h = Math.round(canvas.clientHeight * ratio);
-  if (canvas.width !== w || canvas.height !== h) {
-    canvas.width = w;
-    canvas.height = h;
-  }
-  return ratio;
-}
-
-function range(ring, keys, minSpan) {
-  let lo = Infinity;
-  let hi = -Infinity;
-  for (const i of ring.indices()) {
-    for (const k of keys) {
-      const v = ring.series[k][i];
-      if (v < lo) lo = v;
-      if (v > hi) hi = v;
-    }
-  }
-  if (!isFinite(lo)) { lo = -minSpan / 2; hi = minSpan / 2; }
-  if (hi - lo < minSpan) {
-    const mid = (hi + lo) / 2;
-    lo = mid - minSpan / 2;
-    hi = mid + minSpan / 2;
-  }
-  const pad = (hi - lo) * 0.08;
-  return [lo - pad, hi + pad];
-}
-
-const STRIPS = [
-  { keys: ["q0", "q"], label: "rad", minSpan: 0.02, dashed: { q0: true } },
-  { keys: ["u", "tau"], label: "Nm", minSpan: 0.5, dashed: {} },
-  { keys: ["k"], label: "Nm/rad", minSpan: 1, dashed: {} },
-];
-
 // Plots redraw at most PLOT_HZ and the numbers at READOUT_HZ: the stream brings 50 frames/s,
 // and redrawing or relaying out on each would keep a slow machine's renderer busy enough
 // to delay the operator's clicks (the e-stop button among them).
@@ -258,65 +276,13 @@ function draw(frameMs) {
     lastReadout = frameMs;
     updateReadouts();
   }
-  if (!dirty || frameMs - lastPlot < 1000 / PLOT_HZ) return;
+  if (!pending.length || frameMs - lastPlot < 1000 / PLOT_HZ) return;
   lastPlot = frameMs;
-  dirty = false;
-  const now = performance.now() / 1000;
-  canvases.forEach((canvas, j) => {
-    const ratio = sizeCanvas(canvas);
-    const ctx = canvas.getContext("2d");
-    const W = canvas.width;
-    const H = canvas.height;
-    ctx.clearRect(0, 0, W, H);
-    const ring = rings[j];
-    const gap = 6 * ratio;
-    const stripH = (H - gap * (STRIPS.length - 1)) / STRIPS.length;
-    const left = 46 * ratio;
-    ctx.font = `${10 * ratio}px system-ui, sans-serif`;
-    STRIPS.forEach((strip, s) => {
-      const top = s * (stripH + gap);
-      const [lo, hi] = range(ring, strip.keys, strip.minSpan);
-      const y = (v) => top + stripH - ((v - lo) / (hi - lo)) * stripH;
-      const x = (t) => left + ((t - (now - WINDOW_S)) / WINDOW_S) * (W - left);
-      ctx.fillStyle = "#f8f9fb";
-      ctx.fillRect(left, top, W - left, stripH);
-      ctx.strokeStyle = "#e3e6ea";
-      ctx.lineWidth = ratio;
-      ctx.strokeRect(left, top, W - left, stripH);
-      if (lo < 0 && hi > 0) {
-        ctx.beginPath();
-        ctx.moveTo(left, y(0));
-        ctx.lineTo(W, y(0));
-        ctx.stroke();
-      }
-      ctx.fillStyle = "#6b7480";
-      ctx.textAlign = "right";
-      ctx.textBaseline = "top";
-      ctx.fillText(hi.toPrecision(3), left - 4 * ratio, top);
-      ctx.textBaseline = "bottom";
-      ctx.fillText(lo.toPrecision(3), left - 4 * ratio, top + stripH);
-      ctx.textBaseline = "middle";
-      ctx.fillText(strip.label, left - 4 * ratio, top + stripH / 2);
-      ctx.save();
-      ctx.beginPath();
-      ctx.rect(left, top, W - left, stripH);
-      ctx.clip();
-      for (const key of strip.keys) {
-        ctx.strokeStyle = COLORS[key];
-        ctx.lineWidth = 1.5 * ratio;
-        ctx.setLineDash(strip.dashed[key] ? [5 * ratio, 4 * ratio] : []);
-        ctx.beginPath();
-        let first = true;
-        for (const i of ring.indices()) {
-          const px = x(ring.t[i]);
-          const py = y(ring.series[key][i]);
-          if (first) { ctx.moveTo(px, py); first = false; } else { ctx.lineTo(px, py); }
-        }
-        ctx.stroke();
-      }
-      ctx.restore();
-    });
-    canvas.dataset.samples = String(ring.count);
+  takePending();
+  plotNow = performance.now() / 1000;
+  plots.forEach((strips, j) => {
+    const h = history[j];
+    strips.forEach((u, s) => u.setData([h.t, ...STRIPS[s].keys.map((k) => h[k])]));
   });
 }
 

@@ -65,16 +65,52 @@ def samples(page: object) -> int:
     return int(page.evaluate("window.bioimpDashboard.samples"))  # type: ignore[attr-defined]
 
 
+def plotted(page: object, joint: int) -> dict[str, object]:
+    """What one joint's plots hold, and the telemetry frame they end with, read at one instant
+    (the page's JS is single-threaded): points per strip and each series' last value."""
+    return page.evaluate(  # type: ignore[attr-defined,no-any-return]
+        """(j) => {
+            const d = window.bioimpDashboard;
+            const [rad, nm, k] = d.plots[j];
+            const last = (u, i) => u.data[i][u.data[i].length - 1];
+            const f = d.plotted;
+            return {
+                points: Math.min(...[rad, nm, k].map((u) => u.data[0].length)),
+                capacity: d.capacity,
+                seq: f ? f.joint_state.seq : -1,
+                plotted: [last(rad, 1), last(rad, 2), last(nm, 1), last(nm, 2), last(k, 1)],
+                frame: f && [f.adaptation.q_desired[j], f.joint_state.position[j],
+                             f.adaptation.feedforward[j], f.adaptation.torque[j],
+                             f.adaptation.stiffness[j]],
+            };
+        }""",
+        joint,
+    )
+
+
 def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path) -> None:
     wait_until(lambda: samples(page) > 20, 60, "telemetry frames on the page")
     first = page.evaluate("window.bioimpDashboard.last.joint_state.seq")  # type: ignore[attr-defined]
     count = samples(page)
     wait_until(lambda: samples(page) > count + 20, 60, "more frames")
     assert page.evaluate("window.bioimpDashboard.last.joint_state.seq") > first  # type: ignore[attr-defined]
-    # Each joint's plot holds the samples and its readout shows the live position.
+    # Each joint's uPlot strips hold the samples and end with the frame they were drawn from.
     for joint in range(7):
-        canvas = page.locator(f'canvas[data-joint="{joint}"]')  # type: ignore[attr-defined]
-        wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 60, "plot")
+        wait_until(lambda j=joint: plotted(page, j)["points"] > 20, 60, f"joint {joint} plotted")
+    before = [plotted(page, joint) for joint in range(7)]
+    wait_until(
+        lambda: all(
+            (now := plotted(page, j))["seq"] > before[j]["seq"]
+            and (now["points"] > before[j]["points"] or now["points"] == now["capacity"])
+            for j in range(7)
+        ),
+        60,
+        "the plots to take in more frames",
+    )
+    for joint in range(7):
+        shown = plotted(page, joint)
+        assert shown["plotted"] == shown["frame"], (joint, shown)
+    # The readout shows the live position.
     # The readout and the frame it shows, read at one instant (the page's JS is single-threaded):
     # it shows that frame's position to 3 decimals, however fast the arm moves.
     shown, position = page.evaluate(  # type: ignore[attr-defined]
