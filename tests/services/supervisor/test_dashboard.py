@@ -67,14 +67,19 @@ def samples(page: object) -> int:
 
 def plotted(page: object, joint: int) -> dict[str, object]:
     """What one joint's plots hold, and the telemetry frame they end with, read at one instant
-    (the page's JS is single-threaded): points per strip and each series' last value."""
+    (the page's JS is single-threaded): points per strip, each series' last value and whether
+    the strips were redrawn with it in view."""
     return page.evaluate(  # type: ignore[attr-defined,no-any-return]
         """(j) => {
             const d = window.bioimpDashboard;
             const [rad, nm, k] = d.plots[j];
             const last = (u, i) => u.data[i][u.data[i].length - 1];
             const f = d.plotted;
+            // Redrawn with its last samples in view: the scales a setData gives them.
+            const inView = (u) => u.scales.x.max >= last(u, 0) && u.data.slice(1).every(
+                (ys) => u.scales.y.min <= ys[ys.length - 1] && ys[ys.length - 1] <= u.scales.y.max);
             return {
+                drawn: [rad, nm, k].every(inView),
                 points: Math.min(...[rad, nm, k].map((u) => u.data[0].length)),
                 capacity: d.capacity,
                 seq: f ? f.joint_state.seq : -1,
@@ -98,19 +103,16 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
     for joint in range(7):
         wait_until(lambda j=joint: plotted(page, j)["points"] > 20, 60, f"joint {joint} plotted")
     before = [plotted(page, joint) for joint in range(7)]
-    wait_until(
-        lambda: all(
-            (now := plotted(page, j))["seq"] > before[j]["seq"]
-            and (now["points"] > before[j]["points"] or now["points"] == now["capacity"])
-            for j in range(7)
-        ),
-        60,
-        "the plots to take in more frames",
-    )
+
+    def took_more(j: int) -> bool:
+        now = plotted(page, j)
+        grew = now["points"] > before[j]["points"] or now["points"] == now["capacity"]  # type: ignore[operator]
+        return grew and now["seq"] > before[j]["seq"]  # type: ignore[operator]
+
+    wait_until(lambda: all(map(took_more, range(7))), 60, "the plots to take in more frames")
     for joint in range(7):
-        shown = plotted(page, joint)
-        assert shown["plotted"] == shown["frame"], (joint, shown)
-    # The readout shows the live position.
+        strips = plotted(page, joint)
+        assert strips["drawn"] and strips["plotted"] == strips["frame"], (joint, strips)
     # The readout and the frame it shows, read at one instant (the page's JS is single-threaded):
     # it shows that frame's position to 3 decimals, however fast the arm moves.
     shown, position = page.evaluate(  # type: ignore[attr-defined]
