@@ -158,7 +158,7 @@ function makeStrip(strip, h, target, width) {
       { show: false },
       {
         label: strip.label, labelSize: 14, labelFont: "10px system-ui, sans-serif",
-        font: "10px system-ui, sans-serif", size: 40, stroke: "#6b7480",
+        font: "10px system-ui, sans-serif", size: 40, space: 18, stroke: "#6b7480",
         grid: { stroke: "#e3e6ea", width: 1 }, ticks: { show: false },
       },
     ],
