@@ -65,16 +65,54 @@ def samples(page: object) -> int:
     return int(page.evaluate("window.bioimpDashboard.samples"))  # type: ignore[attr-defined]
 
 
+def plotted(page: object, joint: int) -> dict[str, object]:
+    """What one joint's plots hold, and the telemetry frame they end with, read at one instant
+    (the page's JS is single-threaded): points per strip, each series' last value and whether
+    the strips were redrawn with it in view."""
+    return page.evaluate(  # type: ignore[attr-defined,no-any-return]
+        """(j) => {
+            const d = window.bioimpDashboard;
+            const [rad, nm, k] = d.plots[j];
+            const last = (u, i) => u.data[i][u.data[i].length - 1];
+            const f = d.plotted;
+            // Redrawn with its last samples in view: the scales a setData gives them.
+            const inView = (u) => u.scales.x.max >= last(u, 0) && u.data.slice(1).every(
+                (ys) => u.scales.y.min <= ys[ys.length - 1] && ys[ys.length - 1] <= u.scales.y.max);
+            return {
+                drawn: [rad, nm, k].every(inView),
+                points: Math.min(...[rad, nm, k].map((u) => u.data[0].length)),
+                capacity: d.capacity,
+                seq: f ? f.joint_state.seq : -1,
+                plotted: [last(rad, 1), last(rad, 2), last(nm, 1), last(nm, 2), last(k, 1)],
+                frame: f && [f.adaptation.q_desired[j], f.joint_state.position[j],
+                             f.adaptation.feedforward[j], f.adaptation.torque[j],
+                             f.adaptation.stiffness[j]],
+            };
+        }""",
+        joint,
+    )
+
+
 def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path) -> None:
     wait_until(lambda: samples(page) > 20, 60, "telemetry frames on the page")
     first = page.evaluate("window.bioimpDashboard.last.joint_state.seq")  # type: ignore[attr-defined]
     count = samples(page)
     wait_until(lambda: samples(page) > count + 20, 60, "more frames")
     assert page.evaluate("window.bioimpDashboard.last.joint_state.seq") > first  # type: ignore[attr-defined]
-    # Each joint's plot holds the samples and its readout shows the live position.
+    # Each joint's uPlot strips hold the samples and end with the frame they were drawn from.
     for joint in range(7):
-        canvas = page.locator(f'canvas[data-joint="{joint}"]')  # type: ignore[attr-defined]
-        wait_until(lambda c=canvas: int(c.get_attribute("data-samples") or 0) > 20, 60, "plot")
+        wait_until(lambda j=joint: plotted(page, j)["points"] > 20, 60, f"joint {joint} plotted")
+    before = [plotted(page, joint) for joint in range(7)]
+
+    def took_more(j: int) -> bool:
+        now = plotted(page, j)
+        grew = now["points"] > before[j]["points"] or now["points"] == now["capacity"]  # type: ignore[operator]
+        return grew and now["seq"] > before[j]["seq"]  # type: ignore[operator]
+
+    wait_until(lambda: all(map(took_more, range(7))), 60, "the plots to take in more frames")
+    for joint in range(7):
+        strips = plotted(page, joint)
+        assert strips["drawn"] and strips["plotted"] == strips["frame"], (joint, strips)
     # The readout and the frame it shows, read at one instant (the page's JS is single-threaded):
     # it shows that frame's position to 3 decimals, however fast the arm moves.
     shown, position = page.evaluate(  # type: ignore[attr-defined]
