@@ -70,8 +70,9 @@ def measure(ticks: int) -> dict[str, Any]:
             if not isinstance(state, JointState):
                 raise RuntimeError(f"the sim's own state was rejected: {state}")
             # "now" = the stamp: a preempted benchmark must not age the state out.
-            command_torque = runner.update(state, state.stamp_ns)
+            tick = runner.update(state, state.stamp_ns)
             t4 = clock()
+            command_torque, out = tick.torque, tick.output
             if command_torque is None:
                 raise RuntimeError(f"the runner commanded nothing: {runner.lifecycle_reason}")
             command_payload = encode(
@@ -82,7 +83,6 @@ def measure(ticks: int) -> dict[str, Any]:
             t5 = clock()
             command = decode(JointCommand, command_payload, command_encoding)
             t6 = clock()
-            out = runner.output
             assert out is not None and isinstance(command, JointCommand)
             encode(
                 out.message(

@@ -6,7 +6,7 @@ A robot id is one key chunk: no ``/``, no wildcards, no Zenoh special characters
 from __future__ import annotations
 
 import re
-from typing import Final, Literal
+from typing import Final, Literal, get_args
 
 PREFIX: Final = "bioimp"
 DEFAULT_ROBOT: Final = "baxter-left"
@@ -15,9 +15,11 @@ TELEMETRY_HZ: Final = 50
 time (supervisor, dashboard), published by the streams' own sources."""
 TelemetryStream = Literal["joint_state", "adaptation"]
 ServiceName = Literal["controller", "robot", "supervisor", "recorder"]
-SERVICES: Final = ("controller", "robot", "supervisor", "recorder")
+SERVICES: Final[tuple[ServiceName, ...]] = get_args(ServiceName)
 
-_CHUNK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+ROBOT_ID_PATTERN: Final = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+"""A robot id: one key chunk (also the supervisor's ``{robot}`` path parameter)."""
+_CHUNK = re.compile(ROBOT_ID_PATTERN)
 
 
 def check_robot_id(robot: str) -> str:

@@ -7,7 +7,7 @@ S0 S1 E0 E1 W0 W1 W2. Units are SI: rad, rad/s, Nm, N, s.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal, get_args
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
@@ -305,8 +305,13 @@ class Vec3(Model):
     z: Finite = 0.0
 
 
+ScenarioName = Literal["none", "disturbance", "sawing"]
+"""The simulator's scenarios: the paper's two tasks, or none (no partner)."""
+SCENARIOS: Final[tuple[ScenarioName, ...]] = get_args(ScenarioName)
+
+
 class ScenarioState(Message):
-    scenario: Literal["none", "disturbance", "sawing"]
+    scenario: ScenarioName
     phase: str = Field(
         max_length=32, description="Scenario phase, e.g. idle, shaking, pull, relax."
     )

@@ -13,10 +13,13 @@ simulator, with 0.05 it settles. docs/robot_sim.md ("Inertia and eta") shows the
 
 from __future__ import annotations
 
-from typing import Final
+from typing import Final, Literal, get_args
 
 from schemas.messages import Gains
 from schemas.robot import SAWING_POSE
+
+PresetName = Literal["disturbance", "sawing"]
+PRESET_NAMES: Final[tuple[PresetName, ...]] = get_args(PresetName)
 
 DEFAULT_ETA: Final = (1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.05)
 

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Final, Literal, get_args
 
 from pydantic import Field
 
 from schemas.messages import JointGains, Message, Model, NonNegative
+
+Lifecycle = Literal["inactive", "active", "faulted"]
+"""The controller's lifecycle (docs/controller.md "Lifecycle")."""
+ControllerClock = Literal["state", "internal"]
+"""What paces the controller's ticks: each JointState received, or its own deadline timer."""
+CONTROLLER_CLOCKS: Final[tuple[ControllerClock, ...]] = get_args(ControllerClock)
 
 LATE_TICK_US = 100
 """Internal clock: a tick that starts later than this after its deadline counts as late."""
@@ -26,10 +32,10 @@ class Summary(Model):
 
 
 class ControllerStatus(Message):
-    lifecycle: Literal["inactive", "active", "faulted"]
+    lifecycle: Lifecycle
     lifecycle_reason: str = Field(default="", max_length=200, description="Why it is in it.")
     estop_engaged: bool
-    clock: Literal["state", "internal"]
+    clock: ControllerClock
     period_s: float = Field(
         default=0.001, gt=0.0, description="Nominal control period 1 / --rate, s."
     )

@@ -39,10 +39,9 @@ def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: obje
 
     Options must default to None (booleans too: ``store_true`` with ``default=None``), so
     that an option not given leaves the environment's value, then the field's default."""
+    known = {*cls.model_fields, *getattr(cls, "renamed", {})}  # old spellings warn, then map
     given = {
-        name: value
-        for name, value in vars(args).items()
-        if name in cls.model_fields and value is not None
+        name: value for name, value in vars(args).items() if name in known and value is not None
     }
     given.update({k: v for k, v in overrides.items() if v is not None})
     try:
@@ -61,6 +60,7 @@ def keep_env_to_self(cls: type[BaseSettings]) -> None:
     """Unset the BIOIMP_* variables of a launching command's own options: the services it
     starts get what they need as flags and must not read, e.g., `soak`'s BIOIMP_DURATION as
     their own --duration."""
-    own = {f"bioimp_{name}" for name in cls.model_fields}  # pydantic-settings ignores case
+    names = {*cls.model_fields, *getattr(cls, "renamed", {})}
+    own = {f"bioimp_{name}" for name in names}  # pydantic-settings ignores case
     for key in [key for key in os.environ if key.lower() in own]:
         del os.environ[key]

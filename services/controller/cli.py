@@ -12,27 +12,32 @@ import argparse
 
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
+from schemas.presets import PRESET_NAMES
+from schemas.status import CONTROLLER_CLOCKS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preset",
-        choices=["disturbance", "sawing"],
-        help="gain preset to start from, the paper's values (default disturbance)",
+        choices=PRESET_NAMES,
+        help=f"gain preset to start from, the paper's values (default {PRESET_NAMES[0]})",
     )
     parser.add_argument(
         "--clock",
-        choices=["state", "internal"],
+        choices=CONTROLLER_CLOCKS,
         help="state: one tick per JointState received, answered at once (default; lockstep "
         "and realtime sim); internal: own drift-free timer at --rate using the freshest state "
         "(for a robot publishing slower, e.g. a real Baxter at 100 Hz)",
     )
     parser.add_argument(
-        "--rate",
+        "--rate-hz",
         type=float,
         metavar="HZ",
         help="internal clock rate; with the state clock, a tick taking longer than one period "
         "counts as a deadline miss (default 1000)",
+    )
+    parser.add_argument(
+        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
     )
     parser.add_argument(
         "--fault-after",

@@ -1,53 +1,14 @@
 """The control runner around the law: lifecycle, input checks, saturation, atomic changes.
 
-Saturation: each torque changes by at most ``effort_rate_max`` x the tick's period from the
-last one commanded (from 0 at start and after an e-stop re-arm, as the law's tau^0 = 0; kept
-across a fault, while the robot side may still hold that command), then is capped to
-``effort_max``: a lowered cap applies at once.
-
-ros2_control style: ``update(item, now_ns) -> torque | None`` is one control tick. It has no
-I/O and no clock of its own (the caller passes ``now_ns``), so the service drives it from
-either clock and tests drive it directly. It never learns what produced the state.
-
-Lifecycle:
-
-- ``inactive``: no state yet since start, or e-stop.
-- ``active``: a good state was admitted; every tick commands.
-- ``faulted``: the robot side went silent (the held state aged past ``state_timeout_s`` while
-  active), or ``fault_after`` bad inputs in a row (stale, seq backwards, rejected by the
-  decoder, non-finite torque); commands nothing until the next good state, then resumes.
-
-Leaving ``active`` forgets the seq baseline, so a restarted robot (seq back at 0) is accepted
-again once it sends fresh state. K and u are only reset at start and by an e-stop reset
-(re-arm from K⁰ = 0, u⁰ = 0); a posture latched from the robot (gains without q_desired) is
-latched at the first activation after either.
-
-The period: each step of the law integrates over ``period_s`` (the nominal period, 1 / --rate)
-times the periods elapsed since the last step, counted in whole periods: with the state clock
-the robot side's own count (the seq difference to the state stepped last: a lost state is a
-period the arm lived through), with the internal clock the deadline timer's (now_ns difference,
-rounded: a skipped deadline is a period). Capped at ``PERIOD_MAX_TICKS``, 1 after activation.
-Not the wall-clock interval: in lockstep simulated time stands still while the controller
-thinks, so wall time would make a run depend on the machine's load, and delivery jitter is not
-jitter of the arm's physics; at the paper's period this keeps the law bit-identical to
-Algorithm 1 (docs/controller.md "The law at any rate").
-
-Gains changes are smoothed: a set's K bounds, alpha, beta, eta and q_desired are reached
-through a first-order filter with the set's ``smoothing_s`` time constant (each tick they move
-1 - exp(-T / smoothing_s) of the way; within ``SNAP`` they take the target exactly), q0 at
-most ``POSTURE_RATE`` rad/s on top. pi, delta, a, b and qd_desired are taken at once. A set
-with ``immediate``, and any set before the law first stepped since start or re-arm (K^0 = 0:
-nothing to jump from), takes the per-joint gains at once and q_desired as below.
-
-Posture moves are ramped: when immediate gains move q_desired, or the first state after
-activation stands, by more than ``POSTURE_JUMP_MAX`` rad on some joint away from it, the law
-keeps holding where it was (or where the arm stands) and q0 walks to the target at
-``POSTURE_RATE`` rad/s per joint (times the tick's period). The law itself would pull the arm there at once, with torques near the caps (u grows
-like alpha eps e^|eps|), which is what a preset button next to a person must not do.
+``update(item, now_ns) -> Tick`` is one control tick, as ros2_control's ``update(time,
+period)``: no I/O and no clock of its own (the caller passes ``now_ns``), so the service drives
+it from either clock and tests drive it directly. The lifecycle moves only through the named
+transitions ``_activate``, ``_fault`` and ``_deactivate``. What each step does and why (the
+lifecycle, the period, smoothing, posture walks, saturation) is in docs/controller.md.
 
 Threads: ``update`` runs on the loop thread only. ``submit_*``, ``withdraw``, ``engage``,
-``reset_estop`` and ``count_unseen`` may be called from any thread; they hand requests to the loop, which applies
-them at the top of a tick, so a change never lands in the middle of one.
+``reset_estop`` and ``count_unseen`` may be called from any thread; they hand requests to the
+loop, which applies them at the top of a tick, so a change never lands in the middle of one.
 """
 
 from __future__ import annotations
@@ -57,18 +18,18 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Final, Literal
 
 from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected
 from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
 from schemas.stability import damping_refusal
+from schemas.status import Lifecycle
 
 from .law import PAPER_PERIOD_S, BiomimeticLaw, LawOutput
 
 log = logging.getLogger("bioimp.controller")
-Lifecycle = Literal["inactive", "active", "faulted"]
 
 POSTURE_JUMP_MAX = 0.1
 """rad: a posture change at most this large on every joint is taken at once."""
@@ -82,6 +43,26 @@ PERIOD_MAX_TICKS = 10
 """At most this many periods per step of the law: a longer gap (a robot side that paused
 within ``state_timeout_s``, a restarted one whose seq jumped) integrates no more than 10
 ticks' worth of K and u in one step."""
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """What one ``update`` produced; the only thing a caller reads of a tick."""
+
+    torque: list[float] | None
+    """The saturated torque to command; None: command nothing."""
+    state_seq: int = -1
+    """seq of the state the torque answers (-1 without a torque)."""
+    state_stamp_ns: int = 0
+    """stamp_ns of that state."""
+    output: LawOutput | None = None
+    """The law's output for that state (for AdaptationState)."""
+    stepped: bool = False
+    """The law stepped on this tick (False when it re-answered a repeated state)."""
+
+
+NOTHING: Final = Tick(None)
+"""The tick that commands nothing: one object, so idle ticks allocate none."""
 
 
 @dataclass(eq=False)
@@ -136,14 +117,8 @@ class Runner:
         self.estop_reason = ""
         self.estop_source = ""
 
-        self.output: LawOutput | None = None
-        """The law's output of the last tick that stepped it (for AdaptationState)."""
-        self.torque: list[float] | None = None
-        self.state_seq = 0
-        """seq of the state the last returned torque answers."""
-        self.state_stamp_ns = 0
-        self.stepped = False
-        """Whether the last ``update`` stepped the law (False when it re-answered a repeat)."""
+        self._answered: Tick = NOTHING
+        """The last tick that commanded: a repeated state is answered with it again."""
         self.last_state_seq: int | None = None
         """seq of the last JointState received, whatever became of it (for status)."""
 
@@ -174,10 +149,9 @@ class Runner:
 
     # --- the tick --------------------------------------------------------------------------
 
-    def update(self, item: JointState | Rejected | None, now_ns: int) -> list[float] | None:
+    def update(self, item: JointState | Rejected | None, now_ns: int) -> Tick:
         """One control tick. ``item``: a state just received, a rejected one, or None (nothing
-        new). Returns the saturated torque to command, or None to command nothing."""
-        self.stepped = False
+        new). Returns what to command (``Tick.torque`` None: nothing)."""
         if isinstance(item, JointState):
             self.last_state_seq = item.seq
         engaged = self.estop_engaged  # read before the requests: a reset queues its re-arm first
@@ -185,32 +159,39 @@ class Runner:
             self._apply_requests()
         if engaged or self.estop_engaged:
             if self.lifecycle != "inactive" or self._held is not None:
-                self._stand_down("inactive", f"e-stop engaged: {self.estop_reason}")
+                self._deactivate(f"e-stop engaged: {self.estop_reason}")
             if self._awaiting:  # no state is handled until the reset: in force from the re-arm
                 self._release_awaiting(None)
-            return None
+            return NOTHING
 
         if item is not None:
             admitted = self._admit(item, now_ns)
             if admitted == "repeat":
-                return self.torque
+                return self._repeat()
             if admitted == "bad" and not self._reuse:
-                return None
+                return NOTHING
         elif not self._reuse:
             self._age_out(now_ns)
-            return None
+            return NOTHING
 
         held = self._held
         if self.lifecycle != "active" or held is None:
-            return None
+            return NOTHING
         if now_ns - held.stamp_ns > self._timeout_ns:
             self._age_out(now_ns)
-            return None
+            return NOTHING
         if self._reuse:
             last, self._stepped_ns = self._stepped_ns, now_ns
             ticks = 1 if last is None else round((now_ns - last) / self._period_ns)
             self._ticks = min(max(ticks, 1), PERIOD_MAX_TICKS)
         return self._step(held)
+
+    def _repeat(self) -> Tick:
+        """The last command again, without stepping the law (allocates only on a repeat)."""
+        last = self._answered
+        if last.torque is None:
+            return NOTHING
+        return Tick(last.torque, last.state_seq, last.state_stamp_ns, last.output, False)
 
     def _admit(self, item: JointState | Rejected, now_ns: int) -> Literal["good", "bad", "repeat"]:
         if isinstance(item, Rejected):
@@ -235,14 +216,10 @@ class Runner:
         self._baseline_seq = item.seq
         self._held = item
         if self.lifecycle != "active":
-            target = self._posture_goal or self._law.q_desired
-            self._law.latch(item.position)
-            if target is not None:
-                self._walk_to(target)
-            self._set_lifecycle("active", f"fresh state from seq {item.seq}")
+            self._activate(item)
         return "good"
 
-    def _step(self, state: JointState) -> list[float] | None:
+    def _step(self, state: JointState) -> Tick:
         period_s = self.period_s * self._ticks
         if self._posture_goal is not None:
             self._advance_posture(period_s)
@@ -263,19 +240,16 @@ class Runner:
             if not isfinite(tau):
                 self._rejects.reject("nonfinite_torque", f"law output {out.torque}")
                 self._law.reset()  # K, u are no longer meaningful: re-arm when state is good
-                self._stand_down("faulted", "the law produced a non-finite torque")
-                return None
+                self._fault("the law produced a non-finite torque")
+                return NOTHING
             hi, lo = last + rate * period_s, last - rate * period_s
             tau = hi if tau > hi else (lo if tau < lo else tau)
             torque.append(cap if tau > cap else (-cap if tau < -cap else tau))
-        self.output = out
-        self.torque = self._last_effort = torque
-        self.state_seq = state.seq
-        self.state_stamp_ns = state.stamp_ns
-        self.stepped = True
+        self._last_effort = torque
+        tick = self._answered = Tick(torque, state.seq, state.stamp_ns, out, True)
         if self._awaiting:
             self._release_awaiting(state.seq)
-        return torque
+        return tick
 
     def _release_awaiting(self, state_seq: int | None) -> None:
         for change in self._awaiting:
@@ -370,25 +344,44 @@ class Runner:
         self._rejects.reject(reason, detail)
         self._bad_in_row += 1
         if self._bad_in_row >= self._fault_after and self.lifecycle != "faulted":
-            self._stand_down("faulted", f"{self._bad_in_row} bad states in a row (last: {reason})")
+            self._fault(f"{self._bad_in_row} bad states in a row (last: {reason})")
 
     def _age_out(self, now_ns: int) -> None:
         held = self._held
         if held is not None and now_ns - held.stamp_ns > self._timeout_ns:
             if self.lifecycle == "active":
                 silent_ms = (now_ns - held.stamp_ns) / 1e6
-                self._stand_down(
-                    "faulted",
-                    f"robot side silent: no fresh state since seq {held.seq} ({silent_ms:.0f} ms)",
+                self._fault(
+                    f"robot side silent: no fresh state since seq {held.seq} ({silent_ms:.0f} ms)"
                 )
             else:
                 self._held = None
 
+    # --- lifecycle transitions (docs/controller.md "Lifecycle") ------------------------------
+
+    def _activate(self, state: JointState) -> None:
+        """inactive or faulted -> active, on a good state: hold where the arm stands and walk
+        q0 to the target from there (a posture is never jumped to)."""
+        target = self._posture_goal or self._law.q_desired
+        self._law.latch(state.position)
+        if target is not None:
+            self._walk_to(target)
+        self._set_lifecycle("active", f"fresh state from seq {state.seq}")
+
+    def _fault(self, reason: str) -> None:
+        """-> faulted: the robot side went silent or sent bad input; K and u are kept."""
+        self._stand_down("faulted", reason)
+
+    def _deactivate(self, reason: str) -> None:
+        """-> inactive: the e-stop; the reset re-arms from K0, u0."""
+        self._stand_down("inactive", reason)
+
     def _stand_down(self, lifecycle: Lifecycle, reason: str) -> None:
+        """Forget the held state and the seq baseline: the next good state activates."""
         self._held = None
         self._baseline_seq = None
         self._stepped_ns = None
-        self.torque = None
+        self._answered = NOTHING
         self._set_lifecycle(lifecycle, reason)
 
     def _set_lifecycle(self, lifecycle: Lifecycle, reason: str) -> None:

@@ -45,7 +45,7 @@ from schemas.presets import preset
 from schemas.stability import damping_refusal
 from schemas.status import LATE_TICK_US, ControllerStatus
 
-from .runner import Change, Runner
+from .runner import Change, Runner, Tick
 from .settings import ControllerSettings
 
 log = logging.getLogger("bioimp.controller")
@@ -74,9 +74,9 @@ class ControlLoop:
         self._commands = commands
         self._adaptation = adaptation
         self._telemetry = telemetry
-        self._telemetry_every = keys.telemetry_every(settings.rate)
+        self._telemetry_every = keys.telemetry_every(settings.rate_hz)
         self._stop = stop
-        self.period_ns = int(1e9 / settings.rate)
+        self.period_ns = int(1e9 / settings.rate_hz)
         self.compute = Window()
         """Runner.update per tick: judging the state, law.step and saturation."""
         self.latency = Window()
@@ -124,13 +124,13 @@ class ControlLoop:
         while not stop.is_set():
             item = take(IDLE_WAKE_S)
             started = perf()
-            torque = update(item, now())
+            tick = update(item, now())
             if item is None:
                 continue
             self.ticks += 1
             self.compute.add(perf() - started)
-            if torque is not None:
-                self._publish(torque)
+            if tick.torque is not None:
+                self._publish(tick, tick.torque)
             if perf() - started > period_ns:
                 self.overruns += 1
 
@@ -145,28 +145,27 @@ class ControlLoop:
             if lateness > late_ns:
                 self.late_ticks += 1
             started = perf()
-            torque = update(take(0.0), now())
+            tick = update(take(0.0), now())
             self.ticks += 1
             self.compute.add(perf() - started)
-            if torque is not None:
-                self._publish(torque)
+            if tick.torque is not None:
+                self._publish(tick, tick.torque)
 
-    def _publish(self, torque: list[float]) -> None:
-        runner = self._runner
-        if runner.estop_engaged:  # engaged during this tick: stop commanding within it
+    def _publish(self, tick: Tick, torque: list[float]) -> None:
+        if self._runner.estop_engaged:  # engaged during this tick: stop commanding within it
             return
         self._commands.put(
             JointCommand(
                 seq=self._commands.next_seq(),
                 stamp_ns=time.time_ns(),
-                state_seq=runner.state_seq,
+                state_seq=tick.state_seq,
                 effort=torque,
             )
         )
-        self.latency.add(time.time_ns() - runner.state_stamp_ns)
+        self.latency.add(time.time_ns() - tick.state_stamp_ns)
         self.commands_sent += 1
-        out = runner.output
-        if not runner.stepped or out is None:
+        out = tick.output
+        if not tick.stepped or out is None:
             return
         # Full rate only while someone (the recorder) listens; every n-th on the telemetry key.
         full = self._adaptation.matched
@@ -176,7 +175,7 @@ class ControlLoop:
                 out.message(
                     seq=self._adaptation.next_seq(),
                     stamp_ns=time.time_ns(),
-                    state_seq=runner.state_seq,
+                    state_seq=tick.state_seq,
                     torque=torque,
                 )
             )
@@ -268,9 +267,11 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
     gains = preset(settings.preset)
     if settings.latch_posture:
         gains.q_desired = None
-    refusal = damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate)
+    refusal = damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate_hz)
     if refusal is not None:
-        log.error("preset %s cannot run at %g Hz: %s", settings.preset, settings.rate, refusal[1])
+        log.error(
+            "preset %s cannot run at %g Hz: %s", settings.preset, settings.rate_hz, refusal[1]
+        )
         return 2
     rejects = RejectCounter("controller")
     runner = Runner(
@@ -279,7 +280,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         rejects,
         fault_after=settings.fault_after,
         reuse_state=settings.clock == "internal",
-        period_s=1.0 / settings.rate,
+        period_s=1.0 / settings.rate_hz,
     )
     queries = Queries(runner, settings.change_timeout_s)
     mailbox: Latest[JointState | Rejected] = Latest()
@@ -292,7 +293,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
             runner.count_unseen(replaced, time.time_ns())
 
     io_scheduler = prioritise_io() if settings.realtime else ""  # Zenoh's threads inherit it
-    with bus.open_session(settings, stop=stop) as session:
+    with bus.Node.open(settings, stop=stop) as node:
         # QoS per key, on purpose:
         # - joint_command: CONTROL (real-time priority, express, drop). A command answers one
         #   state; once late, the next one supersedes it, so queueing would only deliver stale
@@ -302,17 +303,15 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         #   subscriber; every n-th also goes to telemetry/adaptation (<= 50 Hz) for the
         #   supervisor, so a dashboard never puts the full stream on the loop's path.
         # - status: STATUS (lowest priority, drop): 1 Hz, the next one is a second away.
-        commands = Publisher(session, keys.joint_command(robot), JointCommand, CONTROL)
-        adaptation = Publisher(
-            session, keys.adaptation(robot), AdaptationState, TELEMETRY, track_matching=True
+        commands = node.publisher(keys.joint_command(robot), JointCommand, CONTROL)
+        adaptation = node.publisher(
+            keys.adaptation(robot), AdaptationState, TELEMETRY, track_matching=True
         )
-        telemetry = Publisher(
-            session, keys.telemetry(robot, "adaptation"), AdaptationState, TELEMETRY
-        )
-        status_pub = Publisher(session, keys.status(robot, "controller"), ControllerStatus, STATUS)
+        telemetry = node.publisher(keys.telemetry(robot, "adaptation"), AdaptationState, TELEMETRY)
+        status_pub = node.publisher(keys.status(robot, "controller"), ControllerStatus, STATUS)
 
         # A restarted controller must not command while an operator e-stop is latched.
-        if (latched := latched_at_startup(session, robot)) is not None:
+        if (latched := latched_at_startup(node.session, robot)) is not None:
             runner.engage(latched.reason, latched.source)
 
         loop = ControlLoop(
@@ -321,54 +320,47 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         loop.thread.start()
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)
-        state_sub = session.declare_subscriber(keys.joint_state(robot), on_state)
-        estop_sub = subscribe_engage(session, robot, queries.on_estop, rejects)
-        stop_serving = [
-            bus.serve(
-                session,
-                keys.gains(robot),
-                Gains,
-                queries.get_gains,
-                queries.set_gains,
-                rejects,
-                "controller",
-            ),
-            bus.serve(
-                session,
-                keys.limits(robot),
-                SafetyLimits,
-                queries.get_limits,
-                queries.set_limits,
-                rejects,
-                "controller",
-            ),
-            *serve_estop(
-                session, robot, queries.get_estop, queries.set_estop, rejects, "controller"
-            ),
-        ]
-        token = bus.declare_token(session, keys.health(robot, "controller"))
+        node.raw_subscriber(keys.joint_state(robot), on_state)
+        estop_sub = subscribe_engage(node.session, robot, queries.on_estop, rejects)
+        node.own(f"subscriber {keys.estop(robot)}", estop_sub.undeclare)
+        node.serve(
+            keys.gains(robot), Gains, queries.get_gains, queries.set_gains, rejects, "controller"
+        )
+        node.serve(
+            keys.limits(robot),
+            SafetyLimits,
+            queries.get_limits,
+            queries.set_limits,
+            rejects,
+            "controller",
+        )
+        estop_serving = serve_estop(
+            node.session, robot, queries.get_estop, queries.set_estop, rejects, "controller"
+        )
+        for stop_serving in estop_serving:
+            node.own("estop queryable", stop_serving)
+        node.token(keys.health(robot, "controller"))
+        reporter = StatusReporter(settings, runner, loop, mailbox, rejects, status_pub)
+
+        def stop_commanding() -> None:
+            stop.set()
+            loop.thread.join(timeout=0.5)
+            reporter.publish()  # the final counts, while still on the bus
+
+        # Owned last, so the node runs it first: stop commanding, then leave the bus.
+        node.own("control loop", stop_commanding)
         log.info(
             "controller ready: robot %s, preset %s, %s clock at %g Hz",
             robot,
             settings.preset,
             settings.clock,
-            settings.rate,
+            settings.rate_hz,
         )
         print(f"controller ready on {keys.joint_state(robot)}", flush=True)
 
-        reporter = StatusReporter(settings, runner, loop, mailbox, rejects, status_pub)
         reporter.publish()
         while not stop.wait(settings.status_period_s):
             reporter.publish()
-
-        # Stop commanding first, then leave the bus.
-        loop.thread.join(timeout=0.5)
-        token.undeclare()
-        state_sub.undeclare()
-        estop_sub.undeclare()
-        for stop_serve in stop_serving:
-            stop_serve()
-        reporter.publish()
     log.info("controller stopped after %d ticks, %d commands", loop.ticks, loop.commands_sent)
     return 0
 

@@ -2,22 +2,27 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import ClassVar
 
 from pydantic import Field
 
 from bioimp.runtime.settings import ServiceSettings
+from schemas.presets import PresetName
+from schemas.status import ControllerClock
 
 
 class ControllerSettings(ServiceSettings):
-    preset: Literal["disturbance", "sawing"] = Field(
+    renamed: ClassVar[Mapping[str, str]] = {"rate": "rate_hz"}
+
+    preset: PresetName = Field(
         default="disturbance", description="Gain preset to start from (the paper's values)."
     )
-    clock: Literal["state", "internal"] = Field(
+    clock: ControllerClock = Field(
         default="state",
         description="state: one tick per JointState received; internal: own deadline timer.",
     )
-    rate: float = Field(
+    rate_hz: float = Field(
         default=1000.0,
         ge=10.0,
         le=5000.0,

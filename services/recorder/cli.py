@@ -1,6 +1,6 @@
 """Record every message on bioimp/** into an MCAP file (opens in Foxglove), or describe one.
 
-  bioimp record --out run.mcap [--keys 'bioimp/**'] [--duration S]
+  bioimp record --out run.mcap [--keys 'bioimp/**'] [--duration-s S]
   bioimp record --info run.mcap
 
 One MCAP channel per concrete key, JSON messages with the JSON Schema of their model attached.
@@ -33,7 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--keys", help="Zenoh key expression to record (default 'bioimp/**': every robot)"
     )
     parser.add_argument(
-        "--duration", type=float, metavar="S", help="stop after S seconds (default: until signal)"
+        "--duration-s", type=float, metavar="S", help="stop after S seconds (default: until signal)"
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
     )
     parser.add_argument(
         "--queue-size",

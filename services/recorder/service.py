@@ -6,7 +6,7 @@ import logging
 import threading
 import time
 
-from bioimp.runtime.bus import STATUS, Publisher, declare_token, open_session
+from bioimp.runtime.bus import STATUS, Node
 from schemas import keys
 from schemas.status import RecorderStatus
 from services.recorder.mcap_sink import Counts, McapSink
@@ -43,17 +43,17 @@ def main(settings: RecorderSettings, stop: threading.Event) -> int:
         keys=settings.keys,
     )
     try:
-        with open_session(settings, stop=stop) as session:
-            status = Publisher(
-                session, keys.status(settings.robot, "recorder"), RecorderStatus, STATUS
-            )
-            subscriber = session.declare_subscriber(settings.keys, sink.on_sample)
+        # The node undeclares in reverse on exit: the token first (peers stop counting on us),
+        # then the subscription, then the status publisher; the sink closes after.
+        with Node.open(settings, stop=stop) as node:
+            status = node.publisher(keys.status(settings.robot, "recorder"), RecorderStatus, STATUS)
+            node.raw_subscriber(settings.keys, sink.on_sample)
             # Declared after the subscriber: a peer that sees the token knows the router already
             # routes the keys to us (declarations travel in order on one session).
-            token = declare_token(session, keys.health(settings.robot, "recorder"))
+            node.token(keys.health(settings.robot, "recorder"))
             print(f"recorder ready: {settings.keys} -> {settings.out}", flush=True)
             started = time.monotonic()
-            end = None if settings.duration is None else started + settings.duration
+            end = None if settings.duration_s is None else started + settings.duration_s
             next_status = started
             while not stop.is_set():
                 now = time.monotonic()
@@ -64,9 +64,6 @@ def main(settings: RecorderSettings, stop: threading.Event) -> int:
                     next_status += STATUS_PERIOD_S
                 wake = next_status if end is None else min(next_status, end)
                 stop.wait(max(0.0, wake - time.monotonic()))
-            subscriber.undeclare()
-            token.undeclare()
-            status.undeclare()
     finally:
         counts = sink.close()
     log.info(

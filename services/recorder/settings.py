@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from pydantic import Field, field_validator
 
@@ -11,9 +12,11 @@ from bioimp.runtime.settings import ServiceSettings
 
 
 class RecorderSettings(ServiceSettings):
+    renamed: ClassVar[Mapping[str, str]] = {"duration": "duration_s"}
+
     out: Path = Field(description="The MCAP file to write (overwritten if it exists).")
     keys: str = Field(default="bioimp/**", description="Zenoh key expression to record.")
-    duration: float | None = Field(
+    duration_s: float | None = Field(
         default=None, gt=0.0, description="Stop after this many seconds of wall time."
     )
     queue_size: int = Field(

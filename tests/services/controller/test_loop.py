@@ -20,7 +20,7 @@ from schemas import keys
 from schemas.codec import Rejected
 from schemas.messages import AdaptationState, JointCommand, JointState, SafetyLimits
 from schemas.presets import preset
-from services.controller.runner import Runner
+from services.controller.runner import Runner, Tick
 from services.controller.service import ControlLoop
 from services.controller.settings import ControllerSettings
 from tests.services.controller.test_runner import state
@@ -39,12 +39,12 @@ class EngagedDuringTick(Runner):
         self.engage_at = engage_at
         self.torque_at_engage: list[float] | None = None
 
-    def update(self, item: JointState | Rejected | None, now_ns: int) -> list[float] | None:
-        torque = super().update(item, now_ns)
+    def update(self, item: JointState | Rejected | None, now_ns: int) -> Tick:
+        tick = super().update(item, now_ns)
         if isinstance(item, JointState) and item.seq == self.engage_at:
-            self.torque_at_engage = torque
+            self.torque_at_engage = tick.torque
             self.engage("engaged during the tick", "pytest")
-        return torque
+        return tick
 
 
 class Commands:

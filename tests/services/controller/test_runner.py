@@ -62,22 +62,26 @@ def test_fresh_state_activates_and_every_state_is_answered() -> None:
     runner = make()
     assert runner.lifecycle == "inactive"
     states = [state(n, T0 + n * MS) for n in range(5)]
-    torques = [runner.update(s, s.stamp_ns + MS // 2) for s in states]
+    ticks = [runner.update(s, s.stamp_ns + MS // 2) for s in states]
     assert runner.lifecycle == "active"
-    assert torques == law_torques(runner.gains, states, list(SafetyLimits().effort_max))
-    assert runner.state_seq == 4
+    caps = list(SafetyLimits().effort_max)
+    assert [t.torque for t in ticks] == law_torques(runner.gains, states, caps)
+    assert [(t.state_seq, t.state_stamp_ns, t.stepped) for t in ticks] == [
+        (s.seq, s.stamp_ns, True) for s in states
+    ]
+    assert runner.update(None, states[-1].stamp_ns + MS).torque is None  # nothing new: idle
 
 
 def test_stale_backwards_and_rejected_states_command_nothing_then_fault_and_recover() -> None:
     runner = make(fault_after=3)
     runner.update(state(5, T0), T0)
     timeout_ns = int(runner.limits.state_timeout_s * 1e9)
-    assert runner.update(state(6, T0), T0 + timeout_ns + 1) is None  # stale on arrival
-    assert runner.update(state(3, T0 + MS), T0 + MS) is None  # seq backwards
+    assert runner.update(state(6, T0), T0 + timeout_ns + 1).torque is None  # stale on arrival
+    assert runner.update(state(3, T0 + MS), T0 + MS).torque is None  # seq backwards
     assert runner.lifecycle == "active"
-    assert runner.update(Rejected("validation", "position.0: NaN"), T0 + MS) is None
+    assert runner.update(Rejected("validation", "position.0: NaN"), T0 + MS).torque is None
     assert runner.lifecycle == "faulted"
-    assert runner.update(state(7, T0 + 2 * MS), T0 + 2 * MS) is not None
+    assert runner.update(state(7, T0 + 2 * MS), T0 + 2 * MS).torque is not None
     assert runner.lifecycle == "active"
     assert runner._rejects.snapshot() == {"stale": 1, "seq_backwards": 1, "validation": 1}
 
@@ -98,28 +102,29 @@ def test_a_good_state_resets_the_bad_run() -> None:
     runner = make(fault_after=2)
     runner.update(state(0, T0), T0)
     for n in range(1, 6):
-        assert runner.update(Rejected("malformed", "x"), T0) is None
-        assert runner.update(state(n, T0 + n * MS), T0 + n * MS) is not None
+        assert runner.update(Rejected("malformed", "x"), T0).torque is None
+        assert runner.update(state(n, T0 + n * MS), T0 + n * MS).torque is not None
     assert runner.lifecycle == "active"
 
 
 def test_a_restarted_robot_is_accepted_after_the_fault() -> None:
     runner = make(fault_after=2)
     runner.update(state(500, T0), T0)
-    assert runner.update(state(0, T0 + MS), T0 + MS) is None
-    assert runner.update(state(1, T0 + 2 * MS), T0 + 2 * MS) is None
+    assert runner.update(state(0, T0 + MS), T0 + MS).torque is None
+    assert runner.update(state(1, T0 + 2 * MS), T0 + 2 * MS).torque is None
     assert runner.lifecycle == "faulted"
-    assert runner.update(state(2, T0 + 3 * MS), T0 + 3 * MS) is not None
+    assert runner.update(state(2, T0 + 3 * MS), T0 + 3 * MS).torque is not None
 
 
 def test_a_repeated_state_is_answered_again_without_stepping_the_law() -> None:
     runner = make()
     s = state(7, T0)
     first = runner.update(s, T0)
-    stiffness = runner.output.stiffness if runner.output else None
-    assert runner.update(s, T0 + MS) == first
-    assert not runner.stepped
-    assert runner.output is not None and runner.output.stiffness == stiffness
+    assert first.stepped and first.output is not None and first.torque is not None
+    again = runner.update(s, T0 + MS)
+    assert again.torque == first.torque and again.state_seq == first.state_seq == 7
+    assert not again.stepped
+    assert again.output is first.output  # the law's state was not touched
 
 
 def test_no_state_for_the_timeout_faults_it_and_a_fresh_state_resumes() -> None:
@@ -128,26 +133,26 @@ def test_no_state_for_the_timeout_faults_it_and_a_fresh_state_resumes() -> None:
     runner.update(None, T0 + 10 * MS)
     assert runner.lifecycle == "active"
     silent = T0 + int(runner.limits.state_timeout_s * 1e9) + 1
-    assert runner.update(None, silent) is None
+    assert runner.update(None, silent).torque is None
     assert runner.lifecycle == "faulted"
     assert "robot side silent" in runner.lifecycle_reason
     # A restarted robot side starts its seq at 0 again: accepted, the loop resumes.
-    assert runner.update(state(0, silent + MS), silent + MS) is not None
+    assert runner.update(state(0, silent + MS), silent + MS).torque is not None
     assert runner.lifecycle == "active"
 
 
 def test_internal_clock_reuses_the_freshest_state_until_it_is_too_old() -> None:
     runner = make(reuse=True)
-    assert runner.update(None, T0) is None  # nothing admitted yet
+    assert runner.update(None, T0).torque is None  # nothing admitted yet
     s = state(3, T0)
     ticks = [runner.update(s if i == 0 else None, T0 + i * MS) for i in range(10)]
-    assert all(t is not None for t in ticks)
-    assert len({tuple(t) for t in ticks if t}) == 10  # the law steps every tick
-    assert runner.state_seq == 3
+    assert all(t.torque is not None and t.stepped for t in ticks)
+    assert len({tuple(t.torque) for t in ticks if t.torque}) == 10  # the law steps every tick
+    assert {t.state_seq for t in ticks} == {3}
     # A bad sample does not stop the ticks from the held state ...
-    assert runner.update(Rejected("validation", "x"), T0 + 10 * MS) is not None
+    assert runner.update(Rejected("validation", "x"), T0 + 10 * MS).torque is not None
     # ... but the held state ageing out does.
-    assert runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1) is None
+    assert runner.update(None, T0 + int(runner.limits.state_timeout_s * 1e9) + 1).torque is None
     assert runner.lifecycle == "faulted"
 
 
@@ -156,10 +161,10 @@ def test_latched_posture_when_q_desired_is_null() -> None:
     gains.q_desired = None
     runner = make(gains=gains)
     here = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7]
-    runner.update(state(0, T0, here), T0)
-    assert runner.output is not None
-    assert runner.output.q_desired == here
-    assert runner.output.error == [0.0] * 7
+    tick = runner.update(state(0, T0, here), T0)
+    assert tick.output is not None
+    assert tick.output.q_desired == here
+    assert tick.output.error == [0.0] * 7
 
 
 def test_torque_is_saturated_to_the_active_limits() -> None:
@@ -171,7 +176,7 @@ def test_torque_is_saturated_to_the_active_limits() -> None:
     s = state(0, T0)
     raw = BiomimeticLaw(runner.gains).step(s.position, s.velocity).torque
 
-    torque = runner.update(s, T0)
+    torque = runner.update(s, T0).torque
 
     assert torque == [-0.5, raw[1], -0.1, 0.05, raw[4], -0.1, 0.2], (raw, torque)
     assert abs(raw[1]) < 0.5 and abs(raw[4]) < 0.5  # these two pass unclipped
@@ -182,10 +187,10 @@ def test_torque_is_saturated_to_the_active_limits() -> None:
 def test_non_finite_torque_faults_and_rearms() -> None:
     runner = make()
     racing = state(0, T0).model_copy(update={"velocity": [1e308] * 7})
-    assert runner.update(racing, T0) is None
+    assert runner.update(racing, T0).torque is None
     assert runner.lifecycle == "faulted"
     assert runner._rejects.snapshot() == {"nonfinite_torque": 1}
-    assert runner.update(state(1, T0 + MS), T0 + MS) is not None
+    assert runner.update(state(1, T0 + MS), T0 + MS).torque is not None
 
 
 def test_gains_apply_between_ticks_with_the_first_state_that_uses_them() -> None:
@@ -198,7 +203,7 @@ def test_gains_apply_between_ticks_with_the_first_state_that_uses_them() -> None
     change = runner.submit_gains(new.model_copy(update={"expected_revision": 0}))
     assert isinstance(change, Change) and not change.applied
     assert runner.gains.revision == 0  # nothing changes until the loop applies it
-    torques = [runner.update(s, s.stamp_ns) for s in states[3:]]
+    torques = [runner.update(s, s.stamp_ns).torque for s in states[3:]]
     assert change.handled.is_set() and change.state_seq == 3
     assert runner.gains.revision == 1 and runner.gains.expected_revision is None
     law = BiomimeticLaw(old)
@@ -232,16 +237,17 @@ def test_a_change_not_yet_applied_can_be_withdrawn() -> None:
 def test_estop_stops_at_once_and_reset_rearms_from_zero() -> None:
     runner = make()
     for n in range(20):
-        runner.update(state(n, T0 + n * MS), T0 + n * MS)
-    assert runner.output is not None and any(k > 0 for k in runner.output.stiffness)
+        tick = runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert tick.output is not None and any(k > 0 for k in tick.output.stiffness)
     runner.engage("test", "pytest")
-    assert runner.update(state(20, T0 + 20 * MS), T0 + 20 * MS) is None
+    assert runner.update(state(20, T0 + 20 * MS), T0 + 20 * MS).torque is None
     assert runner.lifecycle == "inactive"
     assert runner.reset_estop("done", "pytest")
     assert not runner.reset_estop("again", "pytest")  # not engaged: no second re-arm
     s = state(21, T0 + 21 * MS)
     assert (
-        runner.update(s, s.stamp_ns) == law_torques(runner.gains, [s], [50.0] * 4 + [15.0] * 3)[0]
+        runner.update(s, s.stamp_ns).torque
+        == law_torques(runner.gains, [s], [50.0] * 4 + [15.0] * 3)[0]
     )
 
 
@@ -278,9 +284,9 @@ def test_a_far_posture_in_new_gains_is_walked_to_not_jumped_to() -> None:
     assert isinstance(change, Change)
     seen = []
     for n in range(5, 5 + 6000):
-        runner.update(state(n, T0 + n * MS), T0 + n * MS)
-        assert runner.output is not None
-        seen.append(runner.output.q_desired)
+        tick = runner.update(state(n, T0 + n * MS), T0 + n * MS)
+        assert tick.output is not None
+        seen.append(tick.output.q_desired)
     steps = [
         max(abs(b - a) for a, b in zip(p, q, strict=True))
         for p, q in zip(seen[:-1], seen[1:], strict=True)
@@ -299,16 +305,16 @@ def test_a_near_posture_is_taken_at_once_and_activation_far_away_walks_from_the_
         update={"q_desired": [q + 0.05 for q in NEUTRAL_POSE], "immediate": True}
     )
     runner.submit_gains(near)
-    runner.update(state(1, T0 + MS), T0 + MS)
-    assert runner.output is not None and runner.output.q_desired == near.q_desired
+    tick = runner.update(state(1, T0 + MS), T0 + MS)
+    assert tick.output is not None and tick.output.q_desired == near.q_desired
 
     # A controller started with the sawing preset next to an arm standing at neutral: it
     # holds where the arm stands and walks q0 to the preset's posture.
     runner = make(gains=preset("sawing"))
     standing = list(NEUTRAL_POSE)
-    runner.update(state(0, T0, standing), T0)
-    assert runner.output is not None
-    assert max(abs(a - b) for a, b in zip(runner.output.q_desired, standing, strict=True)) <= (
+    tick = runner.update(state(0, T0, standing), T0)
+    assert tick.output is not None
+    assert max(abs(a - b) for a, b in zip(tick.output.q_desired, standing, strict=True)) <= (
         POSTURE_STEP + 1e-12
     )
 
@@ -323,14 +329,17 @@ def test_gains_set_while_latched_are_acked_at_once_and_in_force_from_the_rearm()
     change = runner.submit_gains(new)
     assert isinstance(change, Change)
 
-    assert runner.update(state(21, T0 + 21 * MS), T0 + 21 * MS) is None  # still latched
+    assert runner.update(state(21, T0 + 21 * MS), T0 + 21 * MS).torque is None  # still latched
     assert change.handled.is_set() and change.state_seq is None  # acked: no state handled
     assert runner.gains.revision == 1
 
     runner.reset_estop("done", "pytest")
     s = state(22, T0 + 22 * MS)
     # The new gains from K0 = 0, u0 = 0, exactly as a law started with them.
-    assert runner.update(s, s.stamp_ns) == law_torques(new, [s], list(SafetyLimits().effort_max))[0]
+    assert (
+        runner.update(s, s.stamp_ns).torque
+        == law_torques(new, [s], list(SafetyLimits().effort_max))[0]
+    )
 
 
 def test_estop_during_a_posture_walk_rearms_like_a_fresh_start_not_from_the_stale_walk() -> None:
@@ -343,14 +352,14 @@ def test_estop_during_a_posture_walk_rearms_like_a_fresh_start_not_from_the_stal
         runner.update(state(n, T0 + n * MS), T0 + n * MS)
     assert isinstance(runner.submit_gains(preset("sawing")), Change)
     for n in range(5, 2005):  # 2 s: a good part of the ~5 s walk
-        runner.update(state(n, T0 + n * MS), T0 + n * MS)
-    assert runner.output is not None
-    stale_q0 = runner.output.q_desired
+        tick = runner.update(state(n, T0 + n * MS), T0 + n * MS)
+    assert tick.output is not None
+    stale_q0 = tick.output.q_desired
     assert stale_q0 not in (preset("sawing").q_desired, list(NEUTRAL_POSE)), "mid-walk"
 
     runner.engage("mid-walk", "pytest")
     for n in range(2005, 2055):
-        assert runner.update(state(n, T0 + n * MS), T0 + n * MS) is None
+        assert runner.update(state(n, T0 + n * MS), T0 + n * MS).torque is None
     assert runner.reset_estop("done", "pytest")
 
     # The arm stands somewhere else after the stop (it was pushed, or sagged).
@@ -358,11 +367,13 @@ def test_estop_during_a_posture_walk_rearms_like_a_fresh_start_not_from_the_stal
     after = [state(n, T0 + n * MS, elsewhere) for n in range(2055, 2355)]
     fresh = make(gains=runner.gains)
     for s in after:
-        assert runner.update(s, s.stamp_ns) == fresh.update(s, s.stamp_ns), f"state {s.seq}"
-        assert runner.output is not None and fresh.output is not None
-        assert runner.output.q_desired == fresh.output.q_desired
-        assert runner.output.stiffness == fresh.output.stiffness
-    q0 = runner.output.q_desired
+        tick, fresh_tick = runner.update(s, s.stamp_ns), fresh.update(s, s.stamp_ns)
+        assert tick.torque == fresh_tick.torque, f"state {s.seq}"
+        assert tick.output is not None and fresh_tick.output is not None
+        assert tick.output.q_desired == fresh_tick.output.q_desired
+        assert tick.output.stiffness == fresh_tick.output.stiffness
+    assert tick.output is not None
+    q0 = tick.output.q_desired
     assert max(abs(a - b) for a, b in zip(q0, stale_q0, strict=True)) > 0.2, "not the stale q0"
     walked = max(abs(a - b) for a, b in zip(q0, elsewhere, strict=True))
     assert walked == pytest.approx(300 * POSTURE_STEP, abs=2 * POSTURE_STEP), "walks from the arm"
@@ -372,15 +383,15 @@ def test_the_law_steps_over_the_robot_periods_elapsed_since_the_last_state() -> 
     runner = Runner(preset("disturbance"), SafetyLimits(), RejectCounter("test"), period_s=0.002)
     periods = []
     for seq in (0, 1, 3, 4, 200):  # state 2 lost; then a jump past PERIOD_MAX_TICKS
-        runner.update(state(seq, T0 + seq * MS), T0 + seq * MS)
-        assert runner.output is not None
-        periods.append(runner.output.period_s)
+        tick = runner.update(state(seq, T0 + seq * MS), T0 + seq * MS)
+        assert tick.output is not None
+        periods.append(tick.output.period_s)
     assert periods == [0.002, 0.002, 0.004, 0.002, 0.002 * PERIOD_MAX_TICKS]
     runner.engage("test", "pytest")  # after standing down the first step is one period again
     runner.update(state(201, T0 + 201 * MS), T0 + 201 * MS)
     runner.reset_estop("done", "pytest")
-    runner.update(state(202, T0 + 202 * MS), T0 + 202 * MS)
-    assert runner.output is not None and runner.output.period_s == 0.002
+    tick = runner.update(state(202, T0 + 202 * MS), T0 + 202 * MS)
+    assert tick.output is not None and tick.output.period_s == 0.002
 
 
 def test_the_internal_clock_steps_over_the_timer_periods_elapsed() -> None:
@@ -388,9 +399,9 @@ def test_the_internal_clock_steps_over_the_timer_periods_elapsed() -> None:
     s = state(0, T0)
     periods = []
     for now in (0, 1, 2, 4, 5, 5.3):  # ms: a skipped deadline at 3; a tick 0.3 ms late
-        runner.update(s if now == 0 else None, T0 + int(now * MS))
-        assert runner.output is not None
-        periods.append(runner.output.period_s)
+        tick = runner.update(s if now == 0 else None, T0 + int(now * MS))
+        assert tick.output is not None
+        periods.append(tick.output.period_s)
     assert periods == [0.001, 0.001, 0.001, 0.002, 0.001, 0.001]
 
 
@@ -400,9 +411,9 @@ def test_the_posture_walks_at_the_same_speed_at_any_rate() -> None:
         standing = list(NEUTRAL_POSE)
         seen = []
         for n in range(round(1.0 / period_s) + 1):  # one second
-            runner.update(state(n, T0 + n * MS, standing), T0 + n * MS)
-            assert runner.output is not None
-            seen.append(runner.output.q_desired[3])
+            tick = runner.update(state(n, T0 + n * MS, standing), T0 + n * MS)
+            assert tick.output is not None
+            seen.append(tick.output.q_desired[3])
         assert seen[-1] - seen[0] == pytest.approx(POSTURE_RATE * 1.0, rel=1e-9)
 
 
@@ -413,20 +424,21 @@ def test_torque_changes_by_at_most_effort_rate_max_per_period_and_caps_apply_at_
     def moving(n: int) -> JointState:  # e_dot = 2 rad/s: D e_dot ~ 8 Nm on S0 from the start
         return state(n, T0 + n * MS).model_copy(update={"velocity": [-2.0] * 7})
 
-    torques = [runner.update(moving(n), T0 + n * MS) for n in range(20)]
-    assert runner.output is not None and max(runner.output.torque) > 6.0
+    ticks = [runner.update(moving(n), T0 + n * MS) for n in range(20)]
+    torques = [t.torque for t in ticks]
+    assert ticks[-1].output is not None and max(ticks[-1].output.torque) > 6.0
     assert all(abs(t) <= step + 1e-12 for t in torques[0] or [])  # from 0
     for a, b in zip(torques, torques[1:], strict=False):
         assert a is not None and b is not None
         assert max(abs(x - y) for x, y in zip(a, b, strict=True)) <= step + 1e-12
     runner.submit_limits(SafetyLimits(effort_max=[0.5] * 7, revision=1))
-    capped = runner.update(moving(21), T0 + 21 * MS)
+    capped = runner.update(moving(21), T0 + 21 * MS).torque
     assert capped is not None and max(abs(t) for t in capped) <= 0.5  # at once
     runner.engage("test", "pytest")
     runner.update(moving(22), T0 + 22 * MS)
     runner.reset_estop("done", "pytest")
     runner.submit_limits(SafetyLimits(revision=2))
-    rearmed = runner.update(moving(23), T0 + 23 * MS)
+    rearmed = runner.update(moving(23), T0 + 23 * MS).torque
     assert rearmed is not None and max(abs(t) for t in rearmed) <= step + 1e-12  # from 0 again
 
 
@@ -443,9 +455,9 @@ def test_a_gains_change_reaches_its_target_through_the_first_order_filter() -> N
     assert isinstance(change, Change)
     stiffness, seen = [], []
     for n in range(5, 5 + 200):  # 0.2 s: one time constant
-        runner.update(state(n, T0 + n * MS), T0 + n * MS)
-        assert runner.output is not None
-        stiffness.append(runner.output.stiffness[0])
+        tick = runner.update(state(n, T0 + n * MS), T0 + n * MS)
+        assert tick.output is not None
+        stiffness.append(tick.output.stiffness[0])
         seen.append(runner.applied_gains())
     assert runner.settling and change.joint_gains == seen[0]
     decay = math.exp(-1.0)  # (1 - share)^n = exp(-n T / smoothing_s)
@@ -470,8 +482,8 @@ def test_a_change_before_the_law_first_steps_and_an_immediate_one_take_effect_at
     runner = make()
     stiff = preset("disturbance").model_copy(update={"k_min": [50.0] * 7})
     runner.submit_gains(stiff)  # K^0 = 0: nothing learned yet, nothing to jump from
-    runner.update(state(0, T0), T0)
-    assert runner.output is not None and runner.output.stiffness == [50.0] * 7
+    tick = runner.update(state(0, T0), T0)
+    assert tick.output is not None and tick.output.stiffness == [50.0] * 7
     assert not runner.settling
     runner.submit_gains(stiff.model_copy(update={"k_min": [5.0] * 7, "immediate": True}))
     runner.update(state(1, T0 + MS), T0 + MS)

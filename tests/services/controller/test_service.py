@@ -383,7 +383,7 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
 def test_internal_clock_keeps_commanding_from_a_slower_robot_and_stops_without_it(
     start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
 ) -> None:
-    start_controller("--clock", "internal", "--rate", "1000", *FAST_STATUS)
+    start_controller("--clock", "internal", "--rate-hz", "1000", *FAST_STATUS)
     # 0.5 s rather than 50 ms: on a loaded test machine the controller may be slow to take a
     # state, and it would be stale by then. Reuse is the same either way.
     patient = SafetyLimits(state_timeout_s=0.5, revision=1)
@@ -515,7 +515,9 @@ def test_gains_with_unstable_damping_are_refused_naming_the_field(
     status = robot_side.wait_status(lambda s: s.rejected.get("unstable") == 1)
     assert status.period_s == 0.001 and status.gains_revision == 0
     # The same preset the paper runs at 1 kHz cannot start at 250 Hz (E0: D T / I = 2.5).
-    slow = procs("controller", "--connect", router, "--robot", "slow", "--rate", "250", name="slow")
+    slow = procs(
+        "controller", "--connect", router, "--robot", "slow", "--rate-hz", "250", name="slow"
+    )
     wait_until(lambda: not slow.alive(), 60, "the 250 Hz controller to refuse")
     output = slow.output
     assert slow.stop() == 2
