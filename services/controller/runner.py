@@ -18,7 +18,7 @@ import math
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Final, Literal
+from typing import Final, Literal, NamedTuple
 
 from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected
@@ -45,9 +45,9 @@ within ``state_timeout_s``, a restarted one whose seq jumped) integrates no more
 ticks' worth of K and u in one step."""
 
 
-@dataclass(frozen=True, slots=True)
-class Tick:
-    """What one ``update`` produced; the only thing a caller reads of a tick."""
+class Tick(NamedTuple):
+    """What one ``update`` produced; the only thing a caller reads of a tick. Immutable; a
+    NamedTuple because a frozen dataclass costs ~3x as much to build, every tick."""
 
     torque: list[float] | None
     """The saturated torque to command; None: command nothing."""
