@@ -180,8 +180,13 @@ def test_every_option_reads_its_environment_variable_as_documented() -> None:
     problems = []
     for command, parser in COMMANDS.items():
         fields = SETTINGS[command].model_fields if command in SETTINGS else {}
+        renamed = getattr(SETTINGS.get(command), "renamed", {})
         for name, action in options(parser).items():
             if (command, name) in NOT_A_SETTING:
+                continue
+            if action.dest in renamed:  # an old spelling: read as the new one, with a warning
+                if name != f"--{action.dest.replace('_', '-')}":
+                    problems.append(f"bioimp {command} {name}: an old spelling is its old flag")
                 continue
             if action.dest not in fields:
                 problems.append(f"bioimp {command} {name}: no setting {action.dest!r} to read")

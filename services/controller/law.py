@@ -55,11 +55,8 @@ PAPER_PERIOD_S: Final = 0.001
 
 @dataclass(slots=True)
 class LawOutput:
-    """Everything AdaptationState carries for one tick (lists of seven floats).
-
-    Not frozen: a frozen dataclass's __init__ costs ~1.2 us per tick (nine object.__setattr__
-    calls), a quarter of the whole step (``bioimp bench law``). Treat it as read-only.
-    """
+    """Everything AdaptationState carries for one tick (lists of seven floats). Treat it as
+    read-only: not frozen, which would cost ~1 us a tick (docs/controller.md "One tick")."""
 
     error: list[float]
     error_rate: list[float]

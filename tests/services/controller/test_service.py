@@ -32,6 +32,7 @@ from schemas.messages import (
 )
 from schemas.presets import DEFAULT_ETA, preset
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
+from services.controller.runner import POSTURE_RATE
 from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
 from tests.support import Proc, wait_until
 
@@ -579,3 +580,20 @@ def test_the_published_tank_level_is_what_an_independent_recomputation_gives(
     depleted = robot_side.wait_status(lambda s: s.tank_depleted, what="the tank at its floor")
     assert depleted.gains_revision == 2 and depleted.tank_depletions >= 1
     assert depleted.tank_level_j == pytest.approx(0.01, abs=1e-9)
+
+
+def test_at_rate_hz_500_the_law_and_the_posture_walk_step_over_2_ms(
+    start_controller: Callable[..., Proc], robot_side: RobotSide
+) -> None:
+    """The period comes from --rate-hz, not from 1 kHz: each state of a 500 Hz robot side moves
+    q0 by POSTURE_RATE x 2 ms towards the sawing posture, and the law integrates over 2 ms."""
+    start_controller("--rate-hz", "500", "--preset", "sawing")
+    still = [0.0] * 7
+    run = [robot_side.step(NEUTRAL_POSE, still) for _ in range(40)]
+    walked = []
+    for state, _command in run[-10:]:  # the adaptation stream is matched by then
+        adaptation = robot_side.wait_adaptation(state.seq)
+        assert adaptation.period_s == 0.002
+        walked.append(adaptation.q_desired[3])
+    steps = [abs(b - a) for a, b in zip(walked, walked[1:], strict=False)]
+    assert steps == pytest.approx([POSTURE_RATE * 0.002] * len(steps), rel=1e-9)
