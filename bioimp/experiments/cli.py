@@ -26,6 +26,7 @@ from pydantic import Field
 
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
+from schemas.presets import PRESET_NAMES
 
 EXPERIMENTS = ("disturbance", "sawing")
 
@@ -70,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--preset",
-        choices=EXPERIMENTS,
+        choices=PRESET_NAMES,
         help="gain preset the controller starts with (default: the experiment's own)",
     )
     parser.add_argument(

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import TypeVar
+from typing import TypeVar, get_args
 
 from pydantic import ValidationError
 from pydantic_settings import BaseSettings
+
+from bioimp.runtime.settings import LogLevel, SessionMode
 
 T = TypeVar("T", bound=BaseSettings)
 
@@ -27,11 +29,9 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
     group.add_argument(
-        "--mode", choices=["client", "peer"], help="Zenoh session mode (default client)"
+        "--mode", choices=get_args(SessionMode), help="Zenoh session mode (default client)"
     )
-    group.add_argument(
-        "--log-level", choices=["debug", "info", "warning", "error"], help="default info"
-    )
+    group.add_argument("--log-level", choices=get_args(LogLevel), help="default info")
 
 
 def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:

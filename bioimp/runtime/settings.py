@@ -23,6 +23,8 @@ from schemas.keys import DEFAULT_ROBOT, check_robot_id
 log = logging.getLogger("bioimp.runtime.settings")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 RobotId = Annotated[str, AfterValidator(check_robot_id)]
+SessionMode = Literal["client", "peer"]
+LogLevel = Literal["debug", "info", "warning", "error"]
 _warned: set[tuple[str, str]] = set()
 
 
@@ -98,10 +100,10 @@ class ServiceSettings(CommandSettings):
     zenoh_config: Path | None = Field(
         default=None, description="A Zenoh JSON5 config file applied before the options above."
     )
-    mode: Literal["client", "peer"] = Field(
+    mode: SessionMode = Field(
         default="client", description="Zenoh session mode; services talk through a router."
     )
-    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    log_level: LogLevel = "info"
 
     @field_validator("zenoh_config")
     @classmethod

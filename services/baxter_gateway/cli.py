@@ -16,9 +16,11 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
+from typing import get_args
 
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
+from schemas.robot import Side
 
 EXIT_NO_ROS = 3
 
@@ -36,7 +38,7 @@ and start it as  .venv-ros/bin/bioimp gateway ...  (see docs/gateway.md)."""
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--side",
-        choices=["left", "right"],
+        choices=get_args(Side),
         help="which arm: /robot/limb/<side>/... topics and <side>_s0.. joints (default left)",
     )
     parser.add_argument(

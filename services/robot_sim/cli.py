@@ -14,12 +14,13 @@ import argparse
 
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
+from schemas.messages import SCENARIOS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenario",
-        choices=["none", "disturbance", "sawing"],
+        choices=SCENARIOS,
         help="the human partner: disturbance shakes the wrist from 2 s to 16 s (run >= 25 s); "
         "sawing puts a saw in a guide and pulls it every cycle; none (default)",
     )
