@@ -294,15 +294,8 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
 
     io_scheduler = prioritise_io() if settings.realtime else ""  # Zenoh's threads inherit it
     with bus.Node.open(settings, stop=stop) as node:
-        # QoS per key, on purpose:
-        # - joint_command: CONTROL (real-time priority, express, drop). A command answers one
-        #   state; once late, the next one supersedes it, so queueing would only deliver stale
-        #   torque. Express skips batching, which would add latency to every tick.
-        # - adaptation: TELEMETRY (data priority, drop, batching allowed): for plots and
-        #   records, must never delay a command. Built at full rate only while it has a
-        #   subscriber; every n-th also goes to telemetry/adaptation (<= 50 Hz) for the
-        #   supervisor, so a dashboard never puts the full stream on the loop's path.
-        # - status: STATUS (lowest priority, drop): 1 Hz, the next one is a second away.
+        # QoS per key, why in docs/controller.md "One tick": a late command is superseded, not
+        # queued; adaptation is built at full rate only while someone listens.
         commands = node.publisher(keys.joint_command(robot), JointCommand, CONTROL)
         adaptation = node.publisher(
             keys.adaptation(robot), AdaptationState, TELEMETRY, track_matching=True
