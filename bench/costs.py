@@ -70,9 +70,9 @@ def measure(ticks: int) -> dict[str, Any]:
             if not isinstance(state, JointState):
                 raise RuntimeError(f"the sim's own state was rejected: {state}")
             # "now" = the stamp: a preempted benchmark must not age the state out.
-            tick = runner.update(state, state.stamp_ns)
+            answer = runner.update(state, state.stamp_ns)
             t4 = clock()
-            command_torque, out = tick.torque, tick.output
+            command_torque, out = answer.torque, answer.output
             if command_torque is None:
                 raise RuntimeError(f"the runner commanded nothing: {runner.lifecycle_reason}")
             command_payload = encode(

@@ -44,7 +44,7 @@ def test_the_lifecycle_in_status_is_the_one_the_runner_moves_through() -> None:
 
 
 def test_service_names_are_one_literal() -> None:
-    assert keys.SERVICES == get_args(keys.ServiceName)
+    assert get_args(keys.ServiceName) == keys.SERVICES
 
 
 @pytest.mark.parametrize("robot", ["baxter-left", "a", "r2.d2_x", "9" * 64])
