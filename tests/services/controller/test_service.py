@@ -32,6 +32,7 @@ from schemas.messages import (
 )
 from schemas.presets import DEFAULT_ETA, preset
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, NEUTRAL_POSE
+from services.controller.runner import POSTURE_RATE
 from tests.services.controller.conftest import FAST_STATUS, ROBOT, RobotSide
 from tests.support import Proc, wait_until
 
@@ -383,7 +384,7 @@ def test_estop_stops_commanding_and_reset_rearms_from_zero(
 def test_internal_clock_keeps_commanding_from_a_slower_robot_and_stops_without_it(
     start_controller: Callable[..., Proc], robot_side: RobotSide, session: zenoh.Session
 ) -> None:
-    start_controller("--clock", "internal", "--rate", "1000", *FAST_STATUS)
+    start_controller("--clock", "internal", "--rate-hz", "1000", *FAST_STATUS)
     # 0.5 s rather than 50 ms: on a loaded test machine the controller may be slow to take a
     # state, and it would be stale by then. Reuse is the same either way.
     patient = SafetyLimits(state_timeout_s=0.5, revision=1)
@@ -515,7 +516,9 @@ def test_gains_with_unstable_damping_are_refused_naming_the_field(
     status = robot_side.wait_status(lambda s: s.rejected.get("unstable") == 1)
     assert status.period_s == 0.001 and status.gains_revision == 0
     # The same preset the paper runs at 1 kHz cannot start at 250 Hz (E0: D T / I = 2.5).
-    slow = procs("controller", "--connect", router, "--robot", "slow", "--rate", "250", name="slow")
+    slow = procs(
+        "controller", "--connect", router, "--robot", "slow", "--rate-hz", "250", name="slow"
+    )
     wait_until(lambda: not slow.alive(), 60, "the 250 Hz controller to refuse")
     output = slow.output
     assert slow.stop() == 2
@@ -577,3 +580,20 @@ def test_the_published_tank_level_is_what_an_independent_recomputation_gives(
     depleted = robot_side.wait_status(lambda s: s.tank_depleted, what="the tank at its floor")
     assert depleted.gains_revision == 2 and depleted.tank_depletions >= 1
     assert depleted.tank_level_j == pytest.approx(0.01, abs=1e-9)
+
+
+def test_at_rate_hz_500_the_law_and_the_posture_walk_step_over_2_ms(
+    start_controller: Callable[..., Proc], robot_side: RobotSide
+) -> None:
+    """The period comes from --rate-hz, not from 1 kHz: each state of a 500 Hz robot side moves
+    q0 by POSTURE_RATE x 2 ms towards the sawing posture, and the law integrates over 2 ms."""
+    start_controller("--rate-hz", "500", "--preset", "sawing")
+    still = [0.0] * 7
+    run = [robot_side.step(NEUTRAL_POSE, still) for _ in range(40)]
+    walked = []
+    for state, _command in run[-10:]:  # the adaptation stream is matched by then
+        adaptation = robot_side.wait_adaptation(state.seq)
+        assert adaptation.period_s == 0.002
+        walked.append(adaptation.q_desired[3])
+    steps = [abs(b - a) for a, b in zip(walked, walked[1:], strict=False)]
+    assert steps == pytest.approx([POSTURE_RATE * 0.002] * len(steps), rel=1e-9)
