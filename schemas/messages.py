@@ -378,6 +378,22 @@ ErrorCode = Literal[
     "internal",
     "unstable",
 ]
+"""A side's refusal of a set query (``ErrorReply.error``)."""
+
+ApiErrorCode = Literal[
+    "validation",
+    "unauthorized",
+    "forbidden",
+    "not_found",
+    "revision_conflict",
+    "refused",
+    "unavailable",
+    "partial_ack",
+    "too_large",
+    "not_allowed",
+    "internal",
+]
+"""The supervisor's REST API errors (``ApiError.error``)."""
 
 
 class ErrorReply(Model):

@@ -19,9 +19,11 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from bioimp.runtime.bus import open_session
+from bioimp.runtime.bus import Node
 from schemas.status import SupervisorStatus
-from services.supervisor.core import Metrics, Problem, Supervisor, field_errors
+from services.supervisor.core import Supervisor
+from services.supervisor.errors import Problem, field_errors
+from services.supervisor.metrics import Metrics
 from services.supervisor.models import ApiError, FieldError
 from services.supervisor.routers import (
     audit,
@@ -115,7 +117,7 @@ class Guard:
                 path = API + route_path  # routes of included routers carry no prefix
             else:
                 path = route_path
-            self.metrics.requests[(scope["method"], path, status)] += 1
+            self.metrics.request(scope["method"], path, status)
 
     async def _read_body(self, scope: Scope, receive: Receive) -> bytes | None:
         length = dict(scope["headers"]).get(b"content-length")
@@ -158,9 +160,9 @@ async def _status_loop(supervisor: Supervisor) -> None:
     while True:
         await asyncio.sleep(STATUS_PERIOD_S)
         try:
-            supervisor.check_revisions()
-            supervisor.check_tanks()
-            requests = sum(supervisor.metrics.requests.values())
+            supervisor.reconciler.check_revisions()
+            supervisor.reconciler.check_tanks()
+            requests = supervisor.metrics.requests_served()
             audit_entries = supervisor.store.audit_count()
             for robot, link in list(supervisor.fleet.links.items()):
                 gains = supervisor.store.latest_gains(robot)
@@ -175,7 +177,7 @@ async def _status_loop(supervisor: Supervisor) -> None:
                         gains_revision=None if gains is None else gains.revision,
                         limits_revision=None if lims is None else lims.revision,
                         estop_engaged=link.latch().engaged,
-                        stream_clients=supervisor.metrics.stream_clients,
+                        stream_clients=supervisor.metrics.open_streams(),
                         audit_entries=audit_entries,
                         rejected=supervisor.rejects.snapshot(),
                     )
@@ -185,29 +187,21 @@ async def _status_loop(supervisor: Supervisor) -> None:
 
 
 def create_app(settings: SupervisorSettings, token_set: TokenSet) -> FastAPI:
-    metrics_holder = Metrics()
+    app_metrics = Metrics()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store(settings.state_dir)
-        session = await asyncio.to_thread(open_session, settings)
-        supervisor = Supervisor(settings, session, store, asyncio.get_running_loop())
-        supervisor.metrics = metrics_holder
-        app.state.supervisor = supervisor
-        ticker = asyncio.get_running_loop().create_task(_status_loop(supervisor))
+        node = await asyncio.to_thread(Node.open, settings)
         try:
-            yield
+            with node:
+                loop = asyncio.get_running_loop()
+                supervisor = Supervisor(settings, node, store, app_metrics, loop)
+                app.state.supervisor = supervisor
+                ticker = loop.create_task(_status_loop(supervisor))
+                node.own("status ticker", ticker.cancel)
+                yield
         finally:
-            started = time.monotonic()
-            ticker.cancel()
-            supervisor.close()
-            closed = time.monotonic()
-            session.close()
-            log.debug(
-                "shutdown: undeclared in %.3f s, session closed in %.3f s",
-                closed - started,
-                time.monotonic() - closed,
-            )
             store.close()
 
     app = FastAPI(
@@ -251,9 +245,20 @@ def create_app(settings: SupervisorSettings, token_set: TokenSet) -> FastAPI:
         log.exception("unhandled error")
         return _error(500, ApiError(error="internal", detail=type(exc).__name__))
 
-    modules = (robots, gains, presets, limits, estop, telemetry, audit, metrics, health, tokens)
-    for module in modules:
-        app.include_router(module.router, prefix=API)
+    for router in (
+        robots.router,
+        robots.per_robot,
+        gains.router,
+        presets.router,
+        limits.router,
+        estop.router,
+        telemetry.router,
+        audit.router,
+        metrics.router,
+        health.router,
+        tokens.router,
+    ):
+        app.include_router(router, prefix=API)
     # Probes and scrapers conventionally look at the root.
     app.add_api_route("/healthz", health.healthz, include_in_schema=False)
     app.add_api_route(
@@ -268,7 +273,7 @@ def create_app(settings: SupervisorSettings, token_set: TokenSet) -> FastAPI:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
-    app.state.metrics = metrics_holder
+    app.state.metrics = app_metrics
     return app
 
 

@@ -9,7 +9,8 @@ from fastapi import Depends, Header, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from schemas.access import Role, allows
-from services.supervisor.core import Problem, Supervisor
+from services.supervisor.core import Supervisor
+from services.supervisor.errors import Problem
 from services.supervisor.fleet import RobotLink
 from services.supervisor.models import ApiError, FieldError
 from services.supervisor.security import Holder, TokenSet, is_loopback
@@ -87,7 +88,7 @@ RobotId = Annotated[
 
 
 async def robot_link(robot: RobotId, supervisor: SupervisorDep) -> RobotLink:
-    return supervisor.require_link(robot)
+    return supervisor.fleet.require(robot)
 
 
 Link = Annotated[RobotLink, Depends(robot_link)]

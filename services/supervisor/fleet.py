@@ -25,6 +25,7 @@ from schemas import keys
 from schemas.codec import Rejected, decode
 from schemas.messages import Ack, AdaptationState, EStop, EStopReport, JointState
 from schemas.status import ControllerStatus, RobotStatus, SupervisorStatus
+from services.supervisor.errors import Problem
 from services.supervisor.store import Store
 
 log = logging.getLogger("bioimp.supervisor.fleet")
@@ -34,7 +35,12 @@ MAX_ROBOTS = 32
 
 
 class RawLatest(Generic[M]):
-    """Newest raw payload of a stream; decoded lazily, once per new payload."""
+    """Newest raw payload of a stream; decoded lazily, once per new payload.
+
+    Not a ``StatusLog(keep=1)``: that decodes every sample on Zenoh's thread, while this keeps
+    the callback to a copy of the bytes and decodes only what an HTTP or WebSocket client reads
+    (nothing while no dashboard is open); ``received`` tells the stream a new one came.
+    """
 
     def __init__(self, model: type[M], rejects: bus.RejectCounter) -> None:
         self.model = model
@@ -73,11 +79,12 @@ class Latch:
 
 
 class RobotLink:
-    """Everything the supervisor declares on the bus for one robot."""
+    """Everything the supervisor declares on the bus for one robot, owned by the node (links
+    live as long as the supervisor: undeclared with it, in reverse)."""
 
     def __init__(
         self,
-        session: zenoh.Session,
+        node: bus.Node,
         robot: str,
         rejects: bus.RejectCounter,
         store: Store | None = None,
@@ -88,8 +95,6 @@ class RobotLink:
         """Where the latch is kept (fsynced) at each change: it survives a kill -9."""
         self.joint_state: RawLatest[JointState] = RawLatest(JointState, rejects)
         self.adaptation: RawLatest[AdaptationState] = RawLatest(AdaptationState, rejects)
-        self.controller_status: ControllerStatus | None = None
-        self.robot_status: RobotStatus | None = None
         self.write_lock = asyncio.Lock()
         """Serialises this robot's gains/limits writes and reconciliations."""
         self.last_write_ns = 0
@@ -100,52 +105,37 @@ class RobotLink:
         saved = None if store is None else store.latch(robot)
         self._latch = Latch() if saved is None else Latch(*saved)
         self._latch_lock = threading.Lock()
-        self._undeclare: list[Callable[[], None]] = []
-
-        def raw(key: str, sink: Callable[[zenoh.Sample], None]) -> None:
-            self._undeclare.append(session.declare_subscriber(key, sink).undeclare)
 
         # The sources' <= 50 Hz views: the 1 kHz streams never leave the loop's path for us.
-        raw(keys.telemetry(robot, "joint_state"), self.joint_state.on_sample)
-        raw(keys.telemetry(robot, "adaptation"), self.adaptation.on_sample)
-        for sub in (
-            bus.subscribe(
-                session,
-                keys.status(robot, "controller"),
-                ControllerStatus,
-                lambda m, _s: setattr(self, "controller_status", m),
-                rejects,
-            ),
-            bus.subscribe(
-                session,
-                keys.status(robot, "robot"),
-                RobotStatus,
-                lambda m, _s: setattr(self, "robot_status", m),
-                rejects,
-            ),
-            subscribe_engage(session, robot, self._on_estop_sample, rejects),
-        ):
-            self._undeclare.append(sub.undeclare)
-        self.estop_publisher = bus.Publisher(session, keys.estop(robot), EStop, bus.SAFETY)
-        self.status_publisher = bus.Publisher(
-            session, keys.status(robot, "supervisor"), SupervisorStatus, bus.STATUS
+        node.raw_subscriber(keys.telemetry(robot, "joint_state"), self.joint_state.on_sample)
+        node.raw_subscriber(keys.telemetry(robot, "adaptation"), self.adaptation.on_sample)
+        self._controller = node.status_log(
+            keys.status(robot, "controller"), ControllerStatus, rejects, keep=1
         )
-        self._undeclare.append(self.estop_publisher.undeclare)
-        self._undeclare.append(self.status_publisher.undeclare)
-        self._undeclare.append(
-            bus.serve(
-                session,
-                keys.estop(robot),
-                EStop,
-                self._estop_report,
-                engage_only("supervisor", self._on_estop_set),
-                rejects,
-                side="supervisor",
-            )
+        self._robot = node.status_log(keys.status(robot, "robot"), RobotStatus, rejects, keep=1)
+        engage = subscribe_engage(node.session, robot, self._on_estop_sample, rejects)
+        node.own(f"subscriber {keys.estop(robot)}", engage.undeclare)
+        self.estop_publisher = node.publisher(keys.estop(robot), EStop, bus.SAFETY)
+        self.status_publisher = node.publisher(
+            keys.status(robot, "supervisor"), SupervisorStatus, bus.STATUS
         )
-        self._undeclare.append(
-            bus.declare_token(session, keys.health(robot, "supervisor")).undeclare
+        node.serve(
+            keys.estop(robot),
+            EStop,
+            self._estop_report,
+            engage_only("supervisor", self._on_estop_set),
+            rejects,
+            side="supervisor",
         )
+        node.token(keys.health(robot, "supervisor"))
+
+    @property
+    def controller_status(self) -> ControllerStatus | None:
+        return self._controller.latest
+
+    @property
+    def robot_status(self) -> RobotStatus | None:
+        return self._robot.latest
 
     # --- e-stop latch -----------------------------------------------------------------
 
@@ -179,14 +169,6 @@ class RobotLink:
             side="supervisor", engaged=latch.engaged, reason=latch.reason, source=latch.source
         )
 
-    def close(self) -> None:
-        for undeclare in reversed(self._undeclare):
-            try:
-                undeclare()
-            except Exception:  # the session may already be closing
-                log.debug("undeclare failed", exc_info=True)
-        self._undeclare.clear()
-
 
 ServiceChange = Callable[[str, str, bool], None]
 """(robot, service, alive), called on the event loop."""
@@ -195,7 +177,8 @@ NewLink = Callable[[RobotLink], None]
 
 
 class Fleet:
-    """Robots seen on the bus (from liveliness) and the links the supervisor keeps for them.
+    """The one owner of robot links: robots seen on the bus (from liveliness) and the link the
+    supervisor keeps for each.
 
     Links are created on the event loop only (liveliness is handed over to it, routes run on
     it), so two creations never race and each link's reconciliation task starts on the loop.
@@ -203,22 +186,25 @@ class Fleet:
 
     def __init__(
         self,
-        session: zenoh.Session,
+        node: bus.Node,
         loop: asyncio.AbstractEventLoop,
         rejects: bus.RejectCounter,
-        on_service_change: ServiceChange,
-        on_new_link: NewLink,
         store: Store | None = None,
     ) -> None:
-        self.session = session
+        self.node = node
         self.rejects = rejects
         self._store = store
         self.links: dict[str, RobotLink] = {}
         self.alive: dict[str, set[str]] = {}
         self._loop = loop
+        self._on_service_change: ServiceChange = lambda _robot, _service, _alive: None
+        self._on_new_link: NewLink = lambda _link: None
+
+    def watch(self, on_service_change: ServiceChange, on_new_link: NewLink) -> None:
+        """Follow the services' liveliness from now on, telling of changes and new links."""
         self._on_service_change = on_service_change
         self._on_new_link = on_new_link
-        self._watch = bus.watch_liveliness(session, keys.all_health(), self._on_liveliness)
+        self.node.watch_liveliness(keys.all_health(), self._on_liveliness)
 
     def _on_liveliness(self, key: str, alive: bool) -> None:
         parsed = keys.parse_health(key)
@@ -236,12 +222,19 @@ class Fleet:
             self._on_service_change(robot, service, alive)
 
     def link(self, robot: str, *, create: bool = False) -> RobotLink | None:
+        """The robot's link; ``create`` only on the event loop (routes that create are async)."""
         found = self.links.get(robot)
         if found is None and create and len(self.links) < MAX_ROBOTS:
             if not self._on_loop():
                 raise RuntimeError(f"link {robot!r} must be created on the supervisor's loop")
-            found = self.links[robot] = RobotLink(self.session, robot, self.rejects, self._store)
+            found = self.links[robot] = RobotLink(self.node, robot, self.rejects, self._store)
             self._on_new_link(found)
+        return found
+
+    def require(self, robot: str, *, create: bool = False) -> RobotLink:
+        found = self.link(robot, create=create)
+        if found is None:
+            raise Problem(404, "not_found", f"robot {robot!r} has not been seen on the bus")
         return found
 
     def _on_loop(self) -> bool:
@@ -256,9 +249,3 @@ class Fleet:
 
     def robots(self) -> list[str]:
         return sorted(set(self.links) | {r for r, s in self.alive.items() if s})
-
-    def close(self) -> None:
-        self._watch.undeclare()
-        for link in self.links.values():
-            link.close()
-        self.links.clear()

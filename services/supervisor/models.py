@@ -11,6 +11,7 @@ from schemas.access import Role
 from schemas.messages import (
     Ack,
     AdaptationState,
+    ApiErrorCode,
     EStopReport,
     Gains,
     JointGains,
@@ -23,21 +24,6 @@ from schemas.messages import (
 )
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
-
-ServiceName = Literal["controller", "robot", "supervisor", "recorder"]
-ErrorCode = Literal[
-    "validation",
-    "unauthorized",
-    "forbidden",
-    "not_found",
-    "revision_conflict",
-    "refused",
-    "unavailable",
-    "partial_ack",
-    "too_large",
-    "not_allowed",
-    "internal",
-]
 
 
 class ApiModel(BaseModel):
@@ -53,7 +39,7 @@ class FieldError(ApiModel):
 class ApiError(ApiModel):
     """Every error response has this shape."""
 
-    error: ErrorCode
+    error: ApiErrorCode
     detail: str
     fields: list[FieldError] = Field(
         default_factory=list, description="On 422: one entry per invalid field."

@@ -16,22 +16,22 @@ from services.supervisor.deps import (
 )
 from services.supervisor.models import EStopEngaged, EStopRequest, EStopReset, EStopView
 
-router = APIRouter(tags=["estop"])
+router = APIRouter(prefix="/robots/{robot}", tags=["estop"])
 
 
 @router.get(
-    "/robots/{robot}/estop",
+    "/estop",
     response_model=EStopView,
     dependencies=READ,
     responses={**READ_ERRORS, **errors(404)},
 )
 async def get_estop(link: Link, supervisor: SupervisorDep) -> EStopView:
     """The supervisor's latch and what the controller and robot side report."""
-    return await supervisor.estop_view(link)
+    return await supervisor.estop.view(link)
 
 
 @router.post(
-    "/robots/{robot}/estop",
+    "/estop",
     response_model=EStopEngaged,
     responses={**WRITE_ERRORS, **errors(404)},
 )
@@ -45,12 +45,12 @@ async def engage_estop(
     latches it here. Allowed whatever the state of the robot, also for an id never seen (the
     latch then binds what starts under it later); answers without waiting."""
     # On the event loop, where links are created: a robot id never seen gets its link here.
-    link = supervisor.require_link(robot, create=True)
-    return supervisor.engage_estop(link, who=who, reason=body.reason if body else "")
+    link = supervisor.fleet.require(robot, create=True)
+    return supervisor.estop.engage(link, who=who, reason=body.reason if body else "")
 
 
 @router.post(
-    "/robots/{robot}/estop/reset",
+    "/estop/reset",
     response_model=EStopReset,
     responses={**WRITE_ERRORS, **errors(404, 409, 503)},
 )
@@ -59,4 +59,4 @@ async def reset_estop(
 ) -> EStopReset:
     """Reset: both the controller and the robot side must acknowledge; if one does not, the
     e-stop is engaged again so that no side runs while the other is stopped."""
-    return await supervisor.reset_estop(link, who=who, reason=body.reason if body else "")
+    return await supervisor.estop.reset(link, who=who, reason=body.reason if body else "")

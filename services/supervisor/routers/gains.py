@@ -8,7 +8,6 @@ from fastapi import APIRouter, Body, Path, Response
 
 from schemas.messages import Gains
 from schemas.presets import PRESETS, preset
-from services.supervisor.core import Problem
 from services.supervisor.deps import (
     READ,
     READ_ERRORS,
@@ -19,9 +18,10 @@ from services.supervisor.deps import (
     Writer,
     errors,
 )
+from services.supervisor.errors import Problem
 from services.supervisor.models import GAINS_EXAMPLES, GainsApplied, GainsPatch
 
-router = APIRouter(tags=["gains"])
+router = APIRouter(prefix="/robots/{robot}", tags=["gains"])
 ETAG = {"ETag": {"description": 'The gains revision, quoted: "3".', "schema": {"type": "string"}}}
 WRITE_RESPONSES = {
     200: {"description": "Applied: the controller acknowledged it.", "headers": ETAG},
@@ -35,19 +35,19 @@ def _etag(response: Response, revision: int) -> None:
 
 
 @router.get(
-    "/robots/{robot}/gains",
+    "/gains",
     response_model=Gains,
     dependencies=READ,
     responses={200: {"headers": ETAG}, **READ_ERRORS, **errors(404, 503)},
 )
 async def get_gains(link: Link, supervisor: SupervisorDep, response: Response) -> Gains:
     """The controller's current gains, read from the controller; the ETag is the revision."""
-    gains = await supervisor.read_gains(link)
+    gains = await supervisor.gains.read(link)
     _etag(response, gains.revision)
     return gains
 
 
-@router.put("/robots/{robot}/gains", response_model=GainsApplied, responses=WRITE_RESPONSES)
+@router.put("/gains", response_model=GainsApplied, responses=WRITE_RESPONSES)
 async def put_gains(
     link: Link,
     supervisor: SupervisorDep,
@@ -58,14 +58,14 @@ async def put_gains(
 ) -> GainsApplied:
     """Replace all gains. Validated here first, then set through the controller; answers after
     its ack. `revision` and `expected_revision` in the body are ignored: use If-Match."""
-    applied = await supervisor.write_gains(
+    applied = await supervisor.gains.write(
         link, who=who, action="gains.put", new=gains, if_match=expected
     )
     _etag(response, applied.revision)
     return applied
 
 
-@router.patch("/robots/{robot}/gains", response_model=GainsApplied, responses=WRITE_RESPONSES)
+@router.patch("/gains", response_model=GainsApplied, responses=WRITE_RESPONSES)
 async def patch_gains(
     link: Link,
     supervisor: SupervisorDep,
@@ -76,7 +76,7 @@ async def patch_gains(
 ) -> GainsApplied:
     """Change some gains: merged onto the controller's current gains, the merge validated, and
     set on condition that nobody changed them in between (409 otherwise)."""
-    applied = await supervisor.write_gains(
+    applied = await supervisor.gains.write(
         link, who=who, action="gains.patch", new=patch, if_match=expected
     )
     _etag(response, applied.revision)
@@ -84,7 +84,7 @@ async def patch_gains(
 
 
 @router.post(
-    "/robots/{robot}/gains/preset/{name}",
+    "/gains/preset/{name}",
     response_model=GainsApplied,
     responses=WRITE_RESPONSES,
 )
@@ -99,7 +99,7 @@ async def apply_preset(
     """Apply a preset (see `GET /presets`), like a PUT of its gains."""
     if name not in PRESETS:
         raise Problem(404, "not_found", f"no preset {name!r}; choose one of {sorted(PRESETS)}")
-    applied = await supervisor.write_gains(
+    applied = await supervisor.gains.write(
         link, who=who, action=f"gains.preset.{name}", new=preset(name), if_match=expected
     )
     _etag(response, applied.revision)

@@ -15,7 +15,7 @@ router = APIRouter(tags=["health"])
 @router.get("/healthz", response_model=Health)
 def healthz(supervisor: SupervisorDep) -> Health:
     """Always open (no token), for probes: 200 while the process serves."""
-    zenoh_open = not supervisor.session.is_closed()
+    zenoh_open = not supervisor.node.session.is_closed()
     return Health(
         status="ok" if zenoh_open else "degraded",
         zenoh=zenoh_open,

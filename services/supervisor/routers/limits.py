@@ -18,22 +18,22 @@ from services.supervisor.deps import (
 )
 from services.supervisor.models import LIMITS_EXAMPLE, LimitsApplied, LimitsView
 
-router = APIRouter(tags=["limits"])
+router = APIRouter(prefix="/robots/{robot}", tags=["limits"])
 
 
 @router.get(
-    "/robots/{robot}/limits",
+    "/limits",
     response_model=LimitsView,
     dependencies=READ,
     responses={**READ_ERRORS, **errors(404)},
 )
 async def get_limits(link: Link, supervisor: SupervisorDep) -> LimitsView:
     """The last accepted limits and what each enforcing side reports now."""
-    return await supervisor.read_limits(link)
+    return await supervisor.limits.read(link)
 
 
 @router.put(
-    "/robots/{robot}/limits",
+    "/limits",
     response_model=LimitsApplied,
     responses={
         200: {"description": "Both the controller and the robot side acknowledged."},
@@ -50,4 +50,4 @@ async def put_limits(
     """Replace the safety limits (validated against the robot model's hard caps). The
     supervisor proposes the next revision; if only one side acknowledges, that side is rolled
     back to its previous limits and `sides` says which side failed. `revision` is ignored."""
-    return await supervisor.write_limits(link, who=who, limits=limits)
+    return await supervisor.limits.write(link, who=who, limits=limits)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from services.supervisor.core import latch_view
 from services.supervisor.deps import READ, READ_ERRORS, Link, SupervisorDep, errors
+from services.supervisor.estop import latch_view
 from services.supervisor.models import RobotOverview, RobotSummary
 
 router = APIRouter(tags=["robots"], dependencies=READ)
+per_robot = APIRouter(prefix="/robots/{robot}", tags=["robots"], dependencies=READ)
 
 
 @router.get("/robots", response_model=list[RobotSummary], responses=READ_ERRORS)
@@ -18,8 +19,8 @@ def list_robots(supervisor: SupervisorDep) -> list[RobotSummary]:
     return [RobotSummary(robot=r, services=fleet.services(r)) for r in fleet.robots()]
 
 
-@router.get(
-    "/robots/{robot}/status",
+@per_robot.get(
+    "/status",
     response_model=RobotOverview,
     responses={**READ_ERRORS, **errors(404)},
 )

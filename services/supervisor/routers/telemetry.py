@@ -12,18 +12,19 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
+from schemas.messages import ApiErrorCode
 from services.supervisor.core import Supervisor
 from services.supervisor.deps import READ, READ_ERRORS, Link, RobotId, errors
 from services.supervisor.fleet import RobotLink
-from services.supervisor.models import ApiError, ErrorCode, Telemetry
+from services.supervisor.models import ApiError, Telemetry
 from services.supervisor.security import TokenSet, is_loopback
 
-router = APIRouter(tags=["telemetry"])
+router = APIRouter(prefix="/robots/{robot}", tags=["telemetry"])
 POLICY_VIOLATION = 1008
 MAX_CLOSE_REASON_BYTES = 123  # RFC 6455: a close frame's payload is at most 125 bytes
 
 
-async def refuse(websocket: WebSocket, error: ErrorCode, detail: str) -> None:
+async def refuse(websocket: WebSocket, error: ApiErrorCode, detail: str) -> None:
     """Accept, then close with 1008 and ``{"error", "detail"}`` (ApiError's codes) as the
     reason: refused before the handshake, a client would only see a bare HTTP 403."""
     reason = ApiError(error=error, detail=detail).model_dump_json(include={"error", "detail"})
@@ -45,7 +46,7 @@ def latest(link: RobotLink) -> Telemetry:
 
 
 @router.get(
-    "/robots/{robot}/telemetry",
+    "/telemetry",
     response_model=Telemetry,
     dependencies=READ,
     responses={**READ_ERRORS, **errors(404)},
@@ -55,7 +56,7 @@ def get_telemetry(link: Link) -> Telemetry:
     return latest(link)
 
 
-@router.websocket("/robots/{robot}/telemetry/stream")
+@router.websocket("/telemetry/stream")
 async def stream_telemetry(
     websocket: WebSocket,
     robot: RobotId,
@@ -74,13 +75,13 @@ async def stream_telemetry(
     if needs_token and tokens.identify(token or "") is None:
         await refuse(websocket, "forbidden", "the token is not valid for this supervisor")
         return
-    link = supervisor.link(robot)
+    link = supervisor.fleet.link(robot)
     if link is None:
         await refuse(websocket, "not_found", f"no service of robot {robot!r} has been seen")
         return
     await websocket.accept()
     period = 1.0 / min(max_hz, supervisor.settings.stream_max_hz)
-    supervisor.metrics.stream_clients += 1
+    supervisor.metrics.stream_clients.inc()
     sender = asyncio.create_task(_send(websocket, link, period, supervisor))
     try:
         while True:
@@ -89,7 +90,7 @@ async def stream_telemetry(
         pass
     finally:
         sender.cancel()
-        supervisor.metrics.stream_clients -= 1
+        supervisor.metrics.stream_clients.dec()
 
 
 async def _send(websocket: WebSocket, link: RobotLink, period: float, sup: Supervisor) -> None:
@@ -102,6 +103,6 @@ async def _send(websocket: WebSocket, link: RobotLink, period: float, sup: Super
                 continue
             last = counts
             await websocket.send_text(latest(link).model_dump_json())
-            sup.metrics.frames_sent += 1
+            sup.metrics.frames_sent.inc()
     except (WebSocketDisconnect, RuntimeError):
         pass  # the client left while we were sending
