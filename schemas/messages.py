@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import InitErrorDetails
 
 from schemas.codec import MAX_VIOLATIONS, Violation
 from schemas.robot import (
@@ -23,6 +24,20 @@ from schemas.robot import (
     STIFFNESS_HARD_CAP,
     VELOCITY_LIMIT,
 )
+
+
+def invalid(model: str, loc: tuple[str | int, ...], value: object, message: str) -> ValidationError:
+    """A rule across fields broken, located at the field it is about (``k_max.3``), so every
+    receiver (the codec's violations, the REST API) reads the field from ``loc``, never from
+    the message."""
+    error: InitErrorDetails = {
+        "type": "value_error",
+        "loc": loc,
+        "input": value,
+        "ctx": {"error": ValueError(message)},
+    }
+    return ValidationError.from_exception_data(model, [error])
+
 
 SMOOTHING_S = 0.5
 """s, the default time constant of a gains change: 95 % of the way in 1.5 s, a K bound moved
@@ -79,7 +94,12 @@ class JointState(Message):
     def _names_in_order(self) -> JointState:
         for name, suffix in zip(self.name, JOINT_SUFFIXES, strict=True):
             if not name.endswith("_" + suffix):
-                raise ValueError(f"name: joints must be in S0..W2 order; got {self.name}")
+                raise invalid(
+                    "JointState",
+                    ("name",),
+                    self.name,
+                    f"name: joints must be in S0..W2 order; got {self.name}",
+                )
         return self
 
 
@@ -205,17 +225,28 @@ class Gains(Model):
     def _check_ranges(self) -> Gains:
         for i, (lo, hi) in enumerate(zip(self.k_min, self.k_max, strict=True)):
             if lo > hi:
-                raise ValueError(f"k_min[{i}]={lo} exceeds k_max[{i}]={hi}: need k_min <= k_max")
+                raise invalid(
+                    "Gains",
+                    ("k_min", i),
+                    lo,
+                    f"k_min[{i}]={lo} exceeds k_max[{i}]={hi}: need k_min <= k_max",
+                )
             if hi > STIFFNESS_HARD_CAP:
-                raise ValueError(
-                    f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad"
+                raise invalid(
+                    "Gains",
+                    ("k_max", i),
+                    hi,
+                    f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad",
                 )
         if self.q_desired is not None:
             for i, q in enumerate(self.q_desired):
                 if not POSITION_LOWER[i] <= q <= POSITION_UPPER[i]:
-                    raise ValueError(
+                    raise invalid(
+                        "Gains",
+                        ("q_desired", i),
+                        q,
                         f"q_desired[{i}]={q} is outside joint {JOINT_SUFFIXES[i]} limits "
-                        f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad"
+                        f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad",
                     )
         return self
 
@@ -270,25 +301,37 @@ class SafetyLimits(Model):
         for i in range(N_JOINTS):
             name = JOINT_SUFFIXES[i]
             if not 0.0 < self.effort_max[i] <= EFFORT_LIMIT[i]:
-                raise ValueError(
+                raise invalid(
+                    "SafetyLimits",
+                    ("effort_max", i),
+                    self.effort_max[i],
                     f"effort_max[{i}]={self.effort_max[i]} must be in (0, {EFFORT_LIMIT[i]}] Nm "
-                    f"for joint {name}"
+                    f"for joint {name}",
                 )
             if not 0.0 < self.effort_rate_max[i] <= EFFORT_RATE_LIMIT[i]:
-                raise ValueError(
+                raise invalid(
+                    "SafetyLimits",
+                    ("effort_rate_max", i),
+                    self.effort_rate_max[i],
                     f"effort_rate_max[{i}]={self.effort_rate_max[i]} must be in "
-                    f"(0, {EFFORT_RATE_LIMIT[i]}] Nm/s for joint {name}"
+                    f"(0, {EFFORT_RATE_LIMIT[i]}] Nm/s for joint {name}",
                 )
             if not 0.0 < self.velocity_max[i] <= VELOCITY_LIMIT[i]:
-                raise ValueError(
+                raise invalid(
+                    "SafetyLimits",
+                    ("velocity_max", i),
+                    self.velocity_max[i],
                     f"velocity_max[{i}]={self.velocity_max[i]} must be in (0, {VELOCITY_LIMIT[i]}] "
-                    f"rad/s for joint {name}"
+                    f"rad/s for joint {name}",
                 )
             lo, hi = self.position_min[i], self.position_max[i]
             if not POSITION_LOWER[i] <= lo < hi <= POSITION_UPPER[i]:
-                raise ValueError(
+                raise invalid(
+                    "SafetyLimits",
+                    ("position_min", i),
+                    lo,
                     f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
-                    f"{POSITION_LOWER[i]} <= min < max <= {POSITION_UPPER[i]} rad for joint {name}"
+                    f"{POSITION_LOWER[i]} <= min < max <= {POSITION_UPPER[i]} rad for joint {name}",
                 )
         return self
 
@@ -334,9 +377,13 @@ class Perturbation(Message):
     @model_validator(mode="after")
     def _bounded(self) -> Perturbation:
         if math.hypot(self.force.x, self.force.y, self.force.z) > 200.0:
-            raise ValueError("force: magnitude must be <= 200 N")
+            raise invalid(
+                "Perturbation", ("force",), self.force, "force: magnitude must be <= 200 N"
+            )
         if math.hypot(self.torque.x, self.torque.y, self.torque.z) > 50.0:
-            raise ValueError("torque: magnitude must be <= 50 Nm")
+            raise invalid(
+                "Perturbation", ("torque",), self.torque, "torque: magnitude must be <= 50 Nm"
+            )
         return self
 
 

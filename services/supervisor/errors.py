@@ -3,7 +3,6 @@ refusals as the API's ``FieldError``s. No HTTP type here: the app maps ``Problem
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -40,19 +39,15 @@ class Problem(Exception):
         )
 
 
-_FIELD_IN_MESSAGE = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?\W")
-
-
-def field_errors(errors: Iterable[Any], skip: int = 0) -> list[FieldError]:
-    """Pydantic errors as ``FieldError``s; model-level errors name their field in the message."""
+def field_errors(errors: Iterable[Any]) -> list[FieldError]:
+    """Pydantic errors as ``FieldError``s (rules across fields are located too: schemas'
+    ``invalid``)."""
     out = []
     for err in errors:
-        loc = [str(p) for p in err["loc"][skip:]]
+        loc = [str(p) for p in err["loc"]]
         if loc[:1] == ["body"]:  # FastAPI's marker for the request body
             loc = loc[1:]
         message = str(err["msg"]).removeprefix("Value error, ")
-        if not loc and (m := _FIELD_IN_MESSAGE.match(message)):
-            loc = [m.group(1)] + ([m.group(2)] if m.group(2) else [])
         out.append(
             FieldError(field=".".join(loc) or "(body)", message=message, type=str(err["type"]))
         )

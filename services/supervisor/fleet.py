@@ -199,6 +199,9 @@ class Fleet:
         self._loop = loop
         self._on_service_change: ServiceChange = lambda _robot, _service, _alive: None
         self._on_new_link: NewLink = lambda _link: None
+        # Runs after every link's undeclares: their Zenoh objects are freed here, with the
+        # session still open, not at interpreter exit (where dropping them can hang for long).
+        node.own("links", self.links.clear)
 
     def watch(self, on_service_change: ServiceChange, on_new_link: NewLink) -> None:
         """Follow the services' liveliness from now on, telling of changes and new links."""

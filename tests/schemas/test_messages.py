@@ -258,6 +258,33 @@ def test_invalid_limits_are_rejected_naming_the_field(changes: dict, needle: str
     assert needle in rejected(SafetyLimits, payload).detail
 
 
+LIMITS = json.loads(SafetyLimits().model_dump_json())
+
+
+@pytest.mark.parametrize(
+    ("model", "payload", "field"),
+    [
+        (Gains, gains_payload(k_min=[300.0] * 7), "k_min.0"),
+        (Gains, gains_payload(k_max=[600.0] * 7, k_min=[5.0] * 7), "k_max.0"),
+        (Gains, gains_payload(q_desired=[0.0, -3.0, 0.0, 0.75, 0.0, 1.26, 0.0]), "q_desired.1"),
+        (SafetyLimits, {**LIMITS, "effort_max": [50.0] * 7}, "effort_max.4"),
+        (
+            SafetyLimits,
+            {**LIMITS, "position_min": [0.5] * 7, "position_max": [0.4] * 7},
+            "position_min.0",
+        ),
+        (JointState, state_payload(name=list(reversed(NAMES))), "name"),
+    ],
+)
+def test_rules_across_fields_are_located_at_their_field(
+    model: type[BaseModel], payload: dict, field: str
+) -> None:
+    """A refusal's violations name the field of a rule across fields, so no receiver has to
+    find it in the message."""
+    result = rejected(model, payload)
+    assert [(v.field, v.type) for v in result.violations] == [(field, "value_error")]
+
+
 def test_perturbation_is_bounded() -> None:
     with pytest.raises(ValidationError, match="200 N"):
         Perturbation(**HEAD, link="left_hand", force=Vec3(x=500.0), duration_s=1.0)

@@ -1,6 +1,7 @@
 """A controller or robot side played by the test over real Zenoh, for the answers a real one
 gives only in faults: it serves the contract's ``limits`` and ``estop`` queryables, keeps what
-it applied, and answers each set as its plan says — ack, refuse, never reply, or hold it until released."""
+it applied, and answers each set as its plan says — ack, refuse, refuse as invalid (with
+the broken rules, structured), never reply, or hold it until released."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from pydantic import BaseModel
 
 from bioimp.runtime import bus
 from schemas import keys
-from schemas.codec import Rejected, decode, encode, encoding_of
+from schemas.codec import Rejected, Violation, decode, encode, encoding_of
 from schemas.messages import (
     Ack,
     ErrorReply,
@@ -23,7 +24,11 @@ from schemas.messages import (
     SafetyLimits,
 )
 
-Answer = Literal["ack", "refuse", "silent", "hold"]
+Answer = Literal["ack", "refuse", "invalid", "silent", "hold"]
+INVALID = Violation(
+    field="effort_max.3", type="less_than_equal", message="Input should be less than or equal to 20"
+)
+"""The rule an ``invalid`` answer says the set broke."""
 Side = Literal["controller", "robot"]
 
 
@@ -106,6 +111,14 @@ class PlayedSide:
         if answer == "refuse":
             refusal = ErrorReply(
                 error="refused", detail=f"the played {self.side} refuses", side=self.side
+            )
+            query.reply_err(encode(refusal), encoding=zenoh.Encoding(encoding_of(ErrorReply)))
+        elif answer == "invalid":
+            refusal = ErrorReply(
+                error="validation",
+                detail=f"{INVALID.field}: {INVALID.message}",
+                side=self.side,
+                violations=[INVALID],
             )
             query.reply_err(encode(refusal), encoding=zenoh.Encoding(encoding_of(ErrorReply)))
         return answer

@@ -13,7 +13,7 @@ from bioimp.runtime import bus as zbus
 from schemas import keys
 from schemas.messages import LimitsReport, SafetyLimits
 from tests.services.supervisor.conftest import Bus, Stack
-from tests.services.supervisor.played import PlayedSide
+from tests.services.supervisor.played import INVALID, PlayedSide
 from tests.support import Proc, wait_until
 
 NEW = {"effort_max": [33.0] * 4 + [9.0] * 3}
@@ -94,6 +94,36 @@ def test_a_failed_rollback_says_so_and_reconciliation_restores_the_accepted_limi
         restored = [e for e in audit(api, robot) if e["action"] == "limits.restore"]
         assert restored and restored[0]["result"] == "restored"
         assert accepted(api, robot) == before
+    finally:
+        side.close()
+        controller.close()
+
+
+def test_a_side_refusing_the_limits_as_invalid_is_422_with_its_violations_as_fields(
+    api: httpx.Client, bus: Bus
+) -> None:
+    """The robot side refuses with structured violations (field, pydantic type): they reach
+    the API's ``fields`` as they are, and the controller that applied the limits is rolled back."""
+    robot = "picky-arm"
+    controller = PlayedSide(bus.session, robot, "controller", alive=False)
+    side = PlayedSide(bus.session, robot, "robot")
+    try:
+        before = wait_until(lambda: accepted(api, robot), 60, "both sides' limits adopted")
+        side.plan["limits"] = ["invalid"]
+
+        res = api.put(f"/robots/{robot}/limits", json=NEW)
+
+        assert res.status_code == 422, res.text
+        body = res.json()
+        assert body["error"] == "validation"
+        assert body["fields"] == [
+            {"field": INVALID.field, "type": INVALID.type, "message": INVALID.message}
+        ]
+        assert body["sides"]["controller"] == "acked, rolled back"
+        assert body["sides"]["robot"].startswith("refused: validation")
+        assert controller.limits == before and side.limits == before
+        entry = audit(api, robot)[0]
+        assert (entry["action"], entry["result"]) == ("limits.put", "rolled_back")
     finally:
         side.close()
         controller.close()
