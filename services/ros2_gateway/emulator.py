@@ -107,12 +107,18 @@ class Plant:
     def gravity(self, q: np.ndarray) -> np.ndarray:
         zeros = [0.0] * len(self.indices)
         return np.array(
-            pb.calculateInverseDynamics(self.body, list(q), zeros, zeros, physicsClientId=self.client)
+            pb.calculateInverseDynamics(
+                self.body, list(q), zeros, zeros, physicsClientId=self.client
+            )
         )
 
     def step(self, tau: np.ndarray) -> None:
         pb.setJointMotorControlArray(
-            self.body, self.indices, pb.TORQUE_CONTROL, forces=list(tau), physicsClientId=self.client
+            self.body,
+            self.indices,
+            pb.TORQUE_CONTROL,
+            forces=list(tau),
+            physicsClientId=self.client,
         )
         pb.stepSimulation(physicsClientId=self.client)
 

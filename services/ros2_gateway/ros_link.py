@@ -39,13 +39,17 @@ from services.ros2_gateway.urdf import Description, DescriptionError, parse
 Reliability = Literal["reliable", "best_effort"]
 
 
-def qos(reliability: Reliability = "reliable", depth: int = 10, latched: bool = False) -> QoSProfile:
+def qos(
+    reliability: Reliability = "reliable", depth: int = 10, latched: bool = False
+) -> QoSProfile:
     """A keep-last profile; ``latched`` is transient local (robot_state_publisher's description)."""
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=(
-            ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+            ReliabilityPolicy.RELIABLE
+            if reliability == "reliable"
+            else ReliabilityPolicy.BEST_EFFORT
         ),
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
@@ -182,7 +186,9 @@ class RosLink:
             set(command) - set(description.names)
         )
         if unknown or not set(joints) <= set(command):
-            self.rejects.reject("description_joints", f"not in the URDF or the controller: {unknown}")
+            self.rejects.reject(
+                "description_joints", f"not in the URDF or the controller: {unknown}"
+            )
             return
         # bioimp's order -> the controller's: commands[k] = efforts[order[k]] (0 for others).
         self._command_order = tuple(joints.index(c) if c in joints else -1 for c in command)

@@ -9,6 +9,7 @@ from fastapi import Depends, Header, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from schemas.access import Role, allows
+from schemas.keys import ROBOT_ID_PATTERN
 from services.supervisor.core import Supervisor
 from services.supervisor.errors import Problem
 from services.supervisor.fleet import RobotLink
@@ -76,11 +77,10 @@ Writer = Annotated[str, Depends(needs("operator"))]
 Admin = Annotated[str, Depends(needs("admin"))]
 READ = [Depends(reader)]
 
-ROBOT_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 RobotId = Annotated[
     str,
     Path(
-        pattern=ROBOT_PATTERN,
+        pattern=ROBOT_ID_PATTERN,
         description="Robot id, one key chunk.",
         examples=["baxter-left"],
     ),

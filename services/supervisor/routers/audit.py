@@ -6,7 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from services.supervisor.deps import READ, READ_ERRORS, ROBOT_PATTERN, SupervisorDep
+from schemas.keys import ROBOT_ID_PATTERN
+from services.supervisor.deps import READ, READ_ERRORS, SupervisorDep
 from services.supervisor.models import AuditEntry
 
 router = APIRouter(tags=["audit"], dependencies=READ)
@@ -16,7 +17,7 @@ router = APIRouter(tags=["audit"], dependencies=READ)
 def list_audit(
     supervisor: SupervisorDep,
     limit: Annotated[int, Query(ge=1, le=1000, description="At most this many.")] = 100,
-    robot: Annotated[str | None, Query(pattern=ROBOT_PATTERN)] = None,
+    robot: Annotated[str | None, Query(pattern=ROBOT_ID_PATTERN)] = None,
     before_id: Annotated[
         int | None, Query(ge=1, description="Page back: entries older than this id.")
     ] = None,
