@@ -1,4 +1,5 @@
-"""rospy stays optional: only the gateway imports it, and without it the gateway says how."""
+"""ROS stays optional: only the two gateway packages import it (rospy for Baxter, rclpy for
+ros2_control arms), and without rospy the Baxter gateway says how."""
 
 from __future__ import annotations
 
@@ -12,15 +13,19 @@ import pytest
 
 from tests.support import REPO, Proc
 
-ROS_MODULES = {"rospy", "genpy", "genmsg", "rosgraph", "sensor_msgs", "std_msgs"}
-GATEWAY = REPO / "services" / "baxter_gateway"
+ROS_MODULES = {"rospy", "genpy", "genmsg", "rosgraph", "sensor_msgs", "std_msgs", "rclpy"}
+GATEWAYS = (
+    REPO / "services" / "baxter_gateway",
+    REPO / "services" / "ros2_gateway",
+    REPO / "tests" / "services" / "ros2_gateway",  # its client runs in .venv-ros2, as a child
+)
 
 
 def test_nothing_outside_the_gateway_imports_ros() -> None:
     offenders = []
     for folder in ("bioimp", "schemas", "services", "bench", "tests"):
         for path in (REPO / folder).rglob("*.py"):
-            if GATEWAY in path.parents:
+            if any(gateway in path.parents for gateway in GATEWAYS):
                 continue
             text = path.read_text()
             if not any(module in text for module in ROS_MODULES):
