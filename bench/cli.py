@@ -1,7 +1,7 @@
 """Benchmarks: how close the system gets to the limits of its law and its transport.
 
-    bioimp bench law|transport|loop|lockstep|up|all [--duration S] [--quick] [--out FILE.json]
-    bioimp bench up [--duration S] [--record] [--baseline-duration S]
+    bioimp bench law|transport|loop|lockstep|up|all [--duration-s S] [--quick] [--out FILE.json]
+    bioimp bench up [--duration-s S] [--record] [--baseline-duration-s S]
 
 Every figure that matters is a ratio of two things measured side by side in the same run,
 so a busy or slow machine moves both: law against a literal Algorithm 1 in the same process;
@@ -16,19 +16,26 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, get_args
 
 from pydantic import Field
 
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
+from schemas.status import RobotBackend
 
 BENCHMARKS = ("law", "transport", "loop", "lockstep", "up")
 
 
 class BenchSettings(CommandSettings):
-    duration: float | None = Field(
+    renamed: ClassVar[Mapping[str, str]] = {
+        "duration": "duration_s",
+        "baseline_duration": "baseline_duration_s",
+    }
+
+    duration_s: float | None = Field(
         default=None, gt=0.0, description="Seconds of loop's and lockstep's measured phase."
     )
     quick: bool = Field(default=False, description="A few seconds per benchmark (CI).")
@@ -37,10 +44,10 @@ class BenchSettings(CommandSettings):
     )
     keep_logs: Path | None = Field(default=None, description="Keep the children's logs here.")
     record: bool = Field(default=False, description="up: bioimp up --record as well.")
-    backend: Literal["sim", "gateway"] = Field(
+    backend: RobotBackend = Field(
         default="sim", description="up: the robot side (gateway: against the Baxter emulator)."
     )
-    baseline_duration: float | None = Field(
+    baseline_duration_s: float | None = Field(
         default=None, gt=0.0, description="up: seconds of the loop-alone phase."
     )
 
@@ -56,11 +63,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(up last), sharing one transport measurement",
     )
     parser.add_argument(
-        "--duration",
+        "--duration-s",
         type=float,
         metavar="S",
         help="seconds of the measured phase of loop, lockstep and up (default: loop and up "
-        "60, lockstep 20; with --quick 3); --duration 600 is the 10-minute run",
+        "60, lockstep 20; with --quick 3); --duration-s 600 is the 10-minute run",
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
     )
     parser.add_argument(
         "--quick",
@@ -82,16 +92,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--backend",
-        choices=["sim", "gateway"],
+        choices=get_args(RobotBackend),
         help="up: the robot side; gateway runs a rosmaster and the Baxter emulator for it and "
         "reports the controller's internal clock (default sim)",
+    )
+    parser.add_argument(
+        "--baseline-duration-s",
+        type=float,
+        metavar="S",
+        help="up: seconds of the loop-alone phase it is compared with (default: --duration-s, "
+        "at most 120; with --quick 3)",
     )
     parser.add_argument(
         "--baseline-duration",
         type=float,
         metavar="S",
-        help="up: seconds of the loop-alone phase it is compared with (default: --duration, "
-        "at most 120; with --quick 3)",
+        help="deprecated spelling of --baseline-duration-s (warns)",
     )
     parser.add_argument(
         "--keep-logs",
@@ -142,21 +158,21 @@ def run(parsed: argparse.Namespace) -> int:
                         "costs: the stack's own work per tick", costs.rows(results["costs"])
                     )
                 if "loop" in which:
-                    seconds = settings.duration or (3.0 if settings.quick else 60.0)
+                    seconds = settings.duration_s or (3.0 if settings.quick else 60.0)
                     results["loop"] = loop.run(
                         group, endpoint, results["transport"], results["costs"], seconds
                     )
                     print_table("loop: realtime sim + controller", loop.rows(results["loop"]))
                 if "lockstep" in which:
-                    seconds = settings.duration or (3.0 if settings.quick else 20.0)
+                    seconds = settings.duration_s or (3.0 if settings.quick else 20.0)
                     scenarios = ("sawing",) if settings.quick else lockstep.SCENARIOS
                     results["lockstep"] = lockstep.run(
                         group, endpoint, results["transport"], results["costs"], seconds, scenarios
                     )
                     print_table("lockstep: full stack vs raw", lockstep.rows(results["lockstep"]))
                 if "up" in which:  # last: it keeps this process off the pair's CPU from then on
-                    seconds = settings.duration or (3.0 if settings.quick else 60.0)
-                    baseline = settings.baseline_duration or min(seconds, 120.0)
+                    seconds = settings.duration_s or (3.0 if settings.quick else 60.0)
+                    baseline = settings.baseline_duration_s or min(seconds, 120.0)
                     results["up"] = up.run(
                         group,
                         seconds,

@@ -13,6 +13,11 @@ Lifecycle = Literal["inactive", "active", "faulted"]
 ControllerClock = Literal["state", "internal"]
 """What paces the controller's ticks: each JointState received, or its own deadline timer."""
 CONTROLLER_CLOCKS: Final[tuple[ControllerClock, ...]] = get_args(ControllerClock)
+SimClock = Literal["lockstep", "realtime"]
+"""What paces the simulator: each answered state (lockstep), or the wall clock."""
+SIM_CLOCKS: Final[tuple[SimClock, ...]] = get_args(SimClock)
+RobotClock = Literal[SimClock, "robot"]
+"""A robot side's clock: the simulator's, or the arm's own (the gateway)."""
 
 LATE_TICK_US = 100
 """Internal clock: a tick that starts later than this after its deadline counts as late."""
@@ -42,7 +47,7 @@ class ControllerStatus(Message):
     estop_engaged: bool
     clock: ControllerClock
     period_s: float = Field(
-        default=0.001, gt=0.0, description="Nominal control period 1 / --rate, s."
+        default=0.001, gt=0.0, description="Nominal control period 1 / --rate-hz, s."
     )
     scheduler: str = Field(max_length=200, description="What real-time setup the process got.")
     ticks: int = Field(
@@ -91,7 +96,7 @@ class ControllerStatus(Message):
 
 class RobotStatus(Message):
     backend: RobotBackend
-    clock: Literal["lockstep", "realtime", "robot"]
+    clock: RobotClock
     mode: RobotMode = Field(
         description="torque: applying commands; safe: watchdog hold; estop: latched stop."
     )

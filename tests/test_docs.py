@@ -214,9 +214,9 @@ def test_every_option_reads_its_environment_variable_as_documented() -> None:
         (["experiment", "sawing"], "BIOIMP_ABLATION", "false", "ablation", False, ["--ablation"]),
         (["bench", "law"], "BIOIMP_QUICK", "true", "quick", True, None),
         (["bench", "law"], "BIOIMP_OUT", "/tmp/b.json", "out", Path("/tmp/b.json"), ["--out", "c"]),
-        (["soak"], "BIOIMP_DURATION", "20", "duration", 20.0, ["--duration", "30"]),
+        (["soak"], "BIOIMP_DURATION_S", "20", "duration_s", 20.0, ["--duration-s", "30"]),
         (["soak"], "BIOIMP_JSON_FILE", "/tmp/s.json", "json_file", Path("/tmp/s.json"), None),
-        (["health"], "BIOIMP_TIMEOUT", "0.5", "timeout", 0.5, ["--timeout", "1.5"]),
+        (["health"], "BIOIMP_TIMEOUT_S", "0.5", "timeout_s", 0.5, ["--timeout-s", "1.5"]),
         (["health"], "BIOIMP_HTTP", "http://h/", "http", "http://h/", ["--http", "http://i/"]),
         (["record"], "BIOIMP_OUT", "/tmp/r.mcap", "out", Path("/tmp/r.mcap"), ["--out", "/tmp/x"]),
     ],
@@ -247,10 +247,10 @@ def test_each_launcher_refuses_an_invalid_variable_before_starting_anything(
     """Run as the commands themselves (whatever they would start, `procs` stops)."""
     cases = [
         ("BIOIMP_PORT", ["up"]),
-        ("BIOIMP_DURATION", ["experiment", "sawing"]),
-        ("BIOIMP_DURATION", ["bench", "law"]),
-        ("BIOIMP_GAIN_PERIOD", ["soak"]),
-        ("BIOIMP_TIMEOUT", ["health"]),
+        ("BIOIMP_DURATION_S", ["experiment", "sawing"]),
+        ("BIOIMP_DURATION_S", ["bench", "law"]),
+        ("BIOIMP_GAIN_PERIOD_S", ["soak"]),
+        ("BIOIMP_TIMEOUT_S", ["health"]),
     ]
     started = [(v, procs(*argv, env={v: "-1"}, name=argv[0])) for v, argv in cases]
     wait_until(lambda: not any(p.alive() for _, p in started), 120, "the refusals")
@@ -262,11 +262,11 @@ def test_each_launcher_refuses_an_invalid_variable_before_starting_anything(
 def test_a_launcher_keeps_its_own_variables_from_the_services_it_starts(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setenv("BIOIMP_DURATION", "20")
+    monkeypatch.setenv("BIOIMP_DURATION_S", "20")
     monkeypatch.setenv("bioimp_seed", "3")
     monkeypatch.setenv("BIOIMP_TOKENS", '{"alice": "0123456789abcdef"}')
     keep_env_to_self(SoakSettings)
-    assert "BIOIMP_DURATION" not in os.environ and "bioimp_seed" not in os.environ
+    assert "BIOIMP_DURATION_S" not in os.environ and "bioimp_seed" not in os.environ
     assert os.environ["BIOIMP_TOKENS"]  # not soak's: the supervisor may need it
 
 

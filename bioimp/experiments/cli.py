@@ -1,6 +1,6 @@
 """Reproduce the paper's experiments on the simulated arm, with figures and a report.
 
-  bioimp experiment disturbance [--seed N | --seeds N] [--duration S] [--out DIR] [--controls]
+  bioimp experiment disturbance [--seed N | --seeds N] [--duration-s S] [--out DIR] [--controls]
   bioimp experiment sawing      [--ideal | --effects LIST] [--no-ablation] [--gains FILE.json] ...
 
 Launches the real distributed stack as separate processes on a private Zenoh router: the
@@ -19,25 +19,28 @@ import argparse
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar
 
 from pydantic import Field
 
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
-from schemas.presets import PRESET_NAMES
+from schemas.presets import PRESET_NAMES, PresetName
 
-EXPERIMENTS = ("disturbance", "sawing")
+EXPERIMENTS = PRESET_NAMES  # each experiment is named after the preset it runs
 
 
 class ExperimentSettings(CommandSettings):
+    renamed: ClassVar[Mapping[str, str]] = {"duration": "duration_s", "rate": "rate_hz"}
+
     seed: int = Field(default=1, ge=0, le=2**32 - 1, description="Seed of the partner.")
-    duration: float | None = Field(
+    duration_s: float | None = Field(
         default=None, gt=0.0, description="Simulated seconds (default: the experiment's)."
     )
     out: Path | None = Field(default=None, description="Output directory.")
-    preset: Literal["disturbance", "sawing"] | None = Field(
+    preset: PresetName | None = Field(
         default=None, description="Gain preset to start with (default: the experiment's)."
     )
     gains: Path | None = Field(default=None, description="A Gains JSON file to set first.")
@@ -48,7 +51,7 @@ class ExperimentSettings(CommandSettings):
     ideal: bool = Field(default=False, description="The ideal arm and partner (as before v2).")
     effects: str | None = Field(default=None, max_length=200, description="Sim effects.")
     tank: bool = Field(default=False, description="Run the law with the energy tank.")
-    rate: float = Field(
+    rate_hz: float = Field(
         default=1000.0, ge=50.0, le=5000.0, description="Control rate of sim and controller, Hz."
     )
 
@@ -57,11 +60,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("experiment", choices=EXPERIMENTS, help="which of the paper's tasks")
     parser.add_argument("--seed", type=int, help="seed of the simulated partner (default 1)")
     parser.add_argument(
-        "--duration",
+        "--duration-s",
         type=float,
         metavar="S",
         help="simulated seconds (default 25 for disturbance: shaking 2-16 s then relaxation; "
         "30 for sawing: 14 cycles)",
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
     )
     parser.add_argument(
         "--out",
@@ -89,11 +95,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "its figures, summary.json and report.md",
     )
     parser.add_argument(
-        "--rate",
+        "--rate-hz",
         type=float,
         metavar="HZ",
         help="control rate of the sim and the controller, 50-5000 Hz (default 1000, the "
         "paper's); the law keeps its continuous-time behaviour at any rate",
+    )
+    parser.add_argument(
+        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
     )
     parser.add_argument(
         "--tank",
@@ -162,7 +171,7 @@ def run(parsed: argparse.Namespace) -> int:
         base = gains if gains is not None else preset(settings.preset or experiment)
         gains = base.model_copy(update={"tank": Tank()})
     duration = (
-        settings.duration if settings.duration is not None else DEFAULT_DURATION_S[experiment]
+        settings.duration_s if settings.duration_s is not None else DEFAULT_DURATION_S[experiment]
     )
     if settings.analyse is not None:
         if not (settings.analyse / "summary.json").is_file():
@@ -228,7 +237,7 @@ def run(parsed: argparse.Namespace) -> int:
 
 
 def _one(
-    experiment: Literal["disturbance", "sawing"],
+    experiment: PresetName,
     settings: ExperimentSettings,
     seed: int,
     duration: float,
@@ -253,7 +262,7 @@ def _one(
             + (["energy tank"] if settings.tank else [])
         )
         or None,
-        rate_hz=settings.rate,
+        rate_hz=settings.rate_hz,
         effects=effects,
         controls=bool(settings.controls),
     )

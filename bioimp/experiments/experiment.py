@@ -15,9 +15,9 @@ from mcap.reader import make_reader
 
 from bioimp.experiments.claims_v2 import CONTROLS, control_gains
 from bioimp.experiments.launcher import StackConfig, run_stack
-from bioimp.experiments.report import Experiment, RunResult, build
+from bioimp.experiments.report import RunResult, build
 from schemas.messages import Gains
-from schemas.presets import preset
+from schemas.presets import PresetName, preset
 
 DEFAULT_DURATION_S: Final = {"disturbance": 25.0, "sawing": 30.0}
 """disturbance: the partner shakes from 2 to 16 s, then 9 s show the relaxation (D2 needs
@@ -87,7 +87,7 @@ class ProgressBar:
 
 
 def run_experiment(
-    experiment: Experiment,
+    experiment: PresetName,
     *,
     seed: int,
     duration: float,
@@ -110,7 +110,7 @@ def run_experiment(
         config = StackConfig(
             scenario=experiment,
             seed=seed,
-            duration=duration,
+            duration_s=duration,
             preset=preset_name,
             mcap=mcap,
             log_dir=out_dir / "logs" / name,

@@ -8,7 +8,7 @@ report always comes from the stack.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from bioimp.experiments.claims_v2 import CONTROLS, control_gains, evaluate_v2
 from bioimp.experiments.experiment import DEFAULT_DURATION_S, fixed
 from bioimp.experiments.recording import Recording
 from schemas.messages import Gains
-from schemas.presets import preset
+from schemas.presets import PRESET_NAMES, PresetName, preset
 from services.controller.law import BiomimeticLaw
 from services.robot_sim.core import ArmSim
 from services.robot_sim.nonideal import parse_effects
@@ -26,7 +26,7 @@ SCENARIO_EVERY = 10
 
 
 def run(
-    experiment: str, gains: Gains, seconds: float, seed: int = 1, effects: str = "all"
+    experiment: PresetName, gains: Gains, seconds: float, seed: int = 1, effects: str = "all"
 ) -> Recording:
     sim = ArmSim(experiment, seed=seed, effects=parse_effects(effects))
     try:
@@ -73,7 +73,7 @@ def run(
 
 
 def run_seed(
-    experiment: str, seed: int, seconds: float, effects: str = "all", controls: bool = True
+    experiment: PresetName, seed: int, seconds: float, effects: str = "all", controls: bool = True
 ) -> dict[str, Any]:
     """Claims v2 of one seed (with the fixed-K runs and, with ``controls``, the controls),
     shaped like ``summary.json``'s claims/controls parts for ``stats.aggregate``."""
@@ -111,7 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     from bioimp.experiments.stats import write_stats
 
     args = sys.argv[1:] if argv is None else argv
-    experiment, seeds, out = args[0], int(args[1]), Path(args[2])
+    if args[0] not in PRESET_NAMES:
+        print(f"unknown experiment {args[0]!r}; choose one of {PRESET_NAMES}", file=sys.stderr)
+        return 2
+    experiment, seeds, out = cast(PresetName, args[0]), int(args[1]), Path(args[2])
     effects = args[3] if len(args) > 3 else "all"
     seconds = DEFAULT_DURATION_S[experiment]
     summaries = {s: run_seed(experiment, s, seconds, effects) for s in range(1, seeds + 1)}

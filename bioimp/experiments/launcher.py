@@ -4,7 +4,7 @@ Each is its own ``bioimp`` process on a private router (a free loopback port, so
 experiment never talks to a stack that happens to run on this machine), started in the order
 that loses nothing: the recorder's subscription is routed before anything publishes, the
 controller answers the gains queryable before the sim's first state, and the sim runs in
-lockstep until its ``--duration``. Then the controller stops, the recorder writes what it
+lockstep until its ``--duration-s``. Then the controller stops, the recorder writes what it
 still holds and closes the file, and the router goes last.
 """
 
@@ -65,7 +65,7 @@ In lockstep simulated time stands still while the controller thinks, so a state'
 age says nothing about the arm; on a loaded machine the 0.05 s default would make the
 controller skip states and the run depend on the machine's load instead of the seed."""
 LOCKSTEP_COMMAND_WAIT_S = 3.0
-"""The sim's --lockstep-timeout (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
+"""The sim's --lockstep-timeout-s (default 0.25 s), above LOCKSTEP_STATE_TIMEOUT_S for the
 same reason: a slow answer delays the run instead of becoming a missed command."""
 
 
@@ -103,7 +103,7 @@ class StackRun:
 class StackConfig:
     scenario: str
     seed: int
-    duration: float
+    duration_s: float
     preset: str
     mcap: Path
     log_dir: Path
@@ -184,7 +184,7 @@ def run_stack(
                 "controller",
                 "--preset",
                 config.preset,
-                "--rate",
+                "--rate-hz",
                 f"{config.rate_hz:g}",
                 "--no-realtime",
                 *connect,
@@ -207,13 +207,13 @@ def run_stack(
                 "lockstep",
                 "--scenario",
                 config.scenario,
-                "--duration",
-                f"{config.duration:g}",
+                "--duration-s",
+                f"{config.duration_s:g}",
                 "--seed",
                 str(config.seed),
-                "--rate",
+                "--rate-hz",
                 f"{config.rate_hz:g}",
-                "--lockstep-timeout",
+                "--lockstep-timeout-s",
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 "--effects",
                 config.effects,
@@ -229,14 +229,14 @@ def run_stack(
                     raise KeyboardInterrupt
                 latest = robot_status.latest
                 if progress is not None and latest is not None and latest.sim_time is not None:
-                    progress(min(latest.sim_time, config.duration), config.duration)
+                    progress(min(latest.sim_time, config.duration_s), config.duration_s)
                 stop.wait(0.1)
             wall = time.monotonic() - sim_start
             exit_codes["sim"] = sim.stop()
             if exit_codes["sim"] != 0:
                 raise StackError(f"the sim exited with {exit_codes['sim']}:\n{sim.tail()}")
             if progress is not None:
-                progress(config.duration, config.duration)
+                progress(config.duration_s, config.duration_s)
             exit_codes["controller"] = controller.stop(STOP_TIMEOUT_S)
             quiet_since = time.time_ns()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from bioimp.experiments import claims as claims_module
 from bioimp.experiments.analysis import (
@@ -19,8 +19,8 @@ from bioimp.experiments.claims_v2 import evaluate_v2, thresholds
 from bioimp.experiments.figures import ablation_figure, disturbance_figure, sawing_figure
 from bioimp.experiments.recording import Recording
 from schemas.messages import Gains
+from schemas.presets import PresetName
 
-Experiment = Literal["disturbance", "sawing"]
 VARIANT_TITLES = {
     "adaptive": "adaptive (Algorithm 1)",
     "fixed_k_min": "fixed K = K_min (control kfixed)",
@@ -54,13 +54,13 @@ class RunResult:
     """The CPUs each pinned process ran on (the RTF depends on it too)."""
 
 
-def evaluate(experiment: Experiment, rec: Recording, gains: Gains) -> list[Claim]:
+def evaluate(experiment: PresetName, rec: Recording, gains: Gains) -> list[Claim]:
     if experiment == "disturbance":
         return disturbance_claims(rec, gains)
     return sawing_claims(rec, gains)
 
 
-def _figure(experiment: Experiment, rec: Recording, gains: Gains, path: Path, title: str) -> Path:
+def _figure(experiment: PresetName, rec: Recording, gains: Gains, path: Path, title: str) -> Path:
     if experiment == "disturbance":
         return disturbance_figure(rec, contact_window(rec), gains.k_min, path, title)
     return sawing_figure(rec, sawing_cycles(rec), gains.k_min, path, title)
@@ -79,7 +79,7 @@ def _integrity(rec: Recording, run: RunResult) -> dict[str, Any]:
 
 def build(
     out_dir: Path,
-    experiment: Experiment,
+    experiment: PresetName,
     config: dict[str, Any],
     runs: dict[str, RunResult],
     recordings: dict[str, Recording] | None = None,

@@ -14,6 +14,8 @@ import argparse
 import sys
 import urllib.error
 import urllib.request
+from collections.abc import Mapping
+from typing import ClassVar
 
 from pydantic import Field
 
@@ -24,7 +26,9 @@ from schemas.keys import SERVICES
 
 class HealthSettings(ServiceSettings):
     http: str | None = Field(default=None, description="Also require this URL to answer 2xx.")
-    timeout: float = Field(default=2.0, gt=0.0, description="Seconds to wait for answers.")
+    renamed: ClassVar[Mapping[str, str]] = {"timeout": "timeout_s"}
+
+    timeout_s: float = Field(default=2.0, gt=0.0, description="Seconds to wait for answers.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--http", metavar="URL", help="also require this URL to answer 2xx (e.g. /api/v1/healthz)"
     )
-    parser.add_argument("--timeout", type=float, help="seconds to wait for answers (default 2)")
+    parser.add_argument(
+        "--timeout-s", type=float, metavar="S", help="seconds to wait for answers (default 2)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, metavar="S", help="deprecated spelling of --timeout-s (warns)"
+    )
     add_service_arguments(parser)
 
 
@@ -59,8 +68,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     settings = settings_from_args(HealthSettings, args)
     try:
-        with open_session(settings, wait_s=settings.timeout) as session:
-            keys = alive(session, f"{PREFIX}/{settings.robot}/health/*", timeout=settings.timeout)
+        with open_session(settings, wait_s=settings.timeout_s) as session:
+            keys = alive(session, f"{PREFIX}/{settings.robot}/health/*", timeout=settings.timeout_s)
     except ConnectionError as exc:
         print(f"unhealthy: {exc}", file=sys.stderr)
         return 1
@@ -70,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         print(f"unhealthy: not alive: {', '.join(missing)}", file=sys.stderr)
         return 1
-    if settings.http and not http_ok(settings.http, settings.timeout):
+    if settings.http and not http_ok(settings.http, settings.timeout_s):
         print(f"unhealthy: {settings.http} does not answer 2xx", file=sys.stderr)
         return 1
     return 0

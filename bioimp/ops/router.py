@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import threading
+from typing import get_args
 
 import zenoh
 from pydantic import Field
@@ -16,7 +17,7 @@ from pydantic import Field
 from bioimp.runtime.bus import listen_endpoints, make_config, open_session
 from bioimp.runtime.realtime import prioritise_io
 from bioimp.runtime.service import run_service
-from bioimp.runtime.settings import ServiceSettings
+from bioimp.runtime.settings import LogLevel, ServiceSettings
 
 log = logging.getLogger("bioimp.ops.router")
 
@@ -40,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", help="peer routers")
     parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 router config")
-    parser.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
+    parser.add_argument("--log-level", choices=get_args(LogLevel))
     parser.add_argument(
         "--no-realtime",
         dest="realtime",

@@ -1,10 +1,10 @@
 """Soak the whole stack: a realtime sawing run with a gain change over HTTP every second and
 random perturbations, then print what happened and judge it.
 
-    bioimp soak --duration 600
+    bioimp soak --duration-s 600
 
 Starts its own Zenoh router on a free loopback port, the realtime sawing simulator, the
-controller and the supervisor (each its own process, logs in --log-dir), then for --duration
+controller and the supervisor (each its own process, logs in --log-dir), then for --duration-s
 seconds: every --gain-period s it PUTs alternating gains through the supervisor's REST API
 (each must be acknowledged with the next revision: an error, a timeout or a skipped revision
 is a lost ack); every 0.5-2 s it publishes a random perturbation (10-60 N along +x, +y, +z or -z
@@ -26,9 +26,10 @@ import statistics
 import tempfile
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from pydantic import Field
 
@@ -46,8 +47,13 @@ STARTUP_TIMEOUT_S = 90.0
 
 
 class SoakSettings(CommandSettings):
-    duration: float = Field(default=600.0, gt=0.0, description="Seconds of realtime sawing.")
-    gain_period: float = Field(default=1.0, gt=0.0, description="Seconds between gain changes.")
+    renamed: ClassVar[Mapping[str, str]] = {
+        "duration": "duration_s",
+        "gain_period": "gain_period_s",
+    }
+
+    duration_s: float = Field(default=600.0, gt=0.0, description="Seconds of realtime sawing.")
+    gain_period_s: float = Field(default=1.0, gt=0.0, description="Seconds between gain changes.")
     seed: int = Field(default=0, description="Seed of the perturbations.")
     rss_growth_mb: float = Field(
         default=5.0, ge=0.0, description="Largest accepted RSS growth per service, MB."
@@ -58,9 +64,18 @@ class SoakSettings(CommandSettings):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, help="seconds (default 600)")
+    parser.add_argument("--duration-s", type=float, metavar="S", help="seconds (default 600)")
     parser.add_argument(
-        "--gain-period", type=float, help="seconds between gain changes (default 1)"
+        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
+    )
+    parser.add_argument(
+        "--gain-period-s", type=float, metavar="S", help="seconds between gain changes (default 1)"
+    )
+    parser.add_argument(
+        "--gain-period",
+        type=float,
+        metavar="S",
+        help="deprecated spelling of --gain-period-s (warns)",
     )
     parser.add_argument("--seed", type=int, help="seed of the perturbations (default 0)")
     parser.add_argument(
@@ -197,9 +212,9 @@ def soak(settings: SoakSettings, log_dir: Path) -> Figures:
             started = time.monotonic()
             next_gain = next_rss = started
             next_perturb = started + rng.uniform(0.5, 2.0)
-            while (now := time.monotonic()) - started < settings.duration and not stack.exited():
+            while (now := time.monotonic()) - started < settings.duration_s and not stack.exited():
                 if now >= next_gain:
-                    next_gain += settings.gain_period
+                    next_gain += settings.gain_period_s
                     body = gains[figures.gain_writes % 2].model_dump(mode="json")
                     figures.gain_writes += 1
                     sent = time.perf_counter()

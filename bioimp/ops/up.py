@@ -31,7 +31,7 @@ import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import Field
 
@@ -39,12 +39,20 @@ from bioimp.ops.launcher import USAGE_ERROR, Backoff, Launcher, Service
 from bioimp.ops.process import DIRECT_LINK, bioimp_argv, pair_placement
 from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
-from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, RobotId
+from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, LogLevel, RobotId
 from schemas.keys import DEFAULT_ROBOT
+from schemas.messages import SCENARIOS, ScenarioName
+from schemas.presets import PresetName
+from schemas.status import RobotBackend
 
-PRESET_OF_SCENARIO = {"sawing": "sawing", "disturbance": "disturbance", "none": "sawing"}
+PRESET_OF_SCENARIO: dict[ScenarioName, PresetName] = {
+    "sawing": "sawing",
+    "disturbance": "disturbance",
+    "none": "sawing",
+}
 """The controller's preset per scenario; without a partner it runs the default task's gains."""
-PLACEMENTS = ("pair", "free")
+Placement = Literal["pair", "free"]
+PLACEMENTS = get_args(Placement)
 """pair: robot side and controller share one CPU over a direct link, everything else on the
 other CPUs (the default, docs/deploy.md); free: all through the router, where the OS puts them."""
 SHUTDOWN_STAGES = {"robot": 0, "controller": 1, "supervisor": 2, "recorder": 3, "router": 4}
@@ -60,10 +68,10 @@ def default_state_dir() -> Path:
 
 
 class UpSettings(CommandSettings):
-    scenario: Literal["disturbance", "none", "sawing"] = Field(
+    scenario: ScenarioName = Field(
         default="sawing", description="The simulated partner; the controller's preset follows."
     )
-    backend: Literal["sim", "gateway"] = Field(
+    backend: RobotBackend = Field(
         default="sim", description="Robot side: the realtime simulator or the Baxter gateway."
     )
     ros_python: str | None = Field(
@@ -77,10 +85,10 @@ class UpSettings(CommandSettings):
     )
     robot: RobotId = Field(default=DEFAULT_ROBOT, description="Robot id: one key chunk.")
     router: str = Field(default=DEFAULT_ROUTER, description="Where the local Zenoh router listens.")
-    placement: Literal["pair", "free"] = Field(
+    placement: Placement = Field(
         default="pair", description="Where the real-time pair runs and how it is linked."
     )
-    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    log_level: LogLevel = "info"
     secure: bool = Field(
         default=False,
         description="Mutual TLS + the ACL on this machine: certificates in STATE_DIR/tls.",
@@ -90,13 +98,13 @@ class UpSettings(CommandSettings):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--scenario",
-        choices=sorted(PRESET_OF_SCENARIO),
+        choices=SCENARIOS,
         help="the simulated partner (default sawing); the controller's preset follows it "
         "(sawing->sawing, disturbance->disturbance, none->sawing)",
     )
     parser.add_argument(
         "--backend",
-        choices=["sim", "gateway"],
+        choices=get_args(RobotBackend),
         help="robot side: sim (pybullet, realtime) or gateway (a real Baxter over ROS 1; "
         "set ROS_MASTER_URI); nothing else changes (default sim)",
     )
@@ -132,7 +140,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--log-level",
-        choices=["debug", "info", "warning", "error"],
+        choices=get_args(LogLevel),
         help="log level of every service (default info)",
     )
     parser.add_argument(

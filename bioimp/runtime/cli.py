@@ -58,8 +58,8 @@ def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: obje
 
 def keep_env_to_self(cls: type[BaseSettings]) -> None:
     """Unset the BIOIMP_* variables of a launching command's own options: the services it
-    starts get what they need as flags and must not read, e.g., `soak`'s BIOIMP_DURATION as
-    their own --duration."""
+    starts get what they need as flags and must not read, e.g., `soak`'s BIOIMP_DURATION_S as
+    their own --duration-s."""
     names = {*cls.model_fields, *getattr(cls, "renamed", {})}
     own = {f"bioimp_{name}" for name in names}  # pydantic-settings ignores case
     for key in [key for key in os.environ if key.lower() in own]:

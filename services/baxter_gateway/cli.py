@@ -57,12 +57,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "leave it on, the controller's torque adds to Baxter's own gravity model",
     )
     parser.add_argument(
-        "--state-rate-hint",
+        "--state-rate-hint-hz",
         type=float,
         metavar="HZ",
         help="expected /robot/joint_states rate (default 100, Baxter's SDK default): a robot "
         "state is fresh enough to command from for max(state_timeout_s, 5 periods); the "
         "measured rate is checked against it",
+    )
+    parser.add_argument(
+        "--state-rate-hint",
+        type=float,
+        metavar="HZ",
+        help="deprecated spelling of --state-rate-hint-hz (warns)",
     )
     add_service_arguments(parser)
 

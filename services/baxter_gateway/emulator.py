@@ -150,7 +150,7 @@ class Emulator:
         self.gravity_on = True
         self.cuff_suppressed = False
         self.perturbation = Perturbation(
-            args.perturb_link, args.perturb_force, args.perturb_duration
+            args.perturb_link, args.perturb_force, args.perturb_duration_s
         )
         self.perturbing = False
         self.perturb_until_ns = 0
@@ -441,13 +441,13 @@ def run(args: argparse.Namespace) -> int:
     ]  # fmt: skip
     if args.start_enabled:
         emulator.on_enable(Bool(True))
-    emit("ready", names=list(ALL_JOINTS), joint_state_rate=args.joint_state_rate,
+    emit("ready", names=list(ALL_JOINTS), joint_state_rate=args.joint_state_rate_hz,
          master=os.environ.get("ROS_MASTER_URI", ""), pid=os.getpid())  # fmt: skip
 
     # No spinning before each deadline: the emulator shares the machine with what it serves.
     timer = DeadlineTimer(0.001, spin_s=0.0)
-    state_schedule = Schedule(args.joint_state_rate)
-    robot_schedule = Schedule(args.robot_state_rate)
+    state_schedule = Schedule(args.joint_state_rate_hz)
+    robot_schedule = Schedule(args.robot_state_rate_hz)
     try:
         while not stop.is_set():
             timer.wait()
@@ -497,14 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="ROS master to register with (default $ROS_MASTER_URI)",
     )
     parser.add_argument(
-        "--joint-state-rate",
+        "--joint-state-rate-hz",
+        "--joint-state-rate",  # the old spelling
         type=float,
         default=100.0,
         metavar="HZ",
         help="/robot/joint_states rate (default 100, Baxter's SDK default)",
     )
     parser.add_argument(
-        "--robot-state-rate",
+        "--robot-state-rate-hz",
+        "--robot-state-rate",  # the old spelling
         type=float,
         default=10.0,
         metavar="HZ",
@@ -542,7 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="its world-frame force, N (default 0,0,-40)",
     )
     parser.add_argument(
-        "--perturb-duration",
+        "--perturb-duration-s",
+        "--perturb-duration",  # the old spelling
         type=float,
         default=2.0,
         metavar="S",
@@ -562,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    for rate in (args.joint_state_rate, args.robot_state_rate):
+    for rate in (args.joint_state_rate_hz, args.robot_state_rate_hz):
         if not 0.0 < rate <= 1000.0:
             print("rates must be in (0, 1000] Hz: the physics runs at 1 kHz", file=sys.stderr)
             return 2

@@ -278,7 +278,7 @@ class Gateway:
             if self.mode == "torque":
                 previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
             else:  # entering torque mode: from zero torque, one state period ago
-                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint
+                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint_hz
             efforts, acted = saturate(
                 command.effort, self.limits, self.sample.position, previous, elapsed_s
             )
@@ -328,7 +328,7 @@ class Gateway:
     def _state_fresh_s(self) -> float:
         """How old a robot state may be to command from: state_timeout_s, or 5 periods of the
         expected rate if longer (a slower robot must not trip it between two states)."""
-        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint)
+        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint_hz)
 
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
@@ -436,15 +436,15 @@ class Gateway:
             }
 
     def _warn_rate(self) -> None:
-        """Once: the robot's state rate is far from --state-rate-hint (the rate limit and the
+        """Once: the robot's state rate is far from --state-rate-hint-hz (the rate limit and the
         freshness bound assume it)."""
         (last_steps, last_t), now, steps = self._rate_from, time.monotonic(), self.steps
         self._rate_from = (steps, now)
         rate = (steps - last_steps) / (now - last_t)
-        hint = self.settings.state_rate_hint
+        hint = self.settings.state_rate_hint_hz
         if steps and not self._warned_rate and abs(rate - hint) > 0.25 * hint:
             log.warning(
-                "/robot/joint_states arrives at %.0f Hz, not the %.0f Hz of --state-rate-hint",
+                "/robot/joint_states arrives at %.0f Hz, not the %.0f Hz of --state-rate-hint-hz",
                 rate,
                 hint,
             )

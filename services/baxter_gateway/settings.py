@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
-from typing import Literal
+from collections.abc import Mapping
+from typing import ClassVar
 
 from pydantic import Field, field_validator
 
 from bioimp.runtime.settings import ServiceSettings
+from schemas.robot import Side
 
 DEFAULT_MASTER = "http://localhost:11311"
 
@@ -17,7 +19,9 @@ def default_master_uri() -> str:
 
 
 class GatewaySettings(ServiceSettings):
-    side: Literal["left", "right"] = Field(
+    renamed: ClassVar[Mapping[str, str]] = {"state_rate_hint": "state_rate_hint_hz"}
+
+    side: Side = Field(
         default="left",
         description="Which Baxter arm: topics /robot/limb/<side>/..., joints <side>_s0..",
     )
@@ -33,7 +37,7 @@ class GatewaySettings(ServiceSettings):
             "then only learns what the robot's own model misses."
         ),
     )
-    state_rate_hint: float = Field(
+    state_rate_hint_hz: float = Field(
         default=100.0,
         gt=0.0,
         le=2000.0,

@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--clock",
         choices=CONTROLLER_CLOCKS,
         help="state: one tick per JointState received, answered at once (default; lockstep "
-        "and realtime sim); internal: own drift-free timer at --rate using the freshest state "
+        "and realtime sim); internal: own drift-free timer at --rate-hz using the freshest state "
         "(for a robot publishing slower, e.g. a real Baxter at 100 Hz)",
     )
     parser.add_argument(
@@ -62,12 +62,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "cleanly if refused; status.scheduler says what was obtained)",
     )
     parser.add_argument(
-        "--status-period",
-        dest="status_period_s",
+        "--status-period-s",
         type=float,
         metavar="S",
-        help="seconds between two status messages (default 1: the contract's 1 Hz; env "
-        "BIOIMP_STATUS_PERIOD_S)",
+        help="seconds between two status messages (default 1: the contract's 1 Hz)",
+    )
+    parser.add_argument(
+        "--status-period",
+        type=float,
+        metavar="S",
+        help="deprecated spelling of --status-period-s (warns)",
     )
     add_service_arguments(parser)
 

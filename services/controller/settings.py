@@ -13,7 +13,7 @@ from schemas.status import ControllerClock
 
 
 class ControllerSettings(ServiceSettings):
-    renamed: ClassVar[Mapping[str, str]] = {"rate": "rate_hz"}
+    renamed: ClassVar[Mapping[str, str]] = {"rate": "rate_hz", "status_period": "status_period_s"}
 
     preset: PresetName = Field(
         default="disturbance", description="Gain preset to start from (the paper's values)."

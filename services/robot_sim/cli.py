@@ -1,6 +1,6 @@
 """Simulate Baxter's left arm under joint-torque control, with a simulated human partner.
 
-Publishes bioimp/{robot}/joint_state (1 kHz of simulated time, --rate) and bioimp/{robot}/scenario,
+Publishes bioimp/{robot}/joint_state (1 kHz of simulated time, --rate-hz) and bioimp/{robot}/scenario,
 consumes bioimp/{robot}/joint_command, and behaves like Baxter's robot side: built-in gravity
 compensation on its own channel, torque saturation to the safety limits, joint-limit handling,
 a command watchdog that falls back to a damped posture hold, and a latched e-stop. Serves the
@@ -15,6 +15,7 @@ import argparse
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
 from schemas.messages import SCENARIOS
+from schemas.status import SIM_CLOCKS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,13 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--clock",
-        choices=["lockstep", "realtime"],
+        choices=SIM_CLOCKS,
         help="realtime (default): step at 1 kHz on the wall clock with the freshest command; "
         "lockstep: publish state n, wait for the command answering n, then step "
         "(deterministic, as fast as the controller answers)",
     )
     parser.add_argument(
-        "--rate",
+        "--rate-hz",
         type=float,
         metavar="HZ",
         help="control rate, 50-5000: one state published and one command taken per period "
@@ -40,10 +41,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "command held, above it the physics steps one period",
     )
     parser.add_argument(
-        "--duration",
+        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
+    )
+    parser.add_argument(
+        "--duration-s",
         type=float,
         metavar="S",
         help="stop (exit 0) after S seconds of simulated time (default: run until stopped)",
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
     )
     parser.add_argument(
         "--seed",
@@ -66,10 +73,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "controller then carries the arm's weight within the torque caps",
     )
     parser.add_argument(
-        "--saw-frequency",
+        "--saw-frequency-hz",
         type=float,
         metavar="HZ",
         help="sawing cycles per second, 0.05-5 (default 0.5)",
+    )
+    parser.add_argument(
+        "--saw-frequency",
+        type=float,
+        metavar="HZ",
+        help="deprecated spelling of --saw-frequency-hz (warns)",
     )
     parser.add_argument(
         "--effects",
@@ -79,11 +92,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "gravity_model, partner; each seeded by --seed (docs/robot_sim.md)",
     )
     parser.add_argument(
-        "--lockstep-timeout",
+        "--lockstep-timeout-s",
         type=float,
         metavar="S",
         help="lockstep: how long to wait for a state's command before it counts as missed "
         "(the watchdog then applies, in simulated time); default 1",
+    )
+    parser.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        metavar="S",
+        help="deprecated spelling of --lockstep-timeout-s (warns)",
     )
     add_service_arguments(parser)
 

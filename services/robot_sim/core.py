@@ -53,7 +53,7 @@ from bioimp.arm import DT, ArmHandle, connect
 from bioimp.arm.bullet import load_model
 from bioimp.arm.models import ArmModel, figures_model
 from bioimp.arm.models import model as arm_model
-from schemas.messages import SafetyLimits
+from schemas.messages import SafetyLimits, ScenarioName
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, JOINT_SUFFIXES
 from services.robot_sim.nonideal import NonIdeal
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
@@ -116,7 +116,7 @@ class ArmSim:
 
     def __init__(
         self,
-        scenario: str | Scenario = "none",
+        scenario: ScenarioName | Scenario = "none",
         *,
         seed: int = 0,
         gravity_compensation: bool = True,

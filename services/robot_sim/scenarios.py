@@ -37,9 +37,9 @@ import pybullet as pb
 
 from bioimp.arm import DT, ArmHandle
 from bioimp.arm.tools import SAW_BLADE_LENGTH, SAW_BLADE_START, SAW_BLADE_WIDTH
+from schemas.messages import SCENARIOS, ScenarioName
 from schemas.robot import NEUTRAL_POSE, SAWING_POSE
 
-SCENARIOS: Final = ("none", "disturbance", "sawing")
 ZERO3: Final = np.zeros(3)
 
 
@@ -245,7 +245,7 @@ class Sawing(Scenario):
 
 
 def make_scenario(
-    name: str, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT, body: bool = False
+    name: ScenarioName, seed: int, saw_frequency_hz: float = 0.5, dt: float = DT, body: bool = False
 ) -> Scenario:
     """``body``: the partner with a body (services/robot_sim/partners.py) instead of the ideal
     force source on a clock."""

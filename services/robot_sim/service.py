@@ -260,11 +260,11 @@ class SimBackend:
             self._publish_state()
 
     def _done(self) -> bool:
-        duration = self.settings.duration
+        duration = self.settings.duration_s
         return self.stop.is_set() or (duration is not None and self.sim.sim_time >= duration - 1e-9)
 
     def run_lockstep(self) -> None:
-        timeout = self.settings.lockstep_timeout
+        timeout = self.settings.lockstep_timeout_s
         # Nothing steps before the first command: state 0 is re-sent (same seq, fresh stamp)
         # until a controller answers it, so a run does not depend on who started first.
         with self.lock:
@@ -306,7 +306,7 @@ class SimBackend:
             self.settings.robot,
             self.sim.scenario.name,
             self.settings.clock,
-            self.settings.rate,
+            self.settings.rate_hz,
             self.sim.substeps,
             self.sim.dt * 1e3,
             "on" if self.sim.gravity_compensation else "off",
@@ -327,9 +327,9 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
             settings.scenario,
             seed=settings.seed,
             gravity_compensation=settings.gravity_compensation,
-            saw_frequency_hz=settings.saw_frequency,
+            saw_frequency_hz=settings.saw_frequency_hz,
             gui=settings.gui,
-            rate_hz=settings.rate,
+            rate_hz=settings.rate_hz,
             effects=parse_effects(settings.effects),
         )
     except (RuntimeError, ValueError) as exc:

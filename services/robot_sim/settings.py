@@ -2,28 +2,36 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import ClassVar
 
 from pydantic import Field
 
 from bioimp.runtime.settings import ServiceSettings
+from schemas.messages import ScenarioName
+from schemas.status import SimClock
 
 
 class SimSettings(ServiceSettings):
-    scenario: Literal["none", "disturbance", "sawing"] = Field(
-        default="none", description="The simulated human partner."
-    )
-    clock: Literal["lockstep", "realtime"] = Field(
+    renamed: ClassVar[Mapping[str, str]] = {
+        "rate": "rate_hz",
+        "duration": "duration_s",
+        "saw_frequency": "saw_frequency_hz",
+        "lockstep_timeout": "lockstep_timeout_s",
+    }
+
+    scenario: ScenarioName = Field(default="none", description="The simulated human partner.")
+    clock: SimClock = Field(
         default="realtime",
         description="realtime: 1 kHz on the wall clock; lockstep: step once per answered state.",
     )
-    rate: float = Field(
+    rate_hz: float = Field(
         default=1000.0,
         ge=50.0,
         le=5000.0,
         description="Control rate, Hz: one state per period; the physics steps at most 1 ms.",
     )
-    duration: float | None = Field(
+    duration_s: float | None = Field(
         default=None, gt=0.0, description="Stop after this much simulated time, s (default: run)."
     )
     seed: int = Field(
@@ -33,7 +41,7 @@ class SimSettings(ServiceSettings):
     gravity_compensation: bool = Field(
         default=True, description="Add the model's gravity torque on its own channel, like Baxter."
     )
-    saw_frequency: float = Field(
+    saw_frequency_hz: float = Field(
         default=0.5, ge=0.05, le=5.0, description="Sawing cycles per second, Hz."
     )
     effects: str = Field(
@@ -42,7 +50,7 @@ class SimSettings(ServiceSettings):
         description="Non-ideal arm and partner: all, none, or a comma list of "
         "friction,rotor,lag,encoder,delay,gravity_model,partner (docs/robot_sim.md).",
     )
-    lockstep_timeout: float = Field(
+    lockstep_timeout_s: float = Field(
         default=1.0,
         gt=0.0,
         le=10.0,

@@ -28,7 +28,15 @@ SETTLE_S = 0.05
 
 
 def run(procs: Callable[..., Proc], out: Path, rate_hz: int) -> dict[str, Any]:
-    args = ("disturbance", "--duration", f"{DURATION_S:g}", "--seed", "1", "--rate", str(rate_hz))
+    args = (
+        "disturbance",
+        "--duration-s",
+        f"{DURATION_S:g}",
+        "--seed",
+        "1",
+        "--rate-hz",
+        str(rate_hz),
+    )
     proc = procs("experiment", *args, *IDEAL, "--out", str(out), name=f"experiment-{rate_hz}")
     wait_until(lambda: not proc.alive(), 3 * RUN_TIMEOUT_S, f"bioimp experiment at {rate_hz} Hz")
     proc.stop()

@@ -70,7 +70,9 @@ def beta_zero(name: str, tmp_path: Path) -> Path:
 
 def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "disturbance"
-    code, summary = experiment(procs, out, "disturbance", "--duration", "21", "--seed", "1", *IDEAL)
+    code, summary = experiment(
+        procs, out, "disturbance", "--duration-s", "21", "--seed", "1", *IDEAL
+    )
     assert verdicts(summary) == {"D1": "pass", "D2": "pass", "D3": "pass"}, measured(summary)
     assert summary["config"]["effects"] == "none"
     run = summary["runs"]["adaptive"]
@@ -90,7 +92,7 @@ def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path)
 
 def test_sawing_reproduces_fig5(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "sawing"
-    code, summary = experiment(procs, out, "sawing", "--duration", "10", "--seed", "1", *IDEAL)
+    code, summary = experiment(procs, out, "sawing", "--duration-s", "10", "--seed", "1", *IDEAL)
     claims = {c["id"]: c for c in summary["claims_v1"]}
     assert verdicts(summary) == {"S1": "pass", "S2": "pass", "S3": "pass"}, measured(summary)
     s1 = claims["S1"]["values"]
@@ -115,7 +117,7 @@ def test_a_law_that_does_not_adapt_fails_d1_and_s1(
         procs,
         tmp_path / "d-beta0",
         "disturbance",
-        "--duration",
+        "--duration-s",
         "4.5",
         "--gains",
         str(beta_zero("disturbance", tmp_path)),
@@ -129,7 +131,7 @@ def test_a_law_that_does_not_adapt_fails_d1_and_s1(
         procs,
         tmp_path / "s-beta0",
         "sawing",
-        "--duration",
+        "--duration-s",
         "7.5",
         "--gains",
         str(beta_zero("sawing", tmp_path)),

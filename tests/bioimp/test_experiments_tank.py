@@ -40,9 +40,9 @@ def tank_levels(path: Path) -> list[float]:
 
 @pytest.mark.timeout(3 * RUN_TIMEOUT_S)
 def test_the_claims_hold_with_the_tank_on(procs: Callable[..., Proc], tmp_path: Path) -> None:
-    disturbance = run(procs, tmp_path / "d", "disturbance", "--duration", "21", "--seed", "1")
+    disturbance = run(procs, tmp_path / "d", "disturbance", "--duration-s", "21", "--seed", "1")
     assert verdicts(disturbance) == {"D1": "pass", "D2": "pass", "D3": "pass"}
-    sawing = run(procs, tmp_path / "s", "sawing", "--duration", "10", "--seed", "1")
+    sawing = run(procs, tmp_path / "s", "sawing", "--duration-s", "10", "--seed", "1")
     assert verdicts(sawing) == {"S1": "pass", "S2": "pass", "S3": "pass"}
     for name in ("d", "s"):
         levels = tank_levels(tmp_path / name / "run.mcap")

@@ -43,7 +43,7 @@ def test_disturbance_claims_v2_fail_under_each_control(
 ) -> None:
     out = tmp_path / "d"
     _code, summary = experiment(
-        procs, out, "disturbance", "--duration", "21", "--controls", timeout=6 * RUN_TIMEOUT_S
+        procs, out, "disturbance", "--duration-s", "21", "--controls", timeout=6 * RUN_TIMEOUT_S
     )
     check_controls(summary, ("D1", "D2", "D3", "A1"))
     assert set(summary["runs"]) == {
@@ -63,7 +63,7 @@ def test_disturbance_claims_v2_fail_under_each_control(
 def test_seeds_report_pass_rates_and_margins(procs: Callable[..., Proc], tmp_path: Path) -> None:
     out = tmp_path / "seeds"
     proc = procs(
-        "experiment", "disturbance", "--seeds", "2", "--duration", "3", "--no-ablation",
+        "experiment", "disturbance", "--seeds", "2", "--duration-s", "3", "--no-ablation",
         "--out", str(out), name="experiment-seeds",
     )  # fmt: skip
     from tests.support import wait_until

@@ -38,7 +38,7 @@ def test_healthy_only_while_the_named_services_hold_their_tokens(
 
 
 def test_an_unreachable_router_or_a_dead_url_is_unhealthy(router: str) -> None:
-    assert health("--connect", "tcp/127.0.0.1:1", "--timeout", "0.5").returncode == 1
+    assert health("--connect", "tcp/127.0.0.1:1", "--timeout-s", "0.5").returncode == 1
     dead_url = health("--connect", router, "--http", "http://127.0.0.1:1/healthz")
     assert dead_url.returncode == 1
     assert "does not answer 2xx" in dead_url.stderr

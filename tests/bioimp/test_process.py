@@ -92,7 +92,7 @@ def test_readiness_is_a_real_services_token_and_an_early_exit_fails_fast(tmp_pat
         )
         with Node.open(ServiceSettings(connect=[endpoint]), wait_s=10) as node:
             key = keys.health(ROBOT, "controller")
-            bad = group.bioimp("bad", "controller", "--rate", "-1", "--connect", endpoint)
+            bad = group.bioimp("bad", "controller", "--rate-hz", "-1", "--connect", endpoint)
             with pytest.raises(ChildFailed, match="exited early"):
                 bad.wait_alive(node.session, key, 60)
             assert not alive(node.session, key)

@@ -1,6 +1,6 @@
-"""The CI variant of the soak: `bioimp soak --duration 20` must pass and print its figures.
+"""The CI variant of the soak: `bioimp soak --duration-s 20` must pass and print its figures.
 
-The full soak (`bioimp soak --duration 600`) is run by hand; docs/reliability.md has its
+The full soak (`bioimp soak --duration-s 600`) is run by hand; docs/reliability.md has its
 figures. Both judge the same things: no service exited, every gain change over HTTP was
 acknowledged with the next revision, and no service's RSS grew.
 """
@@ -18,7 +18,7 @@ def test_short_soak_passes(procs: Callable[..., Proc], tmp_path: Path) -> None:
     figures_path = tmp_path / "soak.json"
     soak = procs(
         "soak",
-        "--duration",
+        "--duration-s",
         "20",
         "--log-dir",
         str(tmp_path / "logs"),

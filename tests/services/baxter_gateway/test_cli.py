@@ -75,5 +75,5 @@ print(json.dumps({
     result = json.loads(done.stdout)
     assert result["rospy"] == []
     for option in ("--side", "--ros-master-uri", "--suppress-gravity-compensation",
-                   "--state-rate-hint", "--robot", "--connect"):  # fmt: skip
+                   "--state-rate-hint-hz", "--robot", "--connect"):  # fmt: skip
         assert option in result["help"]

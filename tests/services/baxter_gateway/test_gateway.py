@@ -174,7 +174,7 @@ def test_command_reaches_the_emulator_as_torque_mode_saturated(stack: Stack) -> 
 
 def test_a_torque_step_reaches_the_emulator_no_faster_than_effort_rate_max(stack: Stack) -> None:
     """A step from rest to 8 Nm is forwarded as a ramp: the first torque is what the rate
-    allows over one state period (1 / state_rate_hint = 10 ms), and every later one at most
+    allows over one state period (1 / state_rate_hint_hz = 10 ms), and every later one at most
     the rate x the time since the first (plus 20 ms for the two processes' scheduling)."""
     rate_nm_s = 20.0
     set_limits(stack, effort_rate_max=[rate_nm_s] * 7)

@@ -20,7 +20,7 @@ from schemas.status import ControllerStatus
 from tests.support import Proc, wait_until
 
 ROBOT = "ctl-test"
-FAST_STATUS = ("--status-period", "0.1")
+FAST_STATUS = ("--status-period-s", "0.1")
 """Status at 10 Hz: tests wait on it to see a state handled; 1 Hz would make them slow."""
 NAMES = list(joint_names())
 

@@ -167,9 +167,9 @@ def test_lockstep_streams_are_identical_for_the_same_seed(
             "sawing",
             "--seed",
             "5",
-            "--duration",
+            "--duration-s",
             "1.3",
-            "--lockstep-timeout",
+            "--lockstep-timeout-s",
             "5",
             name=f"sim-{run}",
         )
@@ -192,7 +192,7 @@ def test_a_torque_step_command_reaches_the_joints_no_faster_than_effort_rate_max
     # A torque step up at state 50 and down at 250. Without the gravity channel
     # JointState.effort is exactly the command channel's torque.
     proc = sim(
-        procs, router, "--clock", "lockstep", "--no-gravity-compensation", "--duration", "0.5"
+        procs, router, "--clock", "lockstep", "--no-gravity-compensation", "--duration-s", "0.5"
     )
     limits = SafetyLimits(effort_rate_max=[500.0] * 4 + [100.0] * 3, revision=7)
     acks = wait_until(
@@ -236,7 +236,7 @@ def test_bad_commands_are_rejected_counted_and_never_reach_a_joint(
         lambda s: command(s, state_seq=s.seq + 1000),
         lambda _s: b"{not json",
     ]
-    proc = sim(procs, router, "--clock", "lockstep", "--lockstep-timeout", "1")
+    proc = sim(procs, router, "--clock", "lockstep", "--lockstep-timeout-s", "1")
     status = watch.wait(
         lambda s: s.steps > 20 and len(s.rejected) >= 5,
         "the sim to count every kind of bad command",
@@ -374,12 +374,12 @@ def test_cli_help_explains_every_option(procs: Callable[..., Proc]) -> None:
     for option in (
         "--scenario",
         "--clock",
-        "--duration",
+        "--duration-s",
         "--seed",
         "--gui",
         "--no-gravity-compensation",
-        "--saw-frequency",
-        "--lockstep-timeout",
+        "--saw-frequency-hz",
+        "--lockstep-timeout-s",
         "--effects",
         "--connect",
     ):
