@@ -255,7 +255,7 @@ def test_each_launcher_refuses_an_invalid_variable_before_starting_anything(
     started = [(v, procs(*argv, env={v: "-1"}, name=argv[0])) for v, argv in cases]
     wait_until(lambda: not any(p.alive() for _, p in started), 120, "the refusals")
     for variable, proc in started:
-        assert proc.popen.returncode == 2, proc.output
+        assert proc.reap() == 2, proc.output  # exited() leaves it unreaped
         assert f"({variable}): " in proc.output, proc.output
 
 
