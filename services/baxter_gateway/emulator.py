@@ -48,8 +48,9 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Literal
+from typing import Any, Final, Literal, get_args
 
+from bioimp.runtime.settings import LogLevel
 from schemas.robot import EFFORT_LIMIT, NEUTRAL_POSE, joint_names
 
 from .baxter_msgs import AssemblyState, JointCommand
@@ -557,9 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="print every TORQUE_MODE command as a torque_command event (t_ns: arrival, "
         "monotonic; torque: S0..W2, null for a joint not in it)",
     )
-    parser.add_argument(
-        "--log-level", choices=["debug", "info", "warning", "error"], default="info"
-    )
+    parser.add_argument("--log-level", choices=get_args(LogLevel), default="info")
     return parser  # fmt: skip
 
 
