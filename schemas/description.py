@@ -19,6 +19,8 @@ from pydantic import Field, model_validator
 
 from schemas.messages import Finite, Model
 
+MODEL_NAMES: Final = ("baxter-left", "baxter-right", "baxter", "panda", "ur5")
+"""The named arms of bioimp.arm.models (any PATH.urdf runs too)."""
 MAX_JOINTS: Final = 32
 """Joints of one robot id (both Baxter arms are 14)."""
 MAX_URDF_CHARS: Final = 48_000

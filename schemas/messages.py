@@ -66,7 +66,8 @@ class Message(Model):
 
 class JointState(Message):
     name: Annotated[list[str], Field(min_length=N_JOINTS, max_length=N_JOINTS)] = Field(
-        description="The robot's own joint names, S0..W2 order (Baxter: left_s0 .. left_w2)."
+        description="The robot's own joint names in command order: its description's "
+        "joint_names (Baxter left: left_s0 .. left_w2; the controller checks them at activation)."
     )
     position: Vec7 = Field(description="Joint angle q, rad.")
     velocity: Vec7 = Field(description="Joint velocity q_dot, rad/s.")
@@ -76,10 +77,9 @@ class JointState(Message):
     )
 
     @model_validator(mode="after")
-    def _names_in_order(self) -> JointState:
-        for name, suffix in zip(self.name, JOINT_SUFFIXES, strict=True):
-            if not name.endswith("_" + suffix):
-                raise ValueError(f"name: joints must be in S0..W2 order; got {self.name}")
+    def _names_distinct(self) -> JointState:
+        if len(set(self.name)) != len(self.name):
+            raise ValueError(f"name: joint names repeat in {self.name}")
         return self
 
 

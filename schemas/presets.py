@@ -18,7 +18,7 @@ from typing import Final, Literal, get_args
 from schemas.messages import Gains
 from schemas.robot import SAWING_POSE
 
-PresetName = Literal["disturbance", "sawing"]
+PresetName = Literal["disturbance", "sawing", "panda"]
 PRESET_NAMES: Final[tuple[PresetName, ...]] = get_args(PresetName)
 
 DEFAULT_ETA: Final = (1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.05)
@@ -48,7 +48,29 @@ SAWING: Final = Gains(
     q_desired=list(SAWING_POSE),
 )
 
-PRESETS: Final[dict[str, Gains]] = {"disturbance": DISTURBANCE, "sawing": SAWING}
+PANDA_ETA_ZETA: Final = 0.5
+PANDA_ERROR_AT_CAP_RAD: Final = 0.25
+"""K_max reaches the torque cap at this error: Baxter's 50 Nm / 200 Nm/rad."""
+PANDA_K_RANGE: Final = 40.0
+"""K_max / K_min: Baxter's 200 / 5."""
+PANDA: Final = Gains(
+    # The rule (docs/controller.md "Presets for other arms"), from bioimp.arm.models' panda:
+    # eta = 2 zeta sqrt(M_ii) at its default posture, 2 significant digits; cap = min(the arm's
+    # effort_max, the contract's EFFORT_LIMIT); K_max = cap / 0.25 rad; K_min = K_max / 40;
+    # beta = 1 x K_max / 200; pi, delta, alpha, a, b the disturbance preset's; q_desired null
+    # (hold the posture found at activation). tests/services/test_any_arm.py recomputes it.
+    pi=1.3,
+    delta=0.01,
+    alpha=[8.0] * 7,
+    beta=[1.0, 1.0, 1.0, 1.0, 0.24, 0.24, 0.24],
+    a=0.1,
+    b=10.0,
+    eta=[0.73, 1.2, 0.99, 0.98, 0.21, 0.23, 0.082],
+    k_min=[5.0, 5.0, 5.0, 5.0, 1.2, 1.2, 1.2],
+    k_max=[200.0, 200.0, 200.0, 200.0, 48.0, 48.0, 48.0],
+    q_desired=None,
+)
+PRESETS: Final[dict[str, Gains]] = {"disturbance": DISTURBANCE, "sawing": SAWING, "panda": PANDA}
 
 
 def preset(name: str) -> Gains:

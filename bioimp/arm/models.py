@@ -27,10 +27,10 @@ from typing import Final
 from bioimp.arm.figures import ARM_JOINTS
 from bioimp.arm.tools import TOOL_BY_NAME
 from bioimp.arm.urdf import ModelVariant, urdf_text
-from schemas.description import RobotDescription, sha256_of
+from schemas.description import MODEL_NAMES, RobotDescription, sha256_of
 from schemas.robot import JOINT_SUFFIXES, NEUTRAL_POSE
 
-MODELS: Final = ("baxter-left", "baxter-right", "baxter", "panda", "ur5")
+MODELS: Final = MODEL_NAMES
 MOVABLE: Final = ("revolute", "continuous", "prismatic", "floating", "planar")
 TOKEN_INERTIAL: Final = (
     '<inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.0001"/>'

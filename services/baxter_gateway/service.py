@@ -30,10 +30,12 @@ import time
 from collections.abc import Callable
 from typing import Any, Final, Literal
 
+from bioimp.arm.models import model
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL, SAFETY
 from bioimp.runtime.timing import Window
 from schemas import keys
+from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, EStop, JointCommand, JointState, SafetyLimits
 from schemas.robot import N_JOINTS, joint_names
 from schemas.status import RobotBackend, RobotMode
@@ -158,6 +160,10 @@ class Gateway:
     def __init__(self, settings: GatewaySettings, node: bus.Node, stop: threading.Event):
         self.settings = settings
         self.names = joint_names(settings.side)
+        # Baxter's own gravity model runs unless the gateway suppresses it.
+        self._description = model(f"baxter-{settings.side}").description(
+            gravity_compensated=not settings.suppress_gravity_compensation
+        )
         self.index = ArmIndex(settings.side)
         self.lock = threading.Lock()
         self._quiet = threading.Condition(self.lock)
@@ -368,6 +374,9 @@ class Gateway:
     def limits_in_force(self) -> SafetyLimits:
         with self.lock:
             return self.limits
+
+    def description(self) -> RobotDescription:
+        return self._description
 
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:

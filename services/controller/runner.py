@@ -22,6 +22,7 @@ from typing import Final, Literal, NamedTuple
 
 from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected
+from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
 from schemas.stability import damping_refusal
@@ -92,8 +93,12 @@ class Runner:
         fault_after: int = 10,
         reuse_state: bool = False,
         period_s: float = PAPER_PERIOD_S,
+        described: bool = False,
     ) -> None:
-        """``reuse_state``: the internal clock's mode; each tick steps the law with the
+        """``described``: activate only once a robot description was handed in
+        (``submit_description``) and fits the gains (docs/controller.md "The robot's
+        description"); False (in-process runs, tests of the law) never asks.
+        ``reuse_state``: the internal clock's mode; each tick steps the law with the
         freshest admitted state, reusing it until it is older than ``state_timeout_s``.
         ``period_s``: the nominal period (1 / --rate): the robot side's publishing period
         with the state clock, the timer's with the internal clock."""
@@ -109,6 +114,11 @@ class Runner:
         self._rejects = rejects
         self._fault_after = fault_after
         self._reuse = reuse_state
+        self.description: RobotDescription | None = None
+        """The robot's description the controller checked and runs on (None: none served)."""
+        self._unfit: str | None = "waiting for the robot description" if described else None
+        """Why the controller must not activate on this robot (None: it may)."""
+        self._arm_caps: Sequence[float] = EFFORT_LIMIT
         self._set_limits(limits)
 
         self.lifecycle: Lifecycle = "inactive"
@@ -144,6 +154,7 @@ class Runner:
         self._lock = threading.Lock()
         self._requests = False
         self._pending: list[Change] = []
+        self._described: list[RobotDescription | str | None] = []
         self._rearm = False
         self._awaiting: list[Change] = []
 
@@ -211,6 +222,9 @@ class Runner:
             # without stepping the law twice for one sample. (The internal clock simply
             # holds the re-sent, fresher copy below.)
             return "repeat"
+        if self.lifecycle != "active" and (refusal := self._unfit or self._names(item)):
+            self._set_lifecycle(self.lifecycle, refusal)  # stays inactive (or faulted)
+            return "bad"
         self._bad_in_row = 0
         self._ticks = 1 if baseline is None else min(item.seq - baseline, PERIOD_MAX_TICKS)
         self._baseline_seq = item.seq
@@ -340,8 +354,18 @@ class Runner:
             q_desired=None if goal is None else list(goal),
         )
 
+    def _names(self, state: JointState) -> str | None:
+        """Why ``state``'s joints are not the description's, in order (None: they are)."""
+        d = self.description
+        if d is None or state.name == d.joint_names:
+            return None
+        return f"state joints {state.name} are not robot {d.model}'s {d.joint_names}"
+
     def _bad(self, reason: str, detail: str) -> None:
         self._rejects.reject(reason, detail)
+        if self._unfit is not None and self.lifecycle != "active":
+            self._set_lifecycle(self.lifecycle, self._unfit)  # the cause, not its symptoms
+            return
         self._bad_in_row += 1
         if self._bad_in_row >= self._fault_after and self.lifecycle != "faulted":
             self._fault(f"{self._bad_in_row} bad states in a row (last: {reason})")
@@ -396,9 +420,12 @@ class Runner:
         with self._lock:
             changes, self._pending = self._pending, []
             rearm, self._rearm = self._rearm, False
+            described, self._described = self._described, []
             self._requests = False
             for change in changes:
                 change.applied = True
+        if described:
+            self._describe(described[-1])
         if rearm:
             self._law.reset()
             if self._applied is not None:  # a re-arm is a fresh start: the gains' own values
@@ -431,12 +458,50 @@ class Runner:
                 self._set_limits(change.value)
             self._awaiting.append(change)
 
+    def _describe(self, found: RobotDescription | str | None) -> None:
+        """Check what the robot side says it is (docs/controller.md "The robot's description").
+
+        The first description that fits is the one this controller runs on: another one (its
+        URDF's sha256 differs) faults an active controller and keeps it from activating, as
+        does one that stops fitting or stops being valid; ``None`` (no robot side answers the
+        key: one predating it) keeps the contract's 7 joints."""
+        d = self.description
+        if isinstance(found, RobotDescription):
+            n = len(self.gains.alpha)
+            if d is not None and found.urdf_sha256 != d.urdf_sha256:
+                unfit: str | None = (
+                    f"robot description changed from {d.model} (sha256 {d.urdf_sha256[:12]}) "
+                    f"to {found.model} ({found.urdf_sha256[:12]}): restart the controller to "
+                    "run the new arm"
+                )
+            elif found.n != n:
+                unfit = f"robot {found.model} has n={found.n} joints; the gains are for {n}"
+            else:
+                unfit = None
+                if d is None:
+                    self.description = found
+                    self._arm_caps = found.effort_max
+                    self._set_limits(self.limits)
+                    log.info("robot description: %s, %d joints", found.model, found.n)
+        elif isinstance(found, str):
+            unfit = f"robot description invalid: {found}"[:200]
+        else:  # no answer: a robot side predating the key, or one query lost (not a change)
+            unfit = self._unfit if d is not None else None
+        if unfit is not None and unfit != self._unfit:
+            log.warning("%s", unfit)
+        self._unfit = unfit
+        if unfit is not None and self.lifecycle == "active":
+            self._fault(unfit)
+        elif unfit is not None:
+            self._set_lifecycle(self.lifecycle, unfit)
+
     def _set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
         # SafetyLimits already refuses values above the hard caps; min() keeps that true here
-        # even for a model built without validation.
+        # even for a model built without validation. The arm's own caps may be lower.
         self._caps = tuple(
-            min(m, cap) for m, cap in zip(limits.effort_max, EFFORT_LIMIT, strict=True)
+            min(m, cap, arm)
+            for m, cap, arm in zip(limits.effort_max, EFFORT_LIMIT, self._arm_caps, strict=True)
         )
         self._rates = tuple(
             min(m, cap) for m, cap in zip(limits.effort_rate_max, EFFORT_RATE_LIMIT, strict=True)
@@ -471,6 +536,13 @@ class Runner:
             update={"revision": current + 1, "expected_revision": None, "immediate": False}
         )
         return self._submit(Change(value, immediate=gains.immediate))
+
+    def submit_description(self, found: RobotDescription | str | None) -> None:
+        """Hand the loop what the robot's description key answered: the description, why it
+        was refused (a string), or None (nothing answered). Any thread."""
+        with self._lock:
+            self._described[:] = [found]  # only the newest answer matters
+            self._requests = True
 
     def submit_limits(self, limits: SafetyLimits) -> Change:
         """Queue new limits for the next tick; the revision is the one proposed in them."""

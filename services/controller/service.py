@@ -10,7 +10,9 @@ Threads:
   state. It is the only thread that touches the law.
 - Query handlers (gains, limits, e-stop) run on the helper's serve threads; a set hands its
   change to the loop and waits, bounded, until the loop applied it and handled a state.
-- The main thread publishes status once per second.
+- The main thread publishes status once per second; a describe thread asks the robot's
+  description once before states are taken and every DESCRIPTION_POLL_S after, handing each
+  answer to the loop (``Runner.submit_description``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.timing import Window
 from schemas import keys
 from schemas.codec import Rejected, decode, encode
+from schemas.description import RobotDescription
 from schemas.messages import (
     Ack,
     AdaptationState,
@@ -52,6 +55,35 @@ log = logging.getLogger("bioimp.controller")
 
 IDLE_WAKE_S = 0.01
 """State clock: how often the loop wakes without a state (to apply changes and age out)."""
+DESCRIPTION_POLL_S = 1.0
+"""How often the robot's description is asked again: a changed one faults within ~1 s."""
+DESCRIPTION_TIMEOUT_S = 1.0
+
+
+def fetch_description(session: zenoh.Session, robot: str) -> RobotDescription | str | None:
+    """What ``bioimp/{robot}/description`` answers: the description, why it cannot be used
+    (a string), or None when no robot side answers the key."""
+    replies = bus.query(session, keys.description(robot), RobotDescription, None,
+                        DESCRIPTION_TIMEOUT_S)  # fmt: skip
+    if not replies:
+        return None
+    found = {r.value.urdf_sha256: r.value for r in replies if r.value is not None}
+    errors = [r.error.detail for r in replies if r.error is not None]
+    if errors:
+        return errors[0]
+    if len(found) > 1:
+        return f"{len(found)} robot sides answer with different descriptions"
+    return next(iter(found.values()))
+
+
+def describe_loop(
+    session: zenoh.Session, robot: str, runner: Runner, stop: threading.Event
+) -> None:
+    while not stop.wait(DESCRIPTION_POLL_S):
+        try:
+            runner.submit_description(fetch_description(session, robot))
+        except Exception:  # a closing session: the next round or the exit
+            log.exception("asking the robot's description failed")
 
 
 class ControlLoop:
@@ -281,6 +313,7 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         fault_after=settings.fault_after,
         reuse_state=settings.clock == "internal",
         period_s=1.0 / settings.rate_hz,
+        described=True,
     )
     queries = Queries(runner, settings.change_timeout_s)
     mailbox: Latest[JointState | Rejected] = Latest()
@@ -313,6 +346,13 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
         loop.thread.start()
         # Take states only once the loop is set up: the first one would go stale waiting.
         loop.started.wait(10.0)
+        # ...and the robot's description asked: the first state may activate.
+        runner.submit_description(fetch_description(node.session, robot))
+        describing = threading.Thread(
+            target=describe_loop, args=(node.session, robot, runner, stop), name="describe",
+            daemon=True,
+        )  # fmt: skip
+        describing.start()
         node.raw_subscriber(keys.joint_state(robot), on_state)
         estop_sub = subscribe_engage(node.session, robot, queries.on_estop, rejects)
         node.own(f"subscriber {keys.estop(robot)}", estop_sub.undeclare)

@@ -2,7 +2,7 @@
 
 Threads: Zenoh's receive threads (commands decoded, refusals counted, accepted ones handed to
 ``Backend.apply``; published e-stops to ``Backend.engage``), the query threads of
-``Node.serve`` (limits, e-stop, e-stop reset) and one status thread (RobotStatus at 1 Hz, a
+``Node.serve`` (limits, description, e-stop, e-stop reset) and one status thread (RobotStatus at 1 Hz, a
 last one on exit). The backend serialises its own state: the shell holds no lock.
 """
 
@@ -21,6 +21,7 @@ from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.timing import AnsweredShare, AnswerLatency
 from schemas import keys
 from schemas.codec import Rejected, decode
+from schemas.description import RobotDescription
 from schemas.messages import (
     Ack,
     ErrorReply,
@@ -63,6 +64,11 @@ class Backend(Protocol):
         ...
 
     def limits_in_force(self) -> SafetyLimits: ...
+
+    def description(self) -> RobotDescription:
+        """The arm this side runs (``bioimp/{robot}/description``); the same object for the
+        whole run."""
+        ...
 
     def set_limits(self, limits: SafetyLimits) -> int:
         """Put ``limits`` in force; the first state seq handled under them."""
@@ -140,6 +146,8 @@ class RobotShell:
         node.own(f"subscriber {keys.estop(robot)}", engage.undeclare)
         node.serve(keys.limits(robot), SafetyLimits, self._get_limits, self._set_limits, rejects,
                    "robot")  # fmt: skip
+        node.serve(keys.description(robot), RobotDescription, self.backend.description,
+                   self._set_description, rejects, "robot")  # fmt: skip
         for key, stop_serving in zip(
             (keys.estop(robot), keys.estop_reset(robot)),
             serve_estop(node.session, robot, self._get_estop, self._set_estop, rejects, "robot"),
@@ -193,6 +201,12 @@ class RobotShell:
 
     def _get_limits(self) -> LimitsReport:
         return LimitsReport(side="robot", limits=self.backend.limits_in_force())
+
+    def _set_description(self, _: RobotDescription) -> ErrorReply:
+        self.rejects.reject("read_only", keys.description(self.robot))
+        return ErrorReply(
+            error="refused", detail="the description is the robot's own: get only", side="robot"
+        )
 
     def _set_limits(self, limits: SafetyLimits) -> Ack:
         applied = self.backend.set_limits(limits)

@@ -14,6 +14,7 @@ import argparse
 
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
+from schemas.description import MODEL_NAMES
 from schemas.messages import SCENARIOS
 
 
@@ -84,6 +85,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="lockstep: how long to wait for a state's command before it counts as missed "
         "(the watchdog then applies, in simulated time); default 1",
+    )
+    parser.add_argument(
+        "--model",
+        metavar="NAME|PATH.urdf",
+        help=f"the arm: one of {', '.join(MODEL_NAMES)} or a PATH.urdf (default baxter-left, the "
+        "project's figures); the contract's messages carry 7 joints, so 7-joint arms run, and "
+        "the disturbance and sawing scenarios need baxter-left",
     )
     add_service_arguments(parser)
 

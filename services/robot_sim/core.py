@@ -159,8 +159,9 @@ class ArmSim:
             self.model = arm_model(model) if isinstance(model, str) else model
             if self.scenario.name != "none" or self.nonideal is not None or limits is not None:
                 raise ValueError(
-                    f"model {self.model.name}: scenarios, effects and limits are Baxter left's "
-                    "until the description wiring; run scenario none, ideal, default limits"
+                    f"model {self.model.name}: the disturbance and sawing scenarios, the "
+                    "effects and SafetyLimits are built on Baxter left's geometry (model "
+                    "baxter-left); other arms run scenario none, no effects, default limits"
                 )
             start = self.model.default_posture if start is None else start
         self.n = self.model.n

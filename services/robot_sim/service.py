@@ -23,6 +23,7 @@ from bioimp.runtime.realtime import DeadlineTimer, acquire_realtime, prioritise_
 from bioimp.runtime.timing import Window
 from schemas import keys
 from schemas.codec import encode
+from schemas.description import RobotDescription
 from schemas.messages import (
     JointCommand,
     JointState,
@@ -31,7 +32,7 @@ from schemas.messages import (
     ScenarioState,
     Vec3,
 )
-from schemas.robot import joint_names
+from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend
 from services.robot_side import RobotShell
 from services.robot_sim.core import ArmSim
@@ -39,7 +40,6 @@ from services.robot_sim.nonideal import parse_effects
 from services.robot_sim.settings import SimSettings
 
 log = logging.getLogger("bioimp.sim")
-JOINT_NAMES = list(joint_names("left"))
 SCENARIO_PERIOD_S = 0.01
 """ScenarioState every 10 ms of simulated time (every 10th step at 1 kHz), plenty for a 0.5 Hz
 partner."""
@@ -120,6 +120,8 @@ class SimBackend:
         self.lateness = Window()
         self.deadline_misses = 0
         self.limits_revision = sim.limits.revision
+        self.joint_names = list(sim.model.joints)
+        self._description = sim.model.description(sim.gravity_compensation)
         self._scenario_every = max(1, round(SCENARIO_PERIOD_S / sim.period_s))
         self._rate_from = (time.monotonic(), sim.sim_time)
         robot = settings.robot
@@ -164,6 +166,9 @@ class SimBackend:
 
     def limits_in_force(self) -> SafetyLimits:
         return self.sim.limits
+
+    def description(self) -> RobotDescription:
+        return self._description
 
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:
@@ -217,7 +222,7 @@ class SimBackend:
             JointState.model_construct(
                 seq=sim.steps,
                 stamp_ns=stamp_ns,
-                name=JOINT_NAMES,
+                name=self.joint_names,
                 position=q.tolist(),
                 velocity=qd.tolist(),
                 effort=effort.tolist(),
@@ -301,9 +306,10 @@ class SimBackend:
         self.shell.publish_status()
         threading.Thread(target=self._wake_on_stop, name="sim-stop", daemon=True).start()
         log.info(
-            "sim ready: robot %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
+            "sim ready: robot %s, model %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
             "gravity compensation %s, seed %d",
             self.settings.robot,
+            self.sim.model.name,
             self.sim.scenario.name,
             self.settings.clock,
             self.settings.rate,
@@ -331,9 +337,20 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
             gui=settings.gui,
             rate_hz=settings.rate,
             effects=parse_effects(settings.effects),
+            model=settings.model,
         )
-    except (RuntimeError, ValueError) as exc:
+    except (RuntimeError, ValueError, OSError) as exc:
         log.error("cannot start the simulation: %s", exc)
+        return 2
+    if sim.n != N_JOINTS:  # JointState and JointCommand carry 7 until length-n messages
+        log.error(
+            "cannot start the simulation: model %s has %d joints; the contract's messages "
+            "carry %d until length-n messages land",
+            sim.model.name,
+            sim.n,
+            N_JOINTS,
+        )
+        sim.close()
         return 2
     if sim.nonideal is not None:
         log.info("non-ideal arm: %s", sim.nonideal.describe())

@@ -48,3 +48,10 @@ class SimSettings(ServiceSettings):
         le=10.0,
         description="Lockstep: wall-clock wait for the command of a state before it counts as missed, s.",
     )
+    model: str = Field(
+        default="baxter-left",
+        min_length=1,
+        max_length=500,
+        description="The arm: a bioimp.arm.models name (baxter-left, baxter-right, panda, ...) "
+        "or a PATH.urdf; scenarios other than none need baxter-left.",
+    )

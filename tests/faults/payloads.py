@@ -24,7 +24,9 @@ from typing import Any
 from hypothesis import HealthCheck, Phase, given, seed, settings
 from hypothesis import strategies as st
 
+from bioimp.arm.models import model
 from schemas.codec import Rejected, decode
+from schemas.description import RobotDescription, sha256_of
 from schemas.messages import (
     EStop,
     Gains,
@@ -87,6 +89,13 @@ def base_gains() -> Doc:
 
 def base_limits() -> Doc:
     return SafetyLimits().model_dump(mode="json")
+
+
+def base_description() -> Doc:
+    """A small valid description: generic damage on a 16 kB URDF would make 160 MB corpora."""
+    urdf = '<robot name="fuzz"><link name="base"/></robot>'
+    doc = model("baxter-left").description().model_dump(mode="json")
+    return doc | {"urdf": urdf, "urdf_sha256": sha256_of(urdf)}
 
 
 def base_estop() -> Doc:
@@ -268,6 +277,10 @@ def _perturb_out_of_range(d: Doc, p: Plan) -> None:
         d["duration_s"] = 10.001 + p.a if p.a % 2 else -float(p.a % 100)
 
 
+def _as_is(d: Doc, p: Plan) -> None:
+    d["model"] = f"fuzz-{p.a % 100_000}"  # distinct payloads, each still valid
+
+
 def _unknown_link(d: Doc, p: Plan) -> None:
     d["link"] = f"no_such_link_{p.a}"
 
@@ -283,6 +296,8 @@ KEYS: dict[str, Key] = {
     ),
     "limits": Key("limits", SafetyLimits, base_limits, {"beyond_caps": _limits_out_of_range}),
     "estop": Key("estop", EStop, base_estop, {}),
+    # A valid description is refused too: the robot side's description is get only.
+    "description": Key("description", RobotDescription, base_description, {"read_only": _as_is}),
     "perturb": Key(
         "perturb",
         Perturbation,
@@ -290,7 +305,13 @@ KEYS: dict[str, Key] = {
         {"out_of_range": _perturb_out_of_range, "unknown_link": _unknown_link},
     ),
 }
-SCHEMA_VALID_BY_RULE = {"stale", "unknown_state_seq", "revision_conflict", "unknown_link"}
+SCHEMA_VALID_BY_RULE = {
+    "stale",
+    "unknown_state_seq",
+    "revision_conflict",
+    "unknown_link",
+    "read_only",
+}
 """Kinds whose payloads decode fine and are refused by the receiver's own check."""
 
 

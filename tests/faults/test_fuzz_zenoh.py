@@ -296,20 +296,26 @@ def test_fuzzed_estop_and_perturb_samples(env: Env, corpora: Corpora, key: str) 
     print(f"\n{key}: {COUNT} sent in {elapsed:.2f} s; rejected {grown}; {figures}")
 
 
-@pytest.mark.parametrize("key", ["gains", "limits"])
-def test_fuzzed_gains_and_limits_sets(env: Env, corpora: Corpora, key: str) -> None:
+@pytest.mark.parametrize("key", ["gains", "limits", "description"])
+def test_fuzzed_gains_limits_and_description_sets(env: Env, corpora: Corpora, key: str) -> None:
     corpus = corpora[key]
     wall, mono = time.time_ns(), time.monotonic_ns()
     ctl0, robot0, _ = env.statuses_after(wall)
-    topic = keys.gains(ROBOT) if key == "gains" else keys.limits(ROBOT)
-    replies, elapsed = query_all(env, topic, corpus)
-    sides = ["controller"] if key == "gains" else ["controller", "robot"]
+    topic = {"gains": keys.gains, "limits": keys.limits, "description": keys.description}[key]
+    replies, elapsed = query_all(env, topic(ROBOT), corpus)
+    sides = {"gains": ["controller"], "limits": ["controller", "robot"], "description": ["robot"]}[
+        key
+    ]
     assert replies["ok"] == 0, f"{replies['ok']} bad {key} sets acknowledged: {replies}"
     for side in sides:
         answered = sum(n for r, n in replies.items() if r.startswith(side + ":"))
         assert answered == COUNT, f"{side} answered {answered} of {COUNT} bad {key} sets: {replies}"
-    reasons = DECODE_REASONS | {"revision_conflict"}
-    receivers = {"controller": ctl0} | ({"sim": robot0} if key == "limits" else {})
+    reasons = DECODE_REASONS | {"revision_conflict", "read_only"}
+    receivers = {
+        "gains": {"controller": ctl0},
+        "limits": {"controller": ctl0, "sim": robot0},
+        "description": {"sim": robot0},
+    }[key]
 
     def counted() -> dict[str, dict[str, int]] | None:
         latest = {

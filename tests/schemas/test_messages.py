@@ -187,7 +187,7 @@ def state_payload(**changes: object) -> dict:
         ({"effort": "seven"}, "effort"),
         ({"extra": 1}, "extra"),
         ({"seq": -1}, "seq"),
-        ({"name": list(reversed(NAMES))}, "name"),
+        ({"name": [NAMES[0]] * 7}, "name"),
     ],
 )
 def test_invalid_joint_state_names_the_field(changes: dict, field: str) -> None:

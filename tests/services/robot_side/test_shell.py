@@ -17,11 +17,13 @@ import pytest
 import zenoh
 from pydantic import BaseModel
 
+from bioimp.arm.models import model
 from bioimp.runtime import bus
 from bioimp.runtime.bus import QueryReply
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.codec import encode
+from schemas.description import RobotDescription
 from schemas.messages import (
     Ack,
     ErrorReply,
@@ -154,6 +156,13 @@ def test_the_shell_behaves_the_same_on_both_robot_sides(robot_side: RobotSide) -
     assert error.error == "validation" and error.side == "robot"
     assert [v.field for v in error.violations] == ["command_timeout_s"]
     side.status_after(lambda s: s.limits_revision == 5 and s.mode == "safe", "limits revision 5")
+
+    # The description: the arm it runs (Baxter left, gravity compensated), get only.
+    described = side.query(keys.description(ROBOT), RobotDescription).value
+    assert described == model("baxter-left").description(gravity_compensated=True)
+    kept = side.query(keys.description(ROBOT), RobotDescription, described).error
+    assert kept is not None and (kept.error, kept.side) == ("refused", "robot")
+    side.status_after(lambda s: s.rejected.get("read_only") == 1, "the set counted")
 
     # A bad command (NaN effort) is counted and not applied: the side never enters torque mode.
     before = side.status_after(lambda s: True, "a status").rejected.get(side.bad_label, 0)

@@ -1,0 +1,143 @@
+"""``bioimp sim --model``: the sim serves its description, and the unchanged controller closes
+the loop on other 7-joint arms (real router, sim and controller processes)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+import zenoh
+
+from bioimp.arm.dynamics import Dynamics
+from bioimp.arm.models import model
+from bioimp.runtime import bus
+from schemas import keys
+from schemas.description import RobotDescription
+from schemas.messages import AdaptationState, Perturbation, Vec3
+from schemas.presets import (
+    PANDA_ERROR_AT_CAP_RAD,
+    PANDA_ETA_ZETA,
+    PANDA_K_RANGE,
+    preset,
+)
+from schemas.robot import EFFORT_LIMIT
+from tests.support import Proc, wait_until
+
+ROBOT = "any-arm"
+QUERY_S = 10.0
+
+
+def sim(procs: Callable[..., Proc], router: str, *args: str) -> Proc:
+    return procs("sim", "--connect", router, "--robot", ROBOT, *args, name="sim")
+
+
+@pytest.mark.parametrize("arm", ["baxter-left", "baxter-right", "panda"])
+def test_the_sim_serves_the_description_of_its_model(
+    procs: Callable[..., Proc], router: str, session: zenoh.Session, arm: str
+) -> None:
+    sim(procs, router, "--model", arm, "--no-gravity-compensation")
+    (reply,) = wait_until(
+        lambda: bus.query(session, keys.description(ROBOT), RobotDescription, timeout=QUERY_S),
+        60,
+        "the description queryable",
+    )
+    assert reply.value == model(arm).description(gravity_compensated=False)
+    # Get only: a set (even of the same description) is refused, structured.
+    (refused,) = bus.query(
+        session, keys.description(ROBOT), RobotDescription, reply.value, timeout=QUERY_S
+    )
+    assert refused.error is not None and refused.error.error == "refused"
+    assert refused.error.side == "robot"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--model", "panda", "--scenario", "disturbance"), "Baxter left's geometry"),
+        (("--model", "baxter-right", "--scenario", "sawing"), "Baxter left's geometry"),
+        (("--model", "ur5"), "model ur5 has 6 joints"),
+        (("--model", "no/such/arm.urdf"), "cannot start the simulation"),
+    ],
+)
+def test_the_sim_refuses_what_a_model_cannot_run(
+    procs: Callable[..., Proc], router: str, args: tuple[str, ...], message: str
+) -> None:
+    proc = sim(procs, router, *args)
+    wait_until(lambda: not proc.alive(), 60, "the sim to refuse")
+    assert proc.stop() == 2
+    assert message in proc.output
+
+
+def test_the_panda_preset_follows_its_rule() -> None:
+    """schemas/presets.py's PANDA from the model (docs/controller.md "Presets for other arms")."""
+    arm = model("panda")
+    inertia = np.diag(Dynamics(arm).mass_matrix(np.array(arm.default_posture)))
+    cap = np.minimum(arm.effort_max, EFFORT_LIMIT)
+    k_max = cap / PANDA_ERROR_AT_CAP_RAD
+    gains, paper = preset("panda"), preset("disturbance")
+    eta = [float(f"{e:.2g}") for e in 2 * PANDA_ETA_ZETA * np.sqrt(inertia)]
+    assert gains.eta == eta
+    assert gains.k_max == pytest.approx(k_max)
+    assert gains.k_min == pytest.approx(k_max / PANDA_K_RANGE)
+    assert gains.beta == pytest.approx(k_max / 200.0)
+    assert (gains.pi, gains.delta, gains.alpha, gains.a, gains.b) == (
+        paper.pi,
+        paper.delta,
+        paper.alpha,
+        paper.a,
+        paper.b,
+    )
+    assert gains.q_desired is None
+
+
+class Adaptation:
+    def __init__(self, session: zenoh.Session) -> None:
+        self.by_seq: dict[int, AdaptationState] = {}
+        self.sub = bus.subscribe(
+            session,
+            keys.adaptation(ROBOT),
+            AdaptationState,
+            lambda m, _s: self.by_seq.__setitem__(m.state_seq, m),
+            bus.RejectCounter("test"),
+        )
+
+
+@pytest.mark.parametrize(
+    ("arm", "gains", "link"),
+    [("baxter-right", "disturbance", "right_wrist"), ("panda", "panda", "panda_link7")],
+)
+def test_the_unchanged_controller_holds_and_stiffens_on_another_arm(
+    procs: Callable[..., Proc],
+    router: str,
+    session: zenoh.Session,
+    arm: str,
+    gains: str,
+    link: str,
+) -> None:
+    seen = Adaptation(session)
+    proc = sim(procs, router, "--model", arm, "--clock", "lockstep", "--duration", "4")
+    procs("controller", "--connect", router, "--robot", ROBOT, "--preset", gains,
+          "--no-realtime", name="controller")  # fmt: skip
+    wait_until(lambda: len(seen.by_seq) > 1000, 120, "a second of control")
+    at = max(seen.by_seq)
+    perturb = bus.Publisher(session, keys.perturb(ROBOT), Perturbation, bus.TELEMETRY)
+    perturb.put(
+        Perturbation(
+            seq=0, stamp_ns=time.time_ns(), link=link, force=Vec3(y=40.0, z=-20.0), duration_s=0.5
+        )
+    )
+    wait_until(lambda: not proc.alive(), 180, "the 4 s run to finish")
+    assert proc.stop() == 0, proc.output[-2000:]
+    seen.sub.undeclare()
+    runs = [seen.by_seq[s] for s in sorted(seen.by_seq)]
+    k_min = np.array(preset(gains).k_min)
+    before = [a for a in runs if 200 <= a.state_seq <= at]
+    error_before = np.abs([a.error for a in before]).max()
+    assert error_before < 0.01, f"holds the posture: {error_before:.4f} rad before"
+    assert np.array([a.stiffness for a in before]).max(axis=0) == pytest.approx(k_min, rel=0.05)
+    during = np.array([a.stiffness for a in runs if a.state_seq > at]).max(axis=0)
+    assert (during > 3.0 * k_min).any(), f"stiffens under the push: K peaks {during.round(1)}"
+    caps = np.minimum(model(arm).effort_max, EFFORT_LIMIT)
+    assert (np.abs([a.torque for a in runs]) <= caps + 1e-9).all(), "within the arm's caps"
