@@ -14,6 +14,7 @@ import argparse
 
 from bioimp.runtime.cli import add_service_arguments
 from bioimp.runtime.service import run_service
+from schemas.description import MODEL_NAMES
 from schemas.messages import SCENARIOS
 from schemas.status import SIM_CLOCKS
 
@@ -103,6 +104,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         metavar="S",
         help="deprecated spelling of --lockstep-timeout-s (warns)",
+    )
+    parser.add_argument(
+        "--model",
+        metavar="NAME|PATH.urdf",
+        help=f"the arm: one of {', '.join(MODEL_NAMES)} or a PATH.urdf (default baxter-left, the "
+        "project's figures); the contract's messages carry 7 joints, so 7-joint arms run, and "
+        "the disturbance and sawing scenarios need baxter-left",
     )
     add_service_arguments(parser)
 
