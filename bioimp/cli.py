@@ -18,6 +18,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("services.controller.cli", "run the biomimetic law at 1 kHz"),
     "supervisor": ("services.supervisor.cli", "REST API and dashboard for gains, limits, e-stop"),
     "gateway": ("services.baxter_gateway.cli", "bridge a real Baxter over ROS 1 to the contract"),
+    "ros2-gateway": (
+        "services.ros2_gateway.cli",
+        "bridge a ros2_control arm (effort interface) over ROS 2 to the contract",
+    ),
     "record": ("services.recorder.cli", "record bioimp/** into an MCAP file"),
     "up": ("bioimp.ops.up", "start the whole local stack (router, sim, controller, supervisor)"),
     "certs": ("bioimp.ops.secure", "a CA, certificates per identity, mutual-TLS + ACL configs"),

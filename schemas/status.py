@@ -23,8 +23,8 @@ LATENCY_BUCKETS = 200
 
 RobotMode = Literal["torque", "safe", "estop"]
 """A robot side's mode. torque: applying commands; safe: watchdog hold; estop: latched stop."""
-RobotBackend = Literal["sim", "gateway"]
-"""Which robot side: the simulator or the Baxter gateway."""
+RobotBackend = Literal["sim", "gateway", "ros2"]
+"""Which robot side: the simulator, the Baxter gateway or the ROS 2 gateway."""
 
 
 class Summary(Model):

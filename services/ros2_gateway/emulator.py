@@ -23,8 +23,10 @@ applied explicitly (bioimp.arm). Topics are relative: ``--ros-args -r __ns:=/arm
 
 Parameters: ``urdf_path`` ("" = bioimp's Baxter left arm with ``tool``), ``controller``,
 ``joints`` (the controller's; [] = the URDF's order), ``rate_hz``, ``gravity_compensation``,
-``extra_joints``, ``print_commands``. Test hooks: JSON lines on stdout ({"event": ...}):
-ready, refused (with the count by reason), controller_deactivated, command (every change of
+``extra_joints``, ``print_commands``, ``perturb_force`` (N, world frame, on the last link:
+the push SIGUSR1 starts, for ``perturb_s``). Test hooks: JSON lines on stdout ({"event": ...}):
+ready, refused (with the count by reason), controller_deactivated, perturbation (active
+true/false), command (every change of
 the held command, with ``print_commands``).
 """
 
@@ -110,7 +112,13 @@ class Plant:
             pb.calculateInverseDynamics(self.body, list(q), zeros, zeros, physicsClientId=self.client)
         )
 
-    def step(self, tau: np.ndarray) -> None:
+    def step(self, tau: np.ndarray, force: Sequence[float] | None = None) -> None:
+        if force is not None:  # pybullet clears external forces after each step
+            link = self.indices[-1]
+            at = pb.getLinkState(self.body, link, physicsClientId=self.client)[0]
+            pb.applyExternalForce(
+                self.body, link, list(force), at, pb.WORLD_FRAME, physicsClientId=self.client
+            )
         pb.setJointMotorControlArray(
             self.body, self.indices, pb.TORQUE_CONTROL, forces=list(tau), physicsClientId=self.client
         )
@@ -164,6 +172,11 @@ class Emulator(Node):
         self.gravity_compensation = bool(p("gravity_compensation", True).value)
         self.print_commands = bool(p("print_commands", False).value)
         extra = list(p("extra_joints", Parameter.Type.STRING_ARRAY).value or [])
+        self.perturb_force = list(p("perturb_force", [0.0, 0.0, -15.0]).value)
+        self.perturb_steps = int(float(p("perturb_s", 2.0).value) * self.rate_hz)
+        self.perturb_left = 0
+        self.push = threading.Event()
+        """Set by SIGUSR1's handler; the loop starts the push (and says so) at its next step."""
         self.refused: dict[str, int] = {}
 
         self.description = self.create_publisher(
@@ -220,7 +233,16 @@ class Emulator(Node):
             tau = applied - self.plant.damping * qd
             if self.gravity_compensation:
                 tau = tau + self.plant.gravity(q)
-            self.plant.step(tau)
+            if self.push.is_set():
+                self.push.clear()
+                self.perturb_left = self.perturb_steps
+                emit("perturbation", active=True, force=self.perturb_force)
+            pushing = self.perturb_left > 0
+            self.plant.step(tau, self.perturb_force if pushing else None)
+            if pushing:
+                self.perturb_left -= 1
+                if self.perturb_left == 0:
+                    emit("perturbation", active=False)
             q, qd = self.plant.state()
             for i, k in enumerate(self.slot):
                 position[k], velocity[k], effort[k] = float(q[i]), float(qd[i]), float(applied[i])
@@ -244,6 +266,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     spinner = threading.Thread(target=executor.spin, daemon=True)
     signal.signal(signal.SIGTERM, lambda *_: node.stop.set())
     signal.signal(signal.SIGINT, lambda *_: node.stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: node.push.set())
     spinner.start()
     try:
         node.run()

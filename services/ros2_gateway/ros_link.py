@@ -130,9 +130,10 @@ class RosLink:
         on_state: Callable[[State], None] | None = None,
         node_name: str = "bioimp_gateway",
         args: Sequence[str] = (),
+        rejects: RejectCounter | None = None,
     ) -> None:
         self.config = config
-        self.rejects = RejectCounter(node_name)
+        self.rejects = RejectCounter(node_name) if rejects is None else rejects
         self.description: Description | None = None
         self.states = 0
         self._on_state = on_state

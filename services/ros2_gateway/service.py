@@ -1,0 +1,328 @@
+"""The ROS 2 gateway process: a ros2_control arm behind the Zenoh contract the simulator serves.
+
+Threads:
+
+- the link's rclpy executor thread: each /joint_states message, matched by name (ros_link.py),
+  becomes a JointState on Zenoh at once, at the robot's rate; an over-speed in torque mode
+  zeroes the efforts there.
+- Zenoh's receive thread (through the robot-side shell, services/robot_side): each
+  JointCommand is checked and saturated to the SafetyLimits and published on
+  /<controller>/commands, all under ``Ros2Gateway.lock``: an rclpy keep-last publish does not
+  block, and under the lock no torque can follow the zero of an e-stop, a trip or the exit.
+- the shell's query threads (limits, e-stop) and its status thread (RobotStatus once a second).
+- the main thread: the command watchdog and health.
+
+Safe mode is zero effort: a forward command controller holds the last command forever, so
+every way out of torque mode (watchdog, stale state, over-speed, e-stop, exit) publishes zeros
+once. Holding a posture instead would need a controller switch to a position controller
+(controller_manager_msgs/SwitchController, no PyPI wheel) or the gateway streaming a PD hold,
+which dies with it (docs/ros2.md, "Safety across the bridge").
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any, Final
+
+from rcl_interfaces.msg import ParameterDescriptor
+
+from bioimp.runtime import bus
+from bioimp.runtime.bus import CONTROL
+from bioimp.runtime.timing import Window
+from schemas import keys
+from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
+from schemas.robot import N_JOINTS
+from schemas.status import RobotBackend, RobotMode
+from services.robot_side import CommandWatchdog, RobotShell
+from services.ros2_gateway.ros_link import LinkConfig, RosLink, State
+from services.ros2_gateway.settings import Ros2GatewaySettings
+
+log = logging.getLogger("bioimp.ros2_gateway")
+
+WATCHDOG_PERIOD_S = 0.005
+"""Main loop period: the watchdog trips at most this much after command_timeout_s."""
+CONNECTED_S = 1.0
+"""ROS counts as connected while a joint state arrived within this long."""
+
+
+def saturate(
+    effort: Sequence[float], limits: SafetyLimits, position: Sequence[float],
+    previous: Sequence[float], elapsed_s: float,
+) -> tuple[list[float], frozenset[str]]:  # fmt: skip
+    """The Baxter gateway's saturation rule (services may not import each other): clamp to
+    +-effort_max, cut torque pushing past a position limit, ramp by effort_rate_max."""
+    out, acted = [], set()
+    for i in range(N_JOINTS):
+        cap = limits.effort_max[i]
+        tau = min(max(effort[i], -cap), cap)
+        if tau != effort[i]:
+            acted.add("effort")
+        if (position[i] <= limits.position_min[i] and tau < 0.0) or (
+            position[i] >= limits.position_max[i] and tau > 0.0
+        ):
+            tau = 0.0
+            acted.add("position")
+        change = limits.effort_rate_max[i] * elapsed_s
+        limited = min(max(tau, previous[i] - change), previous[i] + change)
+        if limited != tau:
+            acted.add("rate")
+        out.append(min(max(limited, -cap), cap))
+    return out, frozenset(acted)
+
+
+def overspeed(velocity: Sequence[float], limits: SafetyLimits) -> int | None:
+    for i in range(N_JOINTS):
+        if abs(velocity[i]) > limits.velocity_max[i]:
+            return i
+    return None
+
+
+class Ros2Gateway:
+    """The backend of the robot-side shell over a RosLink (safety layer 2)."""
+
+    backend: Final[RobotBackend] = "ros2"
+
+    def __init__(self, settings: Ros2GatewaySettings, node: bus.Node) -> None:
+        self.settings = settings
+        self.names = list(settings.joints)
+        self.lock = threading.Lock()
+        self.limits = SafetyLimits()
+        self.mode: RobotMode = "safe"
+        self.estop_reason = self.estop_source = ""
+        self.closing = False
+        self.link: RosLink | None = None
+        self.state: State | None = None
+        self.state_ns = 0
+        self.stamp_ring = [0] * 1024
+        """monotonic ns at which JointState seq went out, at seq % len."""
+        self.last_seq = -1
+        self.command_watchdog = CommandWatchdog()
+        self.last_efforts = [0.0] * N_JOINTS
+        self.steps = self.forwarded = self.missed_commands = self.zeroed = 0
+        self.forwarded_since_state = True
+        self.limit_ticks: dict[str, int] = {}
+        self.state_delay = Window()
+        self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
+        self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
+        self.rejects = self.shell.rejects
+
+    # --- ROS side (the link's executor thread) ---------------------------------------------
+
+    def on_ros_state(self, state: State) -> None:
+        now = time.monotonic_ns()
+        with self.lock:
+            seq = self.state_pub.next_seq()
+            self.state, self.state_ns = state, now
+            self.stamp_ring[seq % len(self.stamp_ring)], self.last_seq = now, seq
+            self.steps += 1
+            if self.mode == "torque" and not self.forwarded_since_state:
+                self.missed_commands += 1
+            self.forwarded_since_state = False
+            fast = overspeed(state.velocity, self.limits)
+            if fast is not None and self.mode == "torque":
+                self.limit_ticks["velocity"] = self.limit_ticks.get("velocity", 0) + 1
+                self._enter_safe(f"{self.names[fast]} over velocity_max")
+        stamp_ns = time.time_ns()
+        self.shell.answers.published(seq, stamp_ns)
+        if state.stamp_ns > 0:
+            self.state_delay.add(max(stamp_ns - state.stamp_ns, 0))
+        self.state_pub.put(
+            JointState(
+                seq=seq, stamp_ns=stamp_ns, name=self.names, position=list(state.position),
+                velocity=list(state.velocity),
+                effort=list(state.effort) if state.effort else self.last_efforts,
+            )
+        )  # fmt: skip
+
+    # --- Zenoh side (the shell's threads) --------------------------------------------------
+
+    def apply(self, command: JointCommand) -> str | None:
+        now = time.monotonic_ns()
+        with self.lock:
+            reason = self._refusal(command, now)
+            if reason is not None:
+                return reason
+            assert self.state is not None and self.link is not None
+            if self.mode == "torque":
+                previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
+            else:  # entering torque mode: from zero torque, one state period ago
+                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint
+            efforts, acted = saturate(
+                command.effort, self.limits, self.state.position, previous, elapsed_s
+            )
+            refused = self.link.send(efforts)
+            if refused is not None:  # cannot happen after saturate; the link still guards
+                return f"ros_{refused}"
+            self.last_efforts = efforts
+            for kind in acted:
+                self.limit_ticks[kind] = self.limit_ticks.get(kind, 0) + 1
+            if self.mode != "torque":
+                log.info("forwarding efforts to %s", self.link.commands.topic_name)
+                self.mode = "torque"
+            self.command_watchdog.fed(now)
+            self.forwarded += 1
+            self.forwarded_since_state = True
+        return None
+
+    def _refusal(self, command: JointCommand, now: int) -> str | None:
+        """Why ``command`` must not reach the motors, or None. Caller holds the lock."""
+        if self.closing:
+            return "shutting_down"
+        if self.mode == "estop":
+            return "estop_latched"
+        seq = command.state_seq
+        if seq > self.last_seq or self.last_seq - seq >= len(self.stamp_ring):
+            return "unknown_state"
+        fresh_ns = self._state_fresh_s() * 1e9
+        if now - self.stamp_ring[seq % len(self.stamp_ring)] > fresh_ns:
+            return "stale_state"
+        if self.state is None or self.link is None or now - self.state_ns > fresh_ns:
+            return "no_fresh_robot_state"
+        if overspeed(self.state.velocity, self.limits) is not None:
+            return "overspeed"
+        return None
+
+    def _state_fresh_s(self) -> float:
+        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint)
+
+    def engage(self, reason: str, source: str) -> None:
+        with self.lock:
+            if self.mode == "estop":
+                return
+            self._zero()
+            self.mode = "estop"
+            self.estop_reason, self.estop_source = reason[:200], source[:64]
+            log.warning("E-STOP latched (%s): %s; zero efforts commanded", source, reason)
+
+    def reset(self, source: str) -> ErrorReply | None:
+        with self.lock:
+            if self.mode == "estop":
+                log.warning("e-stop reset by %s: safe (zero effort) until commanded", source)
+            self.mode = "safe"
+            self.estop_reason = self.estop_source = ""
+        return None
+
+    def estop(self) -> tuple[bool, str, str]:
+        with self.lock:
+            return self.mode == "estop", self.estop_reason, self.estop_source
+
+    def limits_in_force(self) -> SafetyLimits:
+        with self.lock:
+            return self.limits
+
+    def set_limits(self, limits: SafetyLimits) -> int:
+        with self.lock:
+            self.limits = limits
+            return self.last_seq + 1
+
+    def _zero(self) -> None:
+        """Zero efforts at the forward controller (it holds them). Caller holds the lock."""
+        self.last_efforts = [0.0] * N_JOINTS
+        if self.link is not None and self.link.zero():
+            self.zeroed += 1
+
+    def _enter_safe(self, why: str) -> None:
+        self._zero()
+        self.mode = "safe"
+        log.warning("safe mode: %s; zero efforts commanded", why)
+
+    # --- main loop -------------------------------------------------------------------------
+
+    def watchdog(self, now: int) -> None:
+        """Torque mode ends on command silence or stale robot state."""
+        with self.lock:
+            if self.mode != "torque":
+                return
+            timeout_s = self.limits.command_timeout_s
+            if self.command_watchdog.expired(now, timeout_s * 1e9):
+                self._enter_safe(f"no command for {timeout_s * 1e3:.0f} ms")
+            elif now - self.state_ns > self._state_fresh_s() * 1e9:
+                self._enter_safe("no fresh /joint_states")
+
+    def close(self) -> None:
+        """No command is forwarded from here on; the link zeroes the efforts as it closes."""
+        with self.lock:
+            self.closing = True
+            if self.mode == "torque":
+                self.mode = "safe"
+
+    def status(self, final: bool) -> dict[str, Any]:
+        with self.lock:
+            return {
+                "clock": "robot",
+                "mode": self.mode,
+                "gravity_compensation": self.settings.gravity_compensation,
+                "steps": self.steps,
+                "lateness": self.state_delay.summary(),
+                "missed_commands": self.missed_commands,
+                "watchdog_trips": self.command_watchdog.trips,
+                "limit_ticks": {**self.limit_ticks, "zeroed": self.zeroed},
+                "commands_forwarded": self.forwarded,
+                "limits_revision": self.limits.revision,
+                "ros_connected": time.monotonic_ns() - self.state_ns < CONNECTED_S * 1e9,
+            }
+
+
+def declare_parameters(link: RosLink, settings: Ros2GatewaySettings, command: list[str]) -> None:
+    """Every setting as a read-only ROS 2 parameter of the gateway node (`ros2 param get`)."""
+    read_only = ParameterDescriptor(read_only=True)
+    values: dict[str, Any] = {
+        "robot": settings.robot, "namespace": settings.namespace,
+        "controller": settings.controller, "joints": settings.joints, "command_joints": command,
+        "ros_domain_id": -1 if settings.ros_domain_id is None else settings.ros_domain_id,
+        "state_reliability": settings.state_reliability,
+        "state_rate_hint": settings.state_rate_hint,
+        "gravity_compensation": settings.gravity_compensation,
+        "zenoh_connect": list(settings.connect) or [""],
+    }  # fmt: skip
+    link.node.declare_parameters("", [(name, value, read_only) for name, value in values.items()])
+
+
+def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
+    with bus.Node.open(settings, stop=stop) as node:
+        gateway = Ros2Gateway(settings, node)
+        gateway.shell.start()  # an e-stop engaged elsewhere is latched before ROS is up
+        gateway.shell.publish_status()
+        config = LinkConfig(
+            namespace=settings.namespace, controller=settings.controller,
+            joints=tuple(settings.joints), command_joints=tuple(settings.command_joints),
+            domain_id=settings.ros_domain_id, state_reliability=settings.state_reliability,
+        )  # fmt: skip
+        # The link counts refused ROS input with the shell's counter: one RobotStatus.rejected.
+        link = RosLink(config, gateway.on_ros_state, settings.node_name, rejects=gateway.rejects)
+        try:
+            log.info("waiting for %s", link.node.resolve_topic_name("robot_description"))
+            warned = False
+            while (description := link.wait_description(0.5)) is None:
+                if stop.is_set():
+                    return 0
+                refused = {k: v for k, v in gateway.rejects.snapshot().items() if "desc" in k}
+                if refused and not warned:
+                    warned = True
+                    log.error("robot description refused: %s (docs/ros2.md)", refused)
+            declare_parameters(link, settings, list(settings.command_joints or description.names))
+            with gateway.lock:
+                gateway.link = link
+            log.info(
+                "ros2 gateway ready: %s (%d joints) <-> Zenoh %s", description.robot,
+                len(description.names), keys.joint_state(settings.robot).rsplit("/", 1)[0],
+            )  # fmt: skip
+            _run(gateway, stop)
+        finally:
+            gateway.close()
+            link.close()
+    return 0
+
+
+def _run(gateway: Ros2Gateway, stop: threading.Event) -> None:
+    declared = False
+    while not stop.wait(WATCHDOG_PERIOD_S):
+        gateway.watchdog(time.monotonic_ns())
+        if not declared and gateway.state is not None:
+            declared = True
+            gateway.shell.ready()
+            log.info("joint states arriving: health/robot declared")
+

@@ -1,0 +1,131 @@
+"""The ROS 2 gateway over real processes: a Zenoh router, the ros2_control emulator and the
+command watchdog (rclpy on Fast DDS), `bioimp ros2-gateway` and the unchanged `bioimp
+controller` (`--clock internal`, as against any robot reporting below 1 kHz).
+
+Bad ROS messages (wrong names, lengths, NaN) are refused by the link the gateway embeds; that is
+tested once, in test_ros2_link.py, not again here."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from collections.abc import Callable
+
+import pytest
+
+from bioimp.runtime.bus import open_session, query, subscribe
+from bioimp.runtime.settings import ServiceSettings
+from schemas import keys
+from schemas.messages import Ack, AdaptationState, SafetyLimits
+from schemas.robot import NEUTRAL_POSE
+from tests.services.baxter_gateway.ros_stack import Watch
+from tests.services.ros2_gateway.conftest import STARTUP_S, Ros2, events, wait_event
+from tests.support import REPO, Proc, on_free_port, wait_until
+
+pytestmark = pytest.mark.timeout(600)
+ROBOT = "baxter-left"
+HOLD_TOLERANCE = 0.02
+"""rad: how close to q0 every joint stays while the controller holds it undisturbed."""
+PUSH_N = [0.0, 0.0, -15.0]
+"""N, world frame, on the arm's last link for 2 s (SIGUSR1): a firm push down."""
+TEST_LIMITS = SafetyLimits(command_timeout_s=0.1, state_timeout_s=0.1, revision=1)
+"""As in the Baxter end-to-end test: 100 ms keeps a shared 2-core machine's stalls from
+tripping the watchdogs at random."""
+ZERO = [0.0] * 7
+
+
+def test_without_rclpy_the_gateway_says_how_to_get_it() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "bioimp.cli", "ros2-gateway"], capture_output=True, text=True,
+        cwd=REPO, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 3, done.stderr
+    assert "cannot import ROS 2" in done.stderr and ".venv-ros2" in done.stderr
+
+
+def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort(
+    ros2: Ros2, procs: Callable[..., Proc]
+) -> None:
+    def start_router(port: int) -> str:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        procs("router", "--listen", endpoint, name="router").wait_output("router ready", STARTUP_S)
+        return endpoint
+
+    router = on_free_port(start_router)
+    emulator = ros2.emulator(rate_hz=100.0, perturb_force=PUSH_N)
+    watchdog = ros2.watchdog(timeout_s=0.3)
+    gateway = procs(
+        "ros2-gateway", "--connect", router, name="gateway", env=ros2.env, python=ros2.python
+    )
+    controller_args = ("controller", "--connect", router, "--clock", "internal", "--no-realtime")
+    controller = procs(*controller_args, name="controller")
+    session = open_session(ServiceSettings(connect=[router]), wait_s=10)
+    watch = Watch(session, ROBOT)
+    adaptation: list[AdaptationState] = []
+    subscriber = subscribe(
+        session, keys.adaptation(ROBOT), AdaptationState, lambda m, _s: adaptation.append(m),
+        watch.rejects,
+    )  # fmt: skip
+    try:
+        controller.wait_output("controller ready", timeout=STARTUP_S)
+        wait_until(lambda: watch.state, STARTUP_S, "a JointState from the gateway")
+        acks = query(session, keys.limits(ROBOT), Ack, payload=TEST_LIMITS, timeout=5)
+        assert sorted(a.value.side for a in acks if a.value) == ["controller", "robot"]
+
+        # 1. The loop closes: the controller's efforts reach the emulated arm and hold q0.
+        def held() -> bool:
+            window, status = adaptation[-200:], watch.status
+            return (
+                len(window) == 200 and status is not None and status.mode == "torque"
+                and all(abs(e) < HOLD_TOLERANCE for a in window for e in a.error)
+            )  # fmt: skip
+
+        wait_until(held, 60, "200 ticks in torque mode within 0.02 rad of q0")
+        assert adaptation[-1].q_desired == list(NEUTRAL_POSE)
+        status = watch.next_status()
+        assert status.backend == "ros2" and status.ros_connected
+        assert (watch.next_status().commands_forwarded or 0) > (status.commands_forwarded or 0)
+        assert watch.state is not None and watch.state.effort != ZERO  # applied, as reported
+        k_before = max(adaptation[-1].stiffness)
+
+        # 2. A force on the emulated arm: the error grows, the law stiffens, the arm comes back.
+        mark = len(events(emulator))
+        emulator.signal(signal.SIGUSR1)
+        wait_event(emulator, "perturbation", mark, active=True)
+        stiffened = wait_until(
+            lambda: adaptation and max(adaptation[-1].stiffness) > k_before + 20.0
+            and adaptation[-1],
+            30, "the stiffness to rise under the push",
+        )  # fmt: skip
+        assert max(abs(e) for e in stiffened.error) > HOLD_TOLERANCE
+        wait_event(emulator, "perturbation", mark, active=False)
+        wait_until(held, 60, "the arm back at q0 after the push")
+
+        # 3. The controller killed: the shell's watchdog trips and the gateway commands zero.
+        controller.kill()
+        safe = wait_until(
+            lambda: (s := watch.next_status()).mode == "safe" and s, 15, "gateway safe"
+        )
+        assert safe.watchdog_trips >= 1 and safe.limit_ticks.get("zeroed", 0) >= 1
+        wait_until(lambda: watch.state and watch.state.effort == ZERO, 15, "zero at the arm")
+        forwarded = watch.next_status().commands_forwarded
+        assert watch.next_status().commands_forwarded == forwarded
+
+        # 4. A controller again, then the gateway killed: the ROS-side watchdog zeroes.
+        procs(*controller_args, name="controller-2")
+        wait_until(lambda: watch.next_status().mode == "torque", 60, "torque mode again")
+        mark = len(events(watchdog))
+        observer = ros2.client("observer")
+        observer.ask("description", "description", timeout=60)
+        wait_until(lambda: observer.ask("state", "state")["effort"] != ZERO, 30, "efforts held")
+        gateway.kill()
+        wait_event(watchdog, "tripped", mark, width=7)
+        wait_until(
+            lambda: observer.ask("state", "state")["effort"] == ZERO, 30, "zero at the arm"
+        )
+    finally:
+        subscriber.undeclare()
+        watch.close()
+        session.close()
+
