@@ -268,7 +268,6 @@ class Ros2Gateway:
 
 def declare_parameters(link: RosLink, settings: Ros2GatewaySettings, command: list[str]) -> None:
     """Every setting as a read-only ROS 2 parameter of the gateway node (`ros2 param get`)."""
-    read_only = ParameterDescriptor(read_only=True)
     values: dict[str, Any] = {
         "robot": settings.robot, "namespace": settings.namespace,
         "controller": settings.controller, "joints": settings.joints, "command_joints": command,
@@ -278,7 +277,8 @@ def declare_parameters(link: RosLink, settings: Ros2GatewaySettings, command: li
         "gravity_compensation": settings.gravity_compensation,
         "zenoh_connect": list(settings.connect) or [""],
     }  # fmt: skip
-    link.node.declare_parameters("", [(name, value, read_only) for name, value in values.items()])
+    for name, value in values.items():  # a descriptor each: rclpy writes the type into it
+        link.node.declare_parameter(name, value, ParameterDescriptor(read_only=True))
 
 
 def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
@@ -325,4 +325,3 @@ def _run(gateway: Ros2Gateway, stop: threading.Event) -> None:
             declared = True
             gateway.shell.ready()
             log.info("joint states arriving: health/robot declared")
-

@@ -53,8 +53,9 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         return endpoint
 
     router = on_free_port(start_router)
-    emulator = ros2.emulator(rate_hz=100.0, perturb_force=PUSH_N)
-    watchdog = ros2.watchdog(timeout_s=0.3)
+    emulator = ros2.emulator(
+        perturb_force=PUSH_N
+    )  # 500 Hz: at 100 Hz its explicit damping is unstable
     gateway = procs(
         "ros2-gateway", "--connect", router, name="gateway", env=ros2.env, python=ros2.python
     )
@@ -107,25 +108,25 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         safe = wait_until(
             lambda: (s := watch.next_status()).mode == "safe" and s, 15, "gateway safe"
         )
-        assert safe.watchdog_trips >= 1 and safe.limit_ticks.get("zeroed", 0) >= 1
         wait_until(lambda: watch.state and watch.state.effort == ZERO, 15, "zero at the arm")
+        assert safe.watchdog_trips >= 1 and safe.limit_ticks.get("zeroed", 0) >= 1
         forwarded = watch.next_status().commands_forwarded
         assert watch.next_status().commands_forwarded == forwarded
 
-        # 4. A controller again, then the gateway killed: the ROS-side watchdog zeroes.
+        # 4. A controller again, then the gateway killed: the ROS-side watchdog (started only
+        # now, so that step 3 shows the gateway's own zero) zeroes.
+        watchdog = ros2.watchdog(timeout_s=0.3)
         procs(*controller_args, name="controller-2")
         wait_until(lambda: watch.next_status().mode == "torque", 60, "torque mode again")
-        mark = len(events(watchdog))
+        wait_event(watchdog, "armed", width=7)
         observer = ros2.client("observer")
         observer.ask("description", "description", timeout=60)
         wait_until(lambda: observer.ask("state", "state")["effort"] != ZERO, 30, "efforts held")
+        mark = len(events(watchdog))  # a trip on an earlier stall does not count
         gateway.kill()
         wait_event(watchdog, "tripped", mark, width=7)
-        wait_until(
-            lambda: observer.ask("state", "state")["effort"] == ZERO, 30, "zero at the arm"
-        )
+        wait_until(lambda: observer.ask("state", "state")["effort"] == ZERO, 30, "zero at the arm")
     finally:
         subscriber.undeclare()
         watch.close()
         session.close()
-
