@@ -5,7 +5,8 @@ answering with JSON lines on stdout ({"event": ...}).
 Requests ({"op": ...}): ``description``; ``state`` (the newest state and the counters);
 ``send`` {efforts} once through the link; ``stream`` {efforts, rate_hz} through the link until
 ``silence``; ``raw_state`` {name, position, velocity, effort} and ``raw_command`` {data}
-published as given; ``close`` (the link's shutdown: zero efforts, then leave).
+published as given; ``params`` {node, names} another node's parameters (through its
+parameter services, as ``ros2 param get`` does); ``close`` (the link's shutdown: zero efforts, then leave).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import os
 import sys
 import threading
 
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -77,6 +80,14 @@ def main() -> int:
         elif op == "raw_command":
             raw_commands.publish(Float64MultiArray(data=request["data"]))
             emit("published")
+        elif op == "params":
+            remote = AsyncParameterClient(link.node, request["node"])
+            got = threading.Event()
+            if remote.wait_for_services(30.0):
+                future = remote.get_parameters(request["names"], lambda _f, got=got: got.set())
+                got.wait(30.0)  # the link's executor thread spins the node
+            values = future.result().values if got.is_set() else []
+            emit("params", values=[parameter_value_to_python(v) for v in values])
         elif op == "close":
             streaming.set()
             link.close()

@@ -18,7 +18,7 @@ from bioimp.runtime.bus import open_session, query, subscribe
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
 from schemas.messages import Ack, AdaptationState, SafetyLimits
-from schemas.robot import NEUTRAL_POSE
+from schemas.robot import NEUTRAL_POSE, joint_names
 from tests.services.baxter_gateway.ros_stack import Watch
 from tests.services.ros2_gateway.conftest import STARTUP_S, Ros2, events, wait_event
 from tests.support import REPO, Proc, on_free_port, wait_until
@@ -122,6 +122,12 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         observer = ros2.client("observer")
         observer.ask("description", "description", timeout=60)
         wait_until(lambda: observer.ask("state", "state")["effort"] != ZERO, 30, "efforts held")
+        names = ["robot", "controller", "joints", "command_joints", "state_rate_hint"]
+        params = observer.ask("params", "params", 90, node="bioimp_gateway", names=names)
+        assert params["values"] == [
+            ROBOT, "effort_controller", list(joint_names("left")), list(joint_names("left")),
+            100.0,
+        ]  # fmt: skip
         mark = len(events(watchdog))  # a trip on an earlier stall does not count
         gateway.kill()
         wait_event(watchdog, "tripped", mark, width=7)
