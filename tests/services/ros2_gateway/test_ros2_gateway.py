@@ -10,14 +10,15 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 
 import pytest
 
-from bioimp.runtime.bus import open_session, query, subscribe
+from bioimp.runtime.bus import SAFETY, Publisher, open_session, query, subscribe
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
-from schemas.messages import Ack, AdaptationState, SafetyLimits
+from schemas.messages import Ack, AdaptationState, EStop, SafetyLimits
 from schemas.robot import NEUTRAL_POSE, joint_names
 from tests.services.baxter_gateway.ros_stack import Watch
 from tests.services.ros2_gateway.conftest import STARTUP_S, Ros2, events, wait_event
@@ -29,9 +30,10 @@ HOLD_TOLERANCE = 0.02
 """rad: how close to q0 every joint stays while the controller holds it undisturbed."""
 PUSH_N = [0.0, 0.0, -15.0]
 """N, world frame, on the arm's last link for 2 s (SIGUSR1): a firm push down."""
-TEST_LIMITS = SafetyLimits(command_timeout_s=0.1, state_timeout_s=0.1, revision=1)
-"""As in the Baxter end-to-end test: 100 ms keeps a shared 2-core machine's stalls from
-tripping the watchdogs at random."""
+TEST_LIMITS = SafetyLimits(command_timeout_s=0.3, state_timeout_s=0.3, revision=1)
+"""Sent to both sides as an operator would: the link's rclpy executor on a shared 2-core
+machine (load average 15-17) stalls for 100-150 ms at times, which tripped 100 ms watchdogs
+on both sides often enough to leave the arm off q0 after the push."""
 ZERO = [0.0] * 7
 
 
@@ -82,12 +84,13 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
                 and all(abs(e) < HOLD_TOLERANCE for a in window for e in a.error)
             )  # fmt: skip
 
+        # The arm's effort as the emulator reports it applied: the commands arrive.
+        wait_until(lambda: watch.state and watch.state.effort != ZERO, 60, "efforts applied")
         wait_until(held, 60, "200 ticks in torque mode within 0.02 rad of q0")
         assert adaptation[-1].q_desired == list(NEUTRAL_POSE)
         status = watch.next_status()
         assert status.backend == "ros2" and status.ros_connected
         assert (watch.next_status().commands_forwarded or 0) > (status.commands_forwarded or 0)
-        assert watch.state is not None and watch.state.effort != ZERO  # applied, as reported
         k_before = max(adaptation[-1].stiffness)
 
         # 2. A force on the emulated arm: the error grows, the law stiffens, the arm comes back.
@@ -102,6 +105,16 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         assert max(abs(e) for e in stiffened.error) > HOLD_TOLERANCE
         wait_event(emulator, "perturbation", mark, active=False)
         wait_until(held, 60, "the arm back at q0 after the push")
+
+        # An e-stop: latched, zero at the arm; reset, the controller's commands flow again.
+        estop = Publisher(session, keys.estop(ROBOT), EStop, SAFETY)
+        estop.put(EStop(seq=0, stamp_ns=time.time_ns(), engaged=True, reason="test", source="pytest"))
+        wait_until(lambda: watch.next_status().mode == "estop", 15, "e-stop latched")
+        wait_until(lambda: watch.state and watch.state.effort == ZERO, 15, "zero at the arm")
+        reset = EStop(seq=1, stamp_ns=time.time_ns(), engaged=False, source="pytest")
+        acks = query(session, keys.estop_reset(ROBOT), Ack, reset, timeout=5)
+        assert "robot" in {a.value.side for a in acks if a.value}
+        wait_until(held, 60, "torque mode at q0 after the reset")
 
         # 3. The controller killed: the shell's watchdog trips and the gateway commands zero.
         controller.kill()
