@@ -50,6 +50,7 @@ from services.baxter_gateway.settings import GatewaySettings
 from services.controller.settings import ControllerSettings
 from services.recorder.settings import RecorderSettings
 from services.robot_sim.settings import SimSettings
+from services.ros2_gateway.settings import Ros2GatewaySettings
 from services.supervisor import routers
 from services.supervisor.app import API, create_app
 from services.supervisor.security import TokenSet
@@ -63,6 +64,7 @@ SETTINGS: dict[str, type[BaseSettings]] = {
     "controller": ControllerSettings,
     "supervisor": SupervisorSettings,
     "gateway": GatewaySettings,
+    "ros2-gateway": Ros2GatewaySettings,
     "record": RecorderSettings,
     "up": UpSettings,
     "health": HealthSettings,
@@ -73,7 +75,7 @@ SETTINGS: dict[str, type[BaseSettings]] = {
 }
 NOT_A_SETTING = {("record", "--info")}
 """Options that choose what a command does rather than set it (README says so)."""
-COMMAND_IN_HEADING = re.compile(r"`bioimp ([a-z]+(?: [a-z]+)*)")
+COMMAND_IN_HEADING = re.compile(r"`bioimp ([a-z][a-z0-9-]*(?: [a-z]+)*)")
 OPTION_IN_CELL = re.compile(r"`(--[a-z0-9][a-z0-9-]*)")
 ROUTE_IN_CELL = re.compile(r"`(GET|PUT|PATCH|POST|DELETE|WS) (/[^`?\s]*)(?:\?([^`]*))?`")
 
