@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="QoS of /joint_states (default best_effort: the newest wins)",
     )  # fmt: skip
     parser.add_argument(
-        "--state-rate-hint", type=float, metavar="HZ",
+        "--state-rate-hint-hz", type=float, metavar="HZ",
         help="expected /joint_states rate (default 100): a state is fresh enough to command "
         "from for max(state_timeout_s, 5 periods)",
     )  # fmt: skip

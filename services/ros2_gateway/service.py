@@ -149,7 +149,7 @@ class Ros2Gateway:
             if self.mode == "torque":
                 previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
             else:  # entering torque mode: from zero torque, one state period ago
-                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint
+                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint_hz
             efforts, acted = saturate(
                 command.effort, self.limits, self.state.position, previous, elapsed_s
             )
@@ -186,7 +186,7 @@ class Ros2Gateway:
         return None
 
     def _state_fresh_s(self) -> float:
-        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint)
+        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint_hz)
 
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
@@ -273,7 +273,7 @@ def declare_parameters(link: RosLink, settings: Ros2GatewaySettings, command: li
         "controller": settings.controller, "joints": settings.joints, "command_joints": command,
         "ros_domain_id": -1 if settings.ros_domain_id is None else settings.ros_domain_id,
         "state_reliability": settings.state_reliability,
-        "state_rate_hint": settings.state_rate_hint,
+        "state_rate_hint_hz": settings.state_rate_hint_hz,
         "gravity_compensation": settings.gravity_compensation,
         "zenoh_connect": list(settings.connect) or [""],
     }  # fmt: skip

@@ -37,7 +37,7 @@ class Ros2GatewaySettings(ServiceSettings):
         default="best_effort",
         description="QoS of /joint_states: best_effort takes the newest, reliable queues.",
     )
-    state_rate_hint: float = Field(
+    state_rate_hint_hz: float = Field(
         default=100.0, gt=0.0, le=2000.0,
         description="Expected /joint_states rate, Hz: a state counts as fresh for "
         "max(state_timeout_s, 5 periods).",

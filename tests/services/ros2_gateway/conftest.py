@@ -166,9 +166,7 @@ class Ros2:
         args = ["--ros-args"]
         for key, value in params.items():
             args += ["-p", f"{key}:={json.dumps(value)}"]
-        proc = self._procs(
-            *args, name=name, env=self.env, python=self.python, module=module
-        )
+        proc = self._procs(*args, name=name, env=self.env, python=self.python, module=module)
         wait_event(proc, "ready", timeout=STARTUP_S)
         return proc
 
@@ -179,7 +177,9 @@ class Ros2:
         return self._node("services.ros2_gateway.watchdog", "watchdog", params)
 
     def client(self, name: str = "client", **config: Any) -> Client:
-        client = Client(self.python, self.env, self._log_dir, f"{name}-{len(self._clients)}", config)
+        client = Client(
+            self.python, self.env, self._log_dir, f"{name}-{len(self._clients)}", config
+        )
         self._clients.append(client)
         wait_event(client, "ready", timeout=STARTUP_S)
         return client

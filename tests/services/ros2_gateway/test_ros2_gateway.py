@@ -93,7 +93,9 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         assert (watch.next_status().commands_forwarded or 0) > (status.commands_forwarded or 0)
         # 2. An e-stop: latched, zero at the arm; reset, the controller's commands flow again.
         estop = Publisher(session, keys.estop(ROBOT), EStop, SAFETY)
-        estop.put(EStop(seq=0, stamp_ns=time.time_ns(), engaged=True, reason="test", source="pytest"))
+        estop.put(
+            EStop(seq=0, stamp_ns=time.time_ns(), engaged=True, reason="test", source="pytest")
+        )
         wait_until(lambda: watch.next_status().mode == "estop", 15, "e-stop latched")
         wait_until(lambda: watch.state and watch.state.effort == ZERO, 15, "zero at the arm")
         reset = EStop(seq=1, stamp_ns=time.time_ns(), engaged=False, source="pytest")
@@ -120,7 +122,7 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         observer = ros2.client("observer")
         observer.ask("description", "description", timeout=60)
         wait_until(lambda: observer.ask("state", "state")["effort"] != ZERO, 30, "efforts held")
-        names = ["robot", "controller", "joints", "command_joints", "state_rate_hint"]
+        names = ["robot", "controller", "joints", "command_joints", "state_rate_hint_hz"]
         params = observer.ask("params", "params", 90, node="bioimp_gateway", names=names)
         assert params["values"] == [
             ROBOT, "effort_controller", list(joint_names("left")), list(joint_names("left")),

@@ -80,7 +80,9 @@ def test_watchdog_zeroes_the_held_effort_when_the_sender_is_killed(ros2: Ros2) -
     observer = ros2.client("observer")
     observer.ask("description", "description", timeout=60)
     assert states_after(observer, 50)["effort"] == [0.0] * 7
-    assert [e["event"] for e in events(watchdog)].count("tripped") == 1  # its own zero re-arms nothing
+    assert [e["event"] for e in events(watchdog)].count(
+        "tripped"
+    ) == 1  # its own zero re-arms nothing
 
 
 def test_closing_the_link_zeroes_the_efforts(ros2: Ros2) -> None:

@@ -33,9 +33,19 @@ def test_continuous_and_prismatic_joints_move_fixed_ones_do_not() -> None:
         )
     )
     wheel, slide = d.joints
-    assert (wheel.name, wheel.lower, wheel.upper, wheel.effort_nm) == ("wheel", -math.inf, math.inf, 3.0)
+    assert (wheel.name, wheel.lower, wheel.upper, wheel.effort_nm) == (
+        "wheel",
+        -math.inf,
+        math.inf,
+        3.0,
+    )
     assert math.isinf(wheel.velocity)
-    assert (slide.kind, slide.upper, slide.effort_nm, slide.velocity) == ("prismatic", 0.1, 50.0, 0.2)
+    assert (slide.kind, slide.upper, slide.effort_nm, slide.velocity) == (
+        "prismatic",
+        0.1,
+        50.0,
+        0.2,
+    )
 
 
 @pytest.mark.parametrize(
