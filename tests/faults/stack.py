@@ -316,7 +316,7 @@ class Stack:
         for name in names:
             proc = self.procs[name]
             assert proc.alive(), (
-                f"{name} crashed (exit {proc.popen.returncode}):\n{proc.output[-3000:]}"
+                f"{name} crashed (exit {proc.reap()}):\n{proc.output[-3000:]}"
             )
 
     def http(self, token: str | None = TOKEN) -> httpx.Client:

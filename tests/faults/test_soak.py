@@ -28,7 +28,7 @@ def test_short_soak_passes(procs: Callable[..., Proc], tmp_path: Path) -> None:
     )
     wait_until(lambda: not soak.alive(), 240, "the soak to finish")
     output = soak.output
-    assert soak.popen.returncode == 0, f"soak failed:\n{output[-4000:]}"
+    assert soak.reap() == 0, f"soak failed:\n{output[-4000:]}"
     figures = json.loads(figures_path.read_text())
     assert figures["gain_writes"] >= 10, figures
     assert figures["gain_acks"] == figures["gain_writes"], figures

@@ -139,7 +139,7 @@ def test_every_message_of_a_lockstep_burst_is_in_the_file(
     status_sub.undeclare()
     recorder.signal(signal.SIGINT)
     wait_until(lambda: not recorder.alive(), 30, "the recorder to exit")
-    assert recorder.popen.returncode == 0, recorder.output
+    assert recorder.reap() == 0, recorder.output
 
     payloads, schema_of, metadata = read_back(out)
     for key, expected in sent.items():
