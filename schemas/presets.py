@@ -20,6 +20,9 @@ from schemas.robot import SAWING_POSE
 
 PresetName = Literal["disturbance", "sawing", "panda"]
 PRESET_NAMES: Final[tuple[PresetName, ...]] = get_args(PresetName)
+ExperimentName = Literal["disturbance", "sawing"]
+"""The paper's two tasks, each named after the Baxter preset it runs."""
+EXPERIMENT_NAMES: Final[tuple[ExperimentName, ...]] = get_args(ExperimentName)
 
 DEFAULT_ETA: Final = (1.9, 1.7, 0.8, 0.8, 0.25, 0.23, 0.05)
 

@@ -27,9 +27,9 @@ from pydantic import Field
 
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
-from schemas.presets import PRESET_NAMES, PresetName
+from schemas.presets import EXPERIMENT_NAMES, PRESET_NAMES, ExperimentName, PresetName
 
-EXPERIMENTS = PRESET_NAMES  # each experiment is named after the preset it runs
+EXPERIMENTS = EXPERIMENT_NAMES  # each experiment is named after the preset it runs
 
 
 class ExperimentSettings(CommandSettings):
@@ -237,7 +237,7 @@ def run(parsed: argparse.Namespace) -> int:
 
 
 def _one(
-    experiment: PresetName,
+    experiment: ExperimentName,
     settings: ExperimentSettings,
     seed: int,
     duration: float,

@@ -17,7 +17,7 @@ from bioimp.experiments.claims_v2 import CONTROLS, control_gains
 from bioimp.experiments.launcher import StackConfig, run_stack
 from bioimp.experiments.report import RunResult, build
 from schemas.messages import Gains
-from schemas.presets import PresetName, preset
+from schemas.presets import ExperimentName, preset
 
 DEFAULT_DURATION_S: Final = {"disturbance": 25.0, "sawing": 30.0}
 """disturbance: the partner shakes from 2 to 16 s, then 9 s show the relaxation (D2 needs
@@ -87,7 +87,7 @@ class ProgressBar:
 
 
 def run_experiment(
-    experiment: PresetName,
+    experiment: ExperimentName,
     *,
     seed: int,
     duration: float,

@@ -16,7 +16,7 @@ from bioimp.experiments.claims_v2 import CONTROLS, control_gains, evaluate_v2
 from bioimp.experiments.experiment import DEFAULT_DURATION_S, fixed
 from bioimp.experiments.recording import Recording
 from schemas.messages import Gains
-from schemas.presets import PRESET_NAMES, PresetName, preset
+from schemas.presets import PRESET_NAMES, ExperimentName, preset
 from services.controller.law import BiomimeticLaw
 from services.robot_sim.core import ArmSim
 from services.robot_sim.nonideal import parse_effects
@@ -26,7 +26,7 @@ SCENARIO_EVERY = 10
 
 
 def run(
-    experiment: PresetName, gains: Gains, seconds: float, seed: int = 1, effects: str = "all"
+    experiment: ExperimentName, gains: Gains, seconds: float, seed: int = 1, effects: str = "all"
 ) -> Recording:
     sim = ArmSim(experiment, seed=seed, effects=parse_effects(effects))
     try:
@@ -73,7 +73,7 @@ def run(
 
 
 def run_seed(
-    experiment: PresetName, seed: int, seconds: float, effects: str = "all", controls: bool = True
+    experiment: ExperimentName, seed: int, seconds: float, effects: str = "all", controls: bool = True
 ) -> dict[str, Any]:
     """Claims v2 of one seed (with the fixed-K runs and, with ``controls``, the controls),
     shaped like ``summary.json``'s claims/controls parts for ``stats.aggregate``."""
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     if args[0] not in PRESET_NAMES:
         print(f"unknown experiment {args[0]!r}; choose one of {PRESET_NAMES}", file=sys.stderr)
         return 2
-    experiment, seeds, out = cast(PresetName, args[0]), int(args[1]), Path(args[2])
+    experiment, seeds, out = cast(ExperimentName, args[0]), int(args[1]), Path(args[2])
     effects = args[3] if len(args) > 3 else "all"
     seconds = DEFAULT_DURATION_S[experiment]
     summaries = {s: run_seed(experiment, s, seconds, effects) for s in range(1, seeds + 1)}

@@ -29,10 +29,12 @@ from typing import Any, Final
 
 from rcl_interfaces.msg import ParameterDescriptor
 
+from bioimp.arm.models import from_urdf
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL
 from bioimp.runtime.timing import Window
 from schemas import keys
+from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
 from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend, RobotMode
@@ -106,6 +108,7 @@ class Ros2Gateway:
         self.limit_ticks: dict[str, int] = {}
         self.state_delay = Window()
         self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
+        self._description: RobotDescription | None = None  # from /robot_description, once read
         self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
         self.rejects = self.shell.rejects
 
@@ -213,6 +216,17 @@ class Ros2Gateway:
         with self.lock:
             return self.limits
 
+    def description(self) -> RobotDescription:
+        """The arm as its ``/robot_description`` says (the configured joints, in their order);
+        until ROS has served it, a refusal the controller reports as its reason to wait."""
+        if self._description is None:
+            raise RuntimeError("no /robot_description read from ROS yet")
+        return self._description
+
+    def describe(self, urdf: str, name: str) -> None:
+        model = from_urdf(name, urdf, arm_joints=tuple(self.settings.joints))
+        self._description = model.description(self.settings.gravity_compensation)
+
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:
             self.limits = limits
@@ -303,6 +317,7 @@ def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
                 if refused and not warned:
                     warned = True
                     log.error("robot description refused: %s (docs/ros2.md)", refused)
+            gateway.describe(description.urdf, description.robot)
             declare_parameters(link, settings, list(settings.command_joints or description.names))
             with gateway.lock:
                 gateway.link = link

@@ -294,7 +294,7 @@ LIMITS = json.loads(SafetyLimits().model_dump_json())
             {**LIMITS, "position_min": [0.5] * 7, "position_max": [0.4] * 7},
             "position_min.0",
         ),
-        (JointState, state_payload(name=list(reversed(NAMES))), "name"),
+        (JointState, state_payload(name=[NAMES[0]] * 7), "name"),
     ],
 )
 def test_rules_across_fields_are_located_at_their_field(

@@ -79,7 +79,7 @@ def test_a_description_that_does_not_fit_keeps_the_controller_inactive(
     reason: str,
 ) -> None:
     describe(model(arm).description())
-    start_controller("--status-period", "0.1", "--no-realtime")
+    start_controller("--status-period-s", "0.1", "--no-realtime")
     keep_publishing(
         robot_side,
         lambda: any(reason in s.lifecycle_reason for s in robot_side.statuses),
@@ -98,7 +98,7 @@ def test_a_changed_description_faults_the_active_controller(
     describe: Callable[[RobotDescription], Described],
 ) -> None:
     served = describe(model("baxter-left").description())
-    start_controller("--status-period", "0.1", "--no-realtime")
+    start_controller("--status-period-s", "0.1", "--no-realtime")
     robot_side.step(NEUTRAL_POSE, ZERO)  # answered: active on the described arm
     keep_publishing(
         robot_side,

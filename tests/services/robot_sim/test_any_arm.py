@@ -117,7 +117,7 @@ def test_the_unchanged_controller_holds_and_stiffens_on_another_arm(
     link: str,
 ) -> None:
     seen = Adaptation(session)
-    proc = sim(procs, router, "--model", arm, "--clock", "lockstep", "--duration", "4")
+    proc = sim(procs, router, "--model", arm, "--clock", "lockstep", "--duration-s", "4")
     procs("controller", "--connect", router, "--robot", ROBOT, "--preset", gains,
           "--no-realtime", name="controller")  # fmt: skip
     wait_until(lambda: len(seen.by_seq) > 1000, 120, "a second of control")
