@@ -24,7 +24,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Sequence
 from typing import Any, Final
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -39,6 +38,7 @@ from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
 from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend, RobotMode
 from services.robot_side import CommandWatchdog, RobotShell
+from services.robot_side.limits import overspeed, saturate
 from services.ros2_gateway.ros_link import LinkConfig, RosLink, State
 from services.ros2_gateway.settings import Ros2GatewaySettings
 
@@ -48,38 +48,6 @@ WATCHDOG_PERIOD_S = 0.005
 """Main loop period: the watchdog trips at most this much after command_timeout_s."""
 CONNECTED_S = 1.0
 """ROS counts as connected while a joint state arrived within this long."""
-
-
-def saturate(
-    effort: Sequence[float], limits: SafetyLimits, position: Sequence[float],
-    previous: Sequence[float], elapsed_s: float,
-) -> tuple[list[float], frozenset[str]]:  # fmt: skip
-    """The Baxter gateway's saturation rule (services may not import each other): clamp to
-    +-effort_max, cut torque pushing past a position limit, ramp by effort_rate_max."""
-    out, acted = [], set()
-    for i in range(N_JOINTS):
-        cap = limits.effort_max[i]
-        tau = min(max(effort[i], -cap), cap)
-        if tau != effort[i]:
-            acted.add("effort")
-        if (position[i] <= limits.position_min[i] and tau < 0.0) or (
-            position[i] >= limits.position_max[i] and tau > 0.0
-        ):
-            tau = 0.0
-            acted.add("position")
-        change = limits.effort_rate_max[i] * elapsed_s
-        limited = min(max(tau, previous[i] - change), previous[i] + change)
-        if limited != tau:
-            acted.add("rate")
-        out.append(min(max(limited, -cap), cap))
-    return out, frozenset(acted)
-
-
-def overspeed(velocity: Sequence[float], limits: SafetyLimits) -> int | None:
-    for i in range(N_JOINTS):
-        if abs(velocity[i]) > limits.velocity_max[i]:
-            return i
-    return None
 
 
 class Ros2Gateway:

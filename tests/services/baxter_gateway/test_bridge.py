@@ -12,9 +12,8 @@ from services.baxter_gateway.bridge import (
     ArmIndex,
     ArmSample,
     StateStamps,
-    overspeed,
-    saturate,
 )
+from services.robot_side.limits import overspeed, saturate
 
 # One /robot/joint_states message from a real Baxter: every joint, sorted by name.
 BAXTER_NAMES = (
