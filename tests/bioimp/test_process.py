@@ -102,8 +102,9 @@ def test_readiness_is_a_real_services_token_and_an_early_exit_fails_fast(tmp_pat
             )
             controller.wait_alive(node.session, key, 90)
 
-            # Ready means serving: the token comes after its queryables.
-            assert alive(node.session, key) == [key]
+            # Ready means serving: the token comes after its queryables. (A liveliness get is
+            # answered through the router within its own 1 s timeout: asked until it is.)
+            wait_until(lambda: alive(node.session, key) == [key], 10, "the token by a get")
             replies = query(node.session, keys.gains(ROBOT), Gains, timeout=5.0)
             assert [r.value is not None for r in replies] == [True]
 
