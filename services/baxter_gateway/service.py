@@ -41,9 +41,10 @@ from schemas.robot import N_JOINTS, joint_names
 from schemas.status import RobotBackend, RobotMode
 from services.robot_side import CommandWatchdog, RobotShell
 from services.robot_side.limits import overspeed, saturate
+from services.robot_side.stamps import StateStamps
 
 from .baxter_msgs import ESTOP_BUTTON_NAMES, ESTOP_SOURCE_NAMES, AssemblyState
-from .bridge import ArmIndex, ArmSample, StateStamps
+from .bridge import ArmIndex, ArmSample
 from .settings import GatewaySettings
 
 log = logging.getLogger("bioimp.gateway")

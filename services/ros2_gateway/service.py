@@ -39,6 +39,7 @@ from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend, RobotMode
 from services.robot_side import CommandWatchdog, RobotShell
 from services.robot_side.limits import overspeed, saturate
+from services.robot_side.stamps import StateStamps
 from services.ros2_gateway.ros_link import LinkConfig, RosLink, State
 from services.ros2_gateway.settings import Ros2GatewaySettings
 
@@ -66,9 +67,7 @@ class Ros2Gateway:
         self.link: RosLink | None = None
         self.state: State | None = None
         self.state_ns = 0
-        self.stamp_ring = [0] * 1024
-        """monotonic ns at which JointState seq went out, at seq % len."""
-        self.last_seq = -1
+        self.stamps = StateStamps()
         self.command_watchdog = CommandWatchdog()
         self.last_efforts = [0.0] * N_JOINTS
         self.steps = self.forwarded = self.missed_commands = self.zeroed = 0
@@ -87,7 +86,7 @@ class Ros2Gateway:
         with self.lock:
             seq = self.state_pub.next_seq()
             self.state, self.state_ns = state, now
-            self.stamp_ring[seq % len(self.stamp_ring)], self.last_seq = now, seq
+            self.stamps.record(seq, now)
             self.steps += 1
             if self.mode == "torque" and not self.forwarded_since_state:
                 self.missed_commands += 1
@@ -144,13 +143,13 @@ class Ros2Gateway:
             return "shutting_down"
         if self.mode == "estop":
             return "estop_latched"
-        seq = command.state_seq
-        if seq > self.last_seq or self.last_seq - seq >= len(self.stamp_ring):
+        age = self.stamps.age_s(command.state_seq, now)
+        if age is None:
             return "unknown_state"
-        fresh_ns = self._state_fresh_s() * 1e9
-        if now - self.stamp_ring[seq % len(self.stamp_ring)] > fresh_ns:
+        fresh_s = self._state_fresh_s()
+        if age > fresh_s:
             return "stale_state"
-        if self.state is None or self.link is None or now - self.state_ns > fresh_ns:
+        if self.state is None or self.link is None or now - self.state_ns > fresh_s * 1e9:
             return "no_fresh_robot_state"
         if overspeed(self.state.velocity, self.limits) is not None:
             return "overspeed"
@@ -198,7 +197,7 @@ class Ros2Gateway:
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:
             self.limits = limits
-            return self.last_seq + 1
+            return self.stamps.last_seq + 1
 
     def _zero(self) -> None:
         """Zero efforts at the forward controller (it holds them). Caller holds the lock."""

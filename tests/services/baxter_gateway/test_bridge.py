@@ -11,9 +11,9 @@ from schemas.messages import SafetyLimits
 from services.baxter_gateway.bridge import (
     ArmIndex,
     ArmSample,
-    StateStamps,
 )
 from services.robot_side.limits import overspeed, saturate
+from services.robot_side.stamps import StateStamps
 
 # One /robot/joint_states message from a real Baxter: every joint, sorted by name.
 BAXTER_NAMES = (
