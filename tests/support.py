@@ -3,10 +3,13 @@ stop them."""
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from functools import cache
 from pathlib import Path
 from typing import TypeVar
 
@@ -82,3 +85,23 @@ class Proc(Child):
         """``sig`` to it alone (not its group), e.g. the SIGINT of a Ctrl-C."""
         if self.alive():
             self.popen.send_signal(sig)
+
+
+@cache
+def venv_python(variable: str, venv: str, modules: tuple[str, ...]) -> str | None:
+    """The interpreter ``$variable`` names, else ``REPO/venv``'s, if it can find ``modules``
+    (located, not imported: importing rospy or rclpy takes seconds on a busy machine)."""
+    candidate = os.environ.get(variable) or str(REPO / venv / "bin" / "python")
+    if not Path(candidate).is_file():
+        return None
+    probe = subprocess.run(
+        [
+            candidate,
+            "-c",
+            "import importlib.util as u, sys; "
+            f"sys.exit(not all(u.find_spec(m) for m in {modules!r}))",
+        ],
+        capture_output=True,
+        timeout=60,
+    )
+    return candidate if probe.returncode == 0 else None

@@ -11,14 +11,12 @@ import os
 import shutil
 import subprocess
 from collections.abc import Iterator
-from functools import cache
-from pathlib import Path
 
 import pytest
 
 from bioimp.ops.process import PORT_ATTEMPTS, port_taken
 from tests.services.baxter_gateway.ros_stack import STARTUP_S, RosMaster, master_answers
-from tests.support import REPO, free_port, wait_until
+from tests.support import free_port, venv_python, wait_until
 
 NO_ROS = (
     "no ROS-capable Python: set BIOIMP_ROS_PYTHON, or install python3-rospy python3-sensor-msgs "
@@ -26,23 +24,12 @@ NO_ROS = (
 )
 
 
-@cache
 def find_ros_python() -> str | None:
-    candidate = os.environ.get("BIOIMP_ROS_PYTHON") or str(REPO / ".venv-ros" / "bin" / "python")
-    if not Path(candidate).is_file():
-        return None
-    # Locating the packages is enough (importing rospy takes seconds on a busy machine).
-    probe = subprocess.run(
-        [
-            candidate,
-            "-c",
-            "import importlib.util as u, sys; sys.exit(not all(u.find_spec(m) for m in "
-            "('rospy', 'sensor_msgs', 'std_msgs', 'genpy', 'zenoh', 'pybullet', 'bioimp')))",
-        ],
-        capture_output=True,
-        timeout=60,
+    return venv_python(
+        "BIOIMP_ROS_PYTHON",
+        ".venv-ros",
+        ("rospy", "sensor_msgs", "std_msgs", "genpy", "zenoh", "pybullet", "bioimp"),
     )
-    return candidate if probe.returncode == 0 else None
 
 
 @pytest.fixture(scope="session")

@@ -14,13 +14,12 @@ import os
 import signal
 import subprocess
 from collections.abc import Callable, Iterator
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.support import REPO, Proc, wait_until
+from tests.support import REPO, Proc, venv_python, wait_until
 
 STARTUP_S = 90.0
 """Upper bound for a process to come up (seconds normally; imports are slow on a busy box)."""
@@ -31,22 +30,12 @@ NO_ROS2 = (
 _domains = itertools.count(1 + os.getpid() % 50)
 
 
-@cache
 def find_ros2_python() -> str | None:
-    candidate = os.environ.get("BIOIMP_ROS2_PYTHON") or str(REPO / ".venv-ros2" / "bin" / "python")
-    if not Path(candidate).is_file():
-        return None
-    probe = subprocess.run(
-        [
-            candidate,
-            "-c",
-            "import importlib.util as u, sys; sys.exit(not all(u.find_spec(m) for m in "
-            "('rclpy', 'sensor_msgs', 'std_msgs', 'pybullet', 'bioimp')))",
-        ],
-        capture_output=True,
-        timeout=60,
+    return venv_python(
+        "BIOIMP_ROS2_PYTHON",
+        ".venv-ros2",
+        ("rclpy", "sensor_msgs", "std_msgs", "pybullet", "bioimp"),
     )
-    return candidate if probe.returncode == 0 else None
 
 
 @pytest.fixture(scope="session")
