@@ -22,7 +22,7 @@ from typing import Any, ClassVar, get_args
 
 from pydantic import Field
 
-from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.cli import add_old_spelling, keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
 from schemas.status import RobotBackend
 
@@ -69,9 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds of the measured phase of loop, lockstep and up (default: loop and up "
         "60, lockstep 20; with --quick 3); --duration-s 600 is the 10-minute run",
     )
-    parser.add_argument(
-        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
-    )
+    add_old_spelling(parser, "--duration", "--duration-s", "S")
     parser.add_argument(
         "--quick",
         action="store_true",
@@ -103,12 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="up: seconds of the loop-alone phase it is compared with (default: --duration-s, "
         "at most 120; with --quick 3)",
     )
-    parser.add_argument(
-        "--baseline-duration",
-        type=float,
-        metavar="S",
-        help="deprecated spelling of --baseline-duration-s (warns)",
-    )
+    add_old_spelling(parser, "--baseline-duration", "--baseline-duration-s", "S")
     parser.add_argument(
         "--keep-logs",
         type=Path,

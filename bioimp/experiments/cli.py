@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 from pydantic import Field
 
-from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.cli import add_old_spelling, keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
 from schemas.presets import EXPERIMENT_NAMES, PRESET_NAMES, ExperimentName, PresetName
 
@@ -66,9 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="simulated seconds (default 25 for disturbance: shaking 2-16 s then relaxation; "
         "30 for sawing: 14 cycles)",
     )
-    parser.add_argument(
-        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
-    )
+    add_old_spelling(parser, "--duration", "--duration-s", "S")
     parser.add_argument(
         "--out",
         type=Path,
@@ -101,9 +99,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="control rate of the sim and the controller, 50-5000 Hz (default 1000, the "
         "paper's); the law keeps its continuous-time behaviour at any rate",
     )
-    parser.add_argument(
-        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
-    )
+    add_old_spelling(parser, "--rate", "--rate-hz", "HZ")
     parser.add_argument(
         "--tank",
         action="store_true",

@@ -19,7 +19,7 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from bioimp.runtime.cli import add_service_arguments, settings_from_args
+from bioimp.runtime.cli import add_old_spelling, add_service_arguments, settings_from_args
 from bioimp.runtime.settings import ServiceSettings
 from schemas.keys import SERVICES
 
@@ -44,9 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout-s", type=float, metavar="S", help="seconds to wait for answers (default 2)"
     )
-    parser.add_argument(
-        "--timeout", type=float, metavar="S", help="deprecated spelling of --timeout-s (warns)"
-    )
+    add_old_spelling(parser, "--timeout", "--timeout-s", "S")
     add_service_arguments(parser)
 
 

@@ -36,7 +36,7 @@ from pydantic import Field
 from bioimp.ops.health import http_ok
 from bioimp.ops.process import Child, Group, on_free_port, router_on_free_port, wait_for
 from bioimp.runtime.bus import Node
-from bioimp.runtime.cli import keep_env_to_self, settings_from_args
+from bioimp.runtime.cli import add_old_spelling, keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings, ServiceSettings
 from schemas import keys
 
@@ -65,18 +65,11 @@ class SoakSettings(CommandSettings):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration-s", type=float, metavar="S", help="seconds (default 600)")
-    parser.add_argument(
-        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
-    )
+    add_old_spelling(parser, "--duration", "--duration-s", "S")
     parser.add_argument(
         "--gain-period-s", type=float, metavar="S", help="seconds between gain changes (default 1)"
     )
-    parser.add_argument(
-        "--gain-period",
-        type=float,
-        metavar="S",
-        help="deprecated spelling of --gain-period-s (warns)",
-    )
+    add_old_spelling(parser, "--gain-period", "--gain-period-s", "S")
     parser.add_argument("--seed", type=int, help="seed of the perturbations (default 0)")
     parser.add_argument(
         "--rss-growth-mb",

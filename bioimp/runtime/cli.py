@@ -34,6 +34,14 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--log-level", choices=get_args(LogLevel), help="default info")
 
 
+def add_old_spelling(parser: argparse.ArgumentParser, old: str, new: str, metavar: str) -> None:
+    """The flag a setting had before its unit joined its name: still taken (the settings'
+    ``renamed`` maps it and warns once)."""
+    parser.add_argument(
+        old, type=float, metavar=metavar, help=f"deprecated spelling of {new} (warns)"
+    )
+
+
 def settings_from_args(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:
     """CLI values (those given) override BIOIMP_* env; exit 2 with a readable error if invalid.
 

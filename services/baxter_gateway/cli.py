@@ -18,7 +18,7 @@ import gc
 import sys
 from typing import get_args
 
-from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.cli import add_old_spelling, add_service_arguments
 from bioimp.runtime.service import run_service
 from schemas.robot import Side
 
@@ -64,12 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "state is fresh enough to command from for max(state_timeout_s, 5 periods); the "
         "measured rate is checked against it",
     )
-    parser.add_argument(
-        "--state-rate-hint",
-        type=float,
-        metavar="HZ",
-        help="deprecated spelling of --state-rate-hint-hz (warns)",
-    )
+    add_old_spelling(parser, "--state-rate-hint", "--state-rate-hint-hz", "HZ")
     add_service_arguments(parser)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.cli import add_old_spelling, add_service_arguments
 from bioimp.runtime.service import run_service
 from schemas.presets import PRESET_NAMES
 from schemas.status import CONTROLLER_CLOCKS
@@ -36,9 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="internal clock rate; with the state clock, a tick taking longer than one period "
         "counts as a deadline miss (default 1000)",
     )
-    parser.add_argument(
-        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
-    )
+    add_old_spelling(parser, "--rate", "--rate-hz", "HZ")
     parser.add_argument(
         "--fault-after",
         type=int,
@@ -67,12 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds between two status messages (default 1: the contract's 1 Hz)",
     )
-    parser.add_argument(
-        "--status-period",
-        type=float,
-        metavar="S",
-        help="deprecated spelling of --status-period-s (warns)",
-    )
+    add_old_spelling(parser, "--status-period", "--status-period-s", "S")
     add_service_arguments(parser)
 
 

@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.cli import add_old_spelling, add_service_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,9 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--duration-s", type=float, metavar="S", help="stop after S seconds (default: until signal)"
     )
-    parser.add_argument(
-        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
-    )
+    add_old_spelling(parser, "--duration", "--duration-s", "S")
     parser.add_argument(
         "--queue-size",
         type=int,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from bioimp.runtime.cli import add_service_arguments
+from bioimp.runtime.cli import add_old_spelling, add_service_arguments
 from bioimp.runtime.service import run_service
 from schemas.description import MODEL_NAMES
 from schemas.messages import SCENARIOS
@@ -41,18 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default 1000); below 1 kHz each period is several 1 ms physics steps with the "
         "command held, above it the physics steps one period",
     )
-    parser.add_argument(
-        "--rate", type=float, metavar="HZ", help="deprecated spelling of --rate-hz (warns)"
-    )
+    add_old_spelling(parser, "--rate", "--rate-hz", "HZ")
     parser.add_argument(
         "--duration-s",
         type=float,
         metavar="S",
         help="stop (exit 0) after S seconds of simulated time (default: run until stopped)",
     )
-    parser.add_argument(
-        "--duration", type=float, metavar="S", help="deprecated spelling of --duration-s (warns)"
-    )
+    add_old_spelling(parser, "--duration", "--duration-s", "S")
     parser.add_argument(
         "--seed",
         type=int,
@@ -79,12 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="HZ",
         help="sawing cycles per second, 0.05-5 (default 0.5)",
     )
-    parser.add_argument(
-        "--saw-frequency",
-        type=float,
-        metavar="HZ",
-        help="deprecated spelling of --saw-frequency-hz (warns)",
-    )
+    add_old_spelling(parser, "--saw-frequency", "--saw-frequency-hz", "HZ")
     parser.add_argument(
         "--effects",
         metavar="LIST",
@@ -99,12 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="lockstep: how long to wait for a state's command before it counts as missed "
         "(the watchdog then applies, in simulated time); default 1",
     )
-    parser.add_argument(
-        "--lockstep-timeout",
-        type=float,
-        metavar="S",
-        help="deprecated spelling of --lockstep-timeout-s (warns)",
-    )
+    add_old_spelling(parser, "--lockstep-timeout", "--lockstep-timeout-s", "S")
     parser.add_argument(
         "--model",
         metavar="NAME|PATH.urdf",

@@ -152,7 +152,7 @@ def test_each_renamed_setting_takes_its_old_flag_and_variable_with_a_warning(
 
 
 def test_the_project_itself_passes_no_old_spelling() -> None:
-    """Only the CLI line defining an old flag (as a deprecated alias) may spell it: whatever
+    """Only the CLI line defining an old flag (``add_old_spelling``) may spell it: whatever
     starts a service (launchers, compose files, tests) passes the new flag, so the project
     never logs its own deprecation warnings."""
     olds = {f"--{old.replace('_', '-')}" for cls in EVERY_RENAMED for old in cls.renamed}
@@ -173,7 +173,8 @@ def test_the_project_itself_passes_no_old_spelling() -> None:
             continue
         text = path.read_text()
         for match in quoted.finditer(text):
-            if "deprecated spelling" not in text[match.end() : match.end() + 120]:
+            defined = text[: match.start()].endswith("add_old_spelling(parser, ")
+            if not defined and "deprecated spelling" not in text[match.end() : match.end() + 120]:
                 line = text.count("\n", 0, match.start()) + 1
                 problems.append(f"{path.relative_to(REPO)}:{line}: {match[1]}")
     assert not problems, "\n".join(problems)
