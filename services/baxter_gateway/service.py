@@ -33,15 +33,14 @@ from typing import Any, Final, Literal
 from bioimp.arm.models import model
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL, SAFETY
-from bioimp.runtime.timing import Window
 from schemas import keys
 from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, EStop, JointCommand, JointState, SafetyLimits
-from schemas.robot import N_JOINTS, joint_names
+from schemas.robot import joint_names
 from schemas.status import RobotBackend, RobotMode
-from services.robot_side import CommandWatchdog, RobotShell
-from services.robot_side.limits import overspeed, saturate
-from services.robot_side.stamps import StateStamps
+from services.robot_side import RobotShell
+from services.robot_side.forwarding import Forwarding
+from services.robot_side.limits import overspeed
 
 from .baxter_msgs import ESTOP_BUTTON_NAMES, ESTOP_SOURCE_NAMES, AssemblyState
 from .bridge import ArmIndex, ArmSample
@@ -179,17 +178,7 @@ class Gateway:
         self.robot: AssemblyState | None = None
         self.sample: ArmSample | None = None
         self.sample_ns = 0
-        self.command_watchdog = CommandWatchdog()
-        """Fed (monotonic ns) by every forwarded command."""
-        self.last_efforts = [0.0] * N_JOINTS
-        """The torques forwarded last (in torque mode): the reference of the rate limit."""
-        self.stamps = StateStamps()
-        self.steps = 0
-        self.forwarded = 0
-        self.forwarded_since_state = True
-        self.missed_commands = 0
-        self.limit_ticks: dict[str, int] = {}
-        self.state_delay = Window()
+        self.book = Forwarding(1.0 / settings.state_rate_hint_hz)
         self.link: Any = None
         self.actions = RobotActions(stop)
         self.actions.robot = lambda: self.robot
@@ -221,14 +210,8 @@ class Gateway:
         with self.lock:
             seq = self.state_pub.next_seq()
             self.sample, self.sample_ns = sample, now
-            self.stamps.record(seq, now)
-            self.steps += 1
-            if self.mode == "torque" and not self.forwarded_since_state:
-                self.missed_commands += 1
-            self.forwarded_since_state = False
-            fast = overspeed(sample.velocity, self.limits)
-            if fast is not None and self.mode == "torque":
-                self.limit_ticks["velocity"] = self.limit_ticks.get("velocity", 0) + 1
+            fast = self.book.state_in(seq, now, sample.velocity, self.limits, self.mode == "torque")
+            if fast is not None:
                 self._enter_safe(f"{self.names[fast]} over velocity_max: holding position")
                 self._quiet.wait_for(lambda: self._publishing == 0, QUIET_WAIT_S)
                 hold = True
@@ -236,9 +219,9 @@ class Gateway:
             self.link.hold(self.names, sample.position)
         stamp_ns = time.time_ns()
         self.answers.published(seq, stamp_ns)
-        header_ns = msg.header.stamp.secs * 1_000_000_000 + msg.header.stamp.nsecs
-        if header_ns > 0:
-            self.state_delay.add(max(stamp_ns - header_ns, 0))
+        self.book.state_out(
+            stamp_ns, msg.header.stamp.secs * 1_000_000_000 + msg.header.stamp.nsecs
+        )
         self.state_pub.put(
             JointState(
                 seq=seq,
@@ -283,22 +266,14 @@ class Gateway:
             if reason is not None:
                 return reason
             assert self.sample is not None
-            if self.mode == "torque":
-                previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
-            else:  # entering torque mode: from zero torque, one state period ago
-                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint_hz
-            efforts, acted = saturate(
-                command.effort, self.limits, self.sample.position, previous, elapsed_s
+            torque = self.mode == "torque"
+            efforts, acted = self.book.saturated(
+                command.effort, self.limits, self.sample.position, now, torque
             )
-            self.last_efforts = efforts
-            for kind in acted:
-                self.limit_ticks[kind] = self.limit_ticks.get(kind, 0) + 1
-            if self.mode != "torque":
+            self.book.sent(efforts, acted, now)
+            if not torque:
                 log.info("forwarding torque commands (TORQUE_MODE on %s)", self.names[0][:-3])
                 self.mode = "torque"
-            self.command_watchdog.fed(now)
-            self.forwarded += 1
-            self.forwarded_since_state = True
             self._publishing += 1
         try:
             self.link.torques(self.names, efforts)
@@ -319,12 +294,10 @@ class Gateway:
             return "shutting_down"
         if self.mode == "estop":
             return "estop_latched"
-        age = self.stamps.age_s(command.state_seq, now)
-        if age is None:
-            return "unknown_state"
         fresh_s = self._state_fresh_s()
-        if age > fresh_s:
-            return "stale_state"
+        stale = self.book.stale(command.state_seq, now, fresh_s)
+        if stale is not None:
+            return stale
         if self.robot is None or not self.robot.enabled or self.robot.stopped:
             return "robot_disabled"
         if self.sample is None or now - self.sample_ns > fresh_s * 1e9:
@@ -384,7 +357,7 @@ class Gateway:
         with self.lock:
             self.limits = limits
             link = self.link
-            applied = self.stamps.last_seq + 1
+            applied = self.book.stamps.last_seq + 1
         if link is not None:  # else attach() sends it once ROS is up
             link.set_command_timeout(limits.command_timeout_s)
         return applied
@@ -400,7 +373,7 @@ class Gateway:
         with self.lock:
             if self.mode != "torque":
                 return False
-            if self.command_watchdog.expired(now, self.limits.command_timeout_s * 1e9):
+            if self.book.watchdog.expired(now, self.limits.command_timeout_s * 1e9):
                 self._enter_safe(
                     f"no command for {self.limits.command_timeout_s * 1e3:.0f} ms, stopped forwarding"
                 )
@@ -435,12 +408,7 @@ class Gateway:
                 "gravity_compensation": not (
                     commanding and self.settings.suppress_gravity_compensation
                 ),
-                "steps": self.steps,
-                "lateness": self.state_delay.summary(),
-                "missed_commands": self.missed_commands,
-                "watchdog_trips": self.command_watchdog.trips,
-                "limit_ticks": dict(self.limit_ticks),
-                "commands_forwarded": self.forwarded,
+                **self.book.counters(),
                 "limits_revision": self.limits.revision,
                 "robot_enabled": None if self.robot is None else bool(self.robot.enabled),
                 "ros_connected": self._ros_connected,
@@ -449,7 +417,7 @@ class Gateway:
     def _warn_rate(self) -> None:
         """Once: the robot's state rate is far from --state-rate-hint-hz (the rate limit and the
         freshness bound assume it)."""
-        (last_steps, last_t), now, steps = self._rate_from, time.monotonic(), self.steps
+        (last_steps, last_t), now, steps = self._rate_from, time.monotonic(), self.book.steps
         self._rate_from = (steps, now)
         rate = (steps - last_steps) / (now - last_t)
         hint = self.settings.state_rate_hint_hz

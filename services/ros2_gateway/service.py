@@ -31,15 +31,13 @@ from rcl_interfaces.msg import ParameterDescriptor
 from bioimp.arm.models import from_urdf
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL
-from bioimp.runtime.timing import Window
 from schemas import keys
 from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
-from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend, RobotMode
-from services.robot_side import CommandWatchdog, RobotShell
-from services.robot_side.limits import overspeed, saturate
-from services.robot_side.stamps import StateStamps
+from services.robot_side import RobotShell
+from services.robot_side.forwarding import Forwarding
+from services.robot_side.limits import overspeed
 from services.ros2_gateway.ros_link import LinkConfig, RosLink, State
 from services.ros2_gateway.settings import Ros2GatewaySettings
 
@@ -67,13 +65,8 @@ class Ros2Gateway:
         self.link: RosLink | None = None
         self.state: State | None = None
         self.state_ns = 0
-        self.stamps = StateStamps()
-        self.command_watchdog = CommandWatchdog()
-        self.last_efforts = [0.0] * N_JOINTS
-        self.steps = self.forwarded = self.missed_commands = self.zeroed = 0
-        self.forwarded_since_state = True
-        self.limit_ticks: dict[str, int] = {}
-        self.state_delay = Window()
+        self.book = Forwarding(1.0 / settings.state_rate_hint_hz)
+        self.zeroed = 0
         self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
         self._description: RobotDescription | None = None  # from /robot_description, once read
         self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
@@ -86,24 +79,18 @@ class Ros2Gateway:
         with self.lock:
             seq = self.state_pub.next_seq()
             self.state, self.state_ns = state, now
-            self.stamps.record(seq, now)
-            self.steps += 1
-            if self.mode == "torque" and not self.forwarded_since_state:
-                self.missed_commands += 1
-            self.forwarded_since_state = False
-            fast = overspeed(state.velocity, self.limits)
-            if fast is not None and self.mode == "torque":
-                self.limit_ticks["velocity"] = self.limit_ticks.get("velocity", 0) + 1
+            fast = self.book.state_in(seq, now, state.velocity, self.limits, self.mode == "torque")
+            if fast is not None:
                 self._enter_safe(f"{self.names[fast]} over velocity_max")
+            last_efforts = self.book.last_efforts
         stamp_ns = time.time_ns()
         self.shell.answers.published(seq, stamp_ns)
-        if state.stamp_ns > 0:
-            self.state_delay.add(max(stamp_ns - state.stamp_ns, 0))
+        self.book.state_out(stamp_ns, state.stamp_ns)
         self.state_pub.put(
             JointState(
                 seq=seq, stamp_ns=stamp_ns, name=self.names, position=list(state.position),
                 velocity=list(state.velocity),
-                effort=list(state.effort) if state.effort else self.last_efforts,
+                effort=list(state.effort) if state.effort else last_efforts,
             )
         )  # fmt: skip
 
@@ -116,25 +103,17 @@ class Ros2Gateway:
             if reason is not None:
                 return reason
             assert self.state is not None and self.link is not None
-            if self.mode == "torque":
-                previous, elapsed_s = self.last_efforts, (now - self.command_watchdog.last) / 1e9
-            else:  # entering torque mode: from zero torque, one state period ago
-                previous, elapsed_s = [0.0] * N_JOINTS, 1.0 / self.settings.state_rate_hint_hz
-            efforts, acted = saturate(
-                command.effort, self.limits, self.state.position, previous, elapsed_s
+            torque = self.mode == "torque"
+            efforts, acted = self.book.saturated(
+                command.effort, self.limits, self.state.position, now, torque
             )
             refused = self.link.send(efforts)
             if refused is not None:  # cannot happen after saturate; the link still guards
                 return f"ros_{refused}"
-            self.last_efforts = efforts
-            for kind in acted:
-                self.limit_ticks[kind] = self.limit_ticks.get(kind, 0) + 1
-            if self.mode != "torque":
+            self.book.sent(efforts, acted, now)
+            if not torque:
                 log.info("forwarding efforts to %s", self.link.commands.topic_name)
                 self.mode = "torque"
-            self.command_watchdog.fed(now)
-            self.forwarded += 1
-            self.forwarded_since_state = True
         return None
 
     def _refusal(self, command: JointCommand, now: int) -> str | None:
@@ -143,12 +122,10 @@ class Ros2Gateway:
             return "shutting_down"
         if self.mode == "estop":
             return "estop_latched"
-        age = self.stamps.age_s(command.state_seq, now)
-        if age is None:
-            return "unknown_state"
         fresh_s = self._state_fresh_s()
-        if age > fresh_s:
-            return "stale_state"
+        stale = self.book.stale(command.state_seq, now, fresh_s)
+        if stale is not None:
+            return stale
         if self.state is None or self.link is None or now - self.state_ns > fresh_s * 1e9:
             return "no_fresh_robot_state"
         if overspeed(self.state.velocity, self.limits) is not None:
@@ -197,11 +174,11 @@ class Ros2Gateway:
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:
             self.limits = limits
-            return self.stamps.last_seq + 1
+            return self.book.stamps.last_seq + 1
 
     def _zero(self) -> None:
         """Zero efforts at the forward controller (it holds them). Caller holds the lock."""
-        self.last_efforts = [0.0] * N_JOINTS
+        self.book.zeroed()
         if self.link is not None and self.link.zero():
             self.zeroed += 1
 
@@ -218,7 +195,7 @@ class Ros2Gateway:
             if self.mode != "torque":
                 return
             timeout_s = self.limits.command_timeout_s
-            if self.command_watchdog.expired(now, timeout_s * 1e9):
+            if self.book.watchdog.expired(now, timeout_s * 1e9):
                 self._enter_safe(f"no command for {timeout_s * 1e3:.0f} ms")
             elif now - self.state_ns > self._state_fresh_s() * 1e9:
                 self._enter_safe("no fresh /joint_states")
@@ -236,12 +213,8 @@ class Ros2Gateway:
                 "clock": "robot",
                 "mode": self.mode,
                 "gravity_compensation": self.settings.gravity_compensation,
-                "steps": self.steps,
-                "lateness": self.state_delay.summary(),
-                "missed_commands": self.missed_commands,
-                "watchdog_trips": self.command_watchdog.trips,
-                "limit_ticks": {**self.limit_ticks, "zeroed": self.zeroed},
-                "commands_forwarded": self.forwarded,
+                **self.book.counters(),
+                "limit_ticks": {**self.book.limit_ticks, "zeroed": self.zeroed},
                 "limits_revision": self.limits.revision,
                 "ros_connected": time.monotonic_ns() - self.state_ns < CONNECTED_S * 1e9,
             }
