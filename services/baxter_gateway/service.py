@@ -290,14 +290,12 @@ class Gateway:
 
     def _refusal(self, command: JointCommand, now: int) -> str | None:
         """Why ``command`` must not reach the motors, or None. Caller holds the lock."""
-        if self.closing:
-            return "shutting_down"
-        if self.mode == "estop":
-            return "estop_latched"
-        fresh_s = self._state_fresh_s()
-        stale = self.book.stale(command.state_seq, now, fresh_s)
-        if stale is not None:
-            return stale
+        first = self.book.refusal(
+            command.state_seq, now, self.limits, closing=self.closing, estop=self.mode == "estop"
+        )
+        if first is not None:
+            return first
+        fresh_s = self.book.fresh_s(self.limits)
         if self.robot is None or not self.robot.enabled or self.robot.stopped:
             return "robot_disabled"
         if self.sample is None or now - self.sample_ns > fresh_s * 1e9:
@@ -305,11 +303,6 @@ class Gateway:
         if overspeed(self.sample.velocity, self.limits) is not None:
             return "overspeed"
         return None
-
-    def _state_fresh_s(self) -> float:
-        """How old a robot state may be to command from: state_timeout_s, or 5 periods of the
-        expected rate if longer (a slower robot must not trip it between two states)."""
-        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint_hz)
 
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
@@ -378,7 +371,7 @@ class Gateway:
                     f"no command for {self.limits.command_timeout_s * 1e3:.0f} ms, stopped forwarding"
                 )
                 return False
-            if now - self.sample_ns > self._state_fresh_s() * 1e9:
+            if now - self.sample_ns > self.book.fresh_s(self.limits) * 1e9:
                 self._enter_safe("no /robot/joint_states, stopped forwarding")
                 return False
             return True

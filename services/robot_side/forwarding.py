@@ -56,12 +56,24 @@ class Forwarding:
         if robot_stamp_ns > 0:
             self.state_delay.add(max(published_ns - robot_stamp_ns, 0))
 
-    def stale(self, state_seq: int, now_ns: int, fresh_s: float) -> str | None:
-        """Why a command computed from state ``state_seq`` is too old to forward, or None."""
+    def fresh_s(self, limits: SafetyLimits) -> float:
+        """How old a robot state may be to command from: state_timeout_s, or 5 state periods
+        if longer (a slower robot must not trip it between two states)."""
+        return max(limits.state_timeout_s, 5.0 * self.state_period_s)
+
+    def refusal(
+        self, state_seq: int, now_ns: int, limits: SafetyLimits, *, closing: bool, estop: bool
+    ) -> str | None:
+        """The first rules every gateway checks before forwarding a command computed from state
+        ``state_seq``: the counter label of the one it breaks, or None."""
+        if closing:
+            return "shutting_down"
+        if estop:
+            return "estop_latched"
         age = self.stamps.age_s(state_seq, now_ns)
         if age is None:
             return "unknown_state"
-        return "stale_state" if age > fresh_s else None
+        return "stale_state" if age > self.fresh_s(limits) else None
 
     def saturated(
         self,

@@ -118,22 +118,17 @@ class Ros2Gateway:
 
     def _refusal(self, command: JointCommand, now: int) -> str | None:
         """Why ``command`` must not reach the motors, or None. Caller holds the lock."""
-        if self.closing:
-            return "shutting_down"
-        if self.mode == "estop":
-            return "estop_latched"
-        fresh_s = self._state_fresh_s()
-        stale = self.book.stale(command.state_seq, now, fresh_s)
-        if stale is not None:
-            return stale
+        first = self.book.refusal(
+            command.state_seq, now, self.limits, closing=self.closing, estop=self.mode == "estop"
+        )
+        if first is not None:
+            return first
+        fresh_s = self.book.fresh_s(self.limits)
         if self.state is None or self.link is None or now - self.state_ns > fresh_s * 1e9:
             return "no_fresh_robot_state"
         if overspeed(self.state.velocity, self.limits) is not None:
             return "overspeed"
         return None
-
-    def _state_fresh_s(self) -> float:
-        return max(self.limits.state_timeout_s, 5.0 / self.settings.state_rate_hint_hz)
 
     def engage(self, reason: str, source: str) -> None:
         with self.lock:
@@ -197,7 +192,7 @@ class Ros2Gateway:
             timeout_s = self.limits.command_timeout_s
             if self.book.watchdog.expired(now, timeout_s * 1e9):
                 self._enter_safe(f"no command for {timeout_s * 1e3:.0f} ms")
-            elif now - self.state_ns > self._state_fresh_s() * 1e9:
+            elif now - self.state_ns > self.book.fresh_s(self.limits) * 1e9:
                 self._enter_safe("no fresh /joint_states")
 
     def close(self) -> None:

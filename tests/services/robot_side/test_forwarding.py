@@ -33,12 +33,17 @@ def test_overspeed_is_reported_and_counted_in_torque_mode_only() -> None:
     assert book.limit_ticks == {"velocity": 1}
 
 
-def test_a_command_is_stale_by_its_state_age() -> None:
-    book = Forwarding(0.01)
-    book.state_in(0, 0, STILL, LIMITS, torque=False)
-    assert book.stale(0, 5 * MS, fresh_s=0.01) is None
-    assert book.stale(0, 20 * MS, fresh_s=0.01) == "stale_state"
-    assert book.stale(1, 5 * MS, fresh_s=0.01) == "unknown_state"
+def test_a_command_is_refused_by_closing_estop_then_its_state_age() -> None:
+    limits = SafetyLimits(state_timeout_s=0.01)
+    book = Forwarding(0.001)  # 5 periods = 5 ms < 10 ms: state_timeout_s rules
+    book.state_in(0, 0, STILL, limits, torque=False)
+    assert book.refusal(0, 5 * MS, limits, closing=False, estop=False) is None
+    assert book.refusal(0, 20 * MS, limits, closing=False, estop=False) == "stale_state"
+    assert book.refusal(1, 5 * MS, limits, closing=False, estop=False) == "unknown_state"
+    assert book.refusal(0, 5 * MS, limits, closing=False, estop=True) == "estop_latched"
+    assert book.refusal(0, 5 * MS, limits, closing=True, estop=True) == "shutting_down"
+    slow = Forwarding(0.01)  # a 100 Hz robot: fresh for 5 periods, 50 ms
+    assert slow.fresh_s(limits) == 0.05
 
 
 def test_the_rate_limit_starts_from_zero_one_state_period_before_torque_mode() -> None:
