@@ -29,7 +29,8 @@ class ReferenceLaw:
     """Algorithm 1 as the paper writes it: one list per vector, one line per equation."""
 
     def __init__(self, gains: Gains, q_desired: list[float]) -> None:
-        n = N_JOINTS
+        n = len(q_desired)
+        gains = gains.for_joints(n)  # one value per vector stands for every joint
         self.K = [0.0] * n  # line 1: K^0 = 0
         self.D = [0.0] * n  # line 1: D^0 = 0
         self.u = [0.0] * n  # line 2: u^0 = 0

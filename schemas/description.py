@@ -13,16 +13,16 @@ description (a controller faults rather than mis-command) by comparing 64 charac
 from __future__ import annotations
 
 import hashlib
-from typing import Annotated, Final
+from collections.abc import Sequence
+from typing import Annotated, Any, Final
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
-from schemas.messages import Finite, Model
+from schemas.messages import Finite, Gains, Model, SafetyLimits, invalid
+from schemas.robot import EFFORT_RATE_HARD_CAP, MAX_JOINTS, ArmCaps
 
 MODEL_NAMES: Final = ("baxter-left", "baxter-right", "baxter", "panda", "ur5")
 """The named arms of bioimp.arm.models (any PATH.urdf runs too)."""
-MAX_JOINTS: Final = 32
-"""Joints of one robot id (both Baxter arms are 14)."""
 MAX_URDF_CHARS: Final = 48_000
 """The URDF's length cap: the whole reply must stay under codec.MAX_PAYLOAD_BYTES (64 KiB) after
 JSON escaping; the largest model here (both Baxter arms) is ~25 kB."""
@@ -54,6 +54,11 @@ class RobotDescription(Model):
     tool_frame: Name | None = Field(
         default=None, description="The URDF link of the tool (or flange) frame; null: none defined."
     )
+    inertia_min: Vector | None = Field(
+        default=None,
+        description="The smallest inertia each joint's torque can meet, kg m^2 (over the "
+        "arm's postures): the stability guard's I (schemas.stability); null: unknown.",
+    )
     urdf: str = Field(
         min_length=1, max_length=MAX_URDF_CHARS, description="The URDF the robot side runs."
     )
@@ -70,6 +75,7 @@ class RobotDescription(Model):
             "velocity_max": self.velocity_max,
             "effort_max": self.effort_max,
             "default_posture": self.default_posture,
+            **({"inertia_min": self.inertia_min} if self.inertia_min is not None else {}),
         }
         for name, vector in vectors.items():
             if len(vector) != self.n:
@@ -84,8 +90,78 @@ class RobotDescription(Model):
                 )
             if not lo <= q <= hi:
                 raise ValueError(f"default_posture[{i}]={q} outside [{lo}, {hi}] ({joint})")
+            if self.inertia_min is not None and not self.inertia_min[i] > 0.0:
+                raise ValueError(f"inertia_min[{i}] must be > 0 ({joint})")
             if not (self.velocity_max[i] > 0.0 and self.effort_max[i] > 0.0):
                 raise ValueError(f"velocity_max[{i}] and effort_max[{i}] must be > 0 ({joint})")
         if sha256_of(self.urdf) != self.urdf_sha256:
             raise ValueError("urdf_sha256: does not match the sha256 of urdf")
         return self
+
+    def limits(self, **fields: Any) -> SafetyLimits:
+        """This arm's own limits, where every side starts: its effort, speed and joint-range
+        caps and the contract's effort-rate cap (``fields`` override, e.g. timeouts)."""
+        return SafetyLimits(
+            effort_max=list(self.effort_max),
+            effort_rate_max=[EFFORT_RATE_HARD_CAP] * self.n,
+            position_min=list(self.position_min),
+            position_max=list(self.position_max),
+            velocity_max=list(self.velocity_max),
+            **fields,
+        )
+
+    def check_limits(self, limits: SafetyLimits) -> ValidationError | None:
+        """Why ``limits`` cannot be put in force on this arm (the first broken rule, located at
+        its field), or None: n values each, within the arm's caps and joint range."""
+        caps = ArmCaps(self.effort_max, self.velocity_max, self.position_min, self.position_max)
+        return limits_beyond(limits, self.model, self.joint_names, caps)
+
+    def fit_gains(self, gains: Gains) -> Gains | ValidationError:
+        """``gains`` for this arm: every per-joint vector n long (one value repeated), q0
+        within the joint range; or the first broken rule, located at its field."""
+        try:
+            fitted = gains.for_joints(self.n)
+        except ValidationError as exc:
+            return exc
+        for i, q in enumerate(fitted.q_desired or ()):
+            if not self.position_min[i] <= q <= self.position_max[i]:
+                return invalid(
+                    "Gains", ("q_desired", i), q,
+                    f"q_desired[{i}]={q} is outside joint {self.joint_names[i]}'s limits "
+                    f"[{self.position_min[i]}, {self.position_max[i]}] rad",
+                )  # fmt: skip
+        return fitted
+
+
+def limits_beyond(
+    limits: SafetyLimits, model: str, joint_names: Sequence[str], arm: ArmCaps
+) -> ValidationError | None:
+    """Why ``limits`` go beyond ``arm``'s caps or joint range (the first broken rule, located
+    at its field), or None. A receiver without a description checks against Baxter's figures
+    (``schemas.robot.BAXTER_CAPS``), the contract's arm."""
+    n = len(joint_names)
+    if limits.n != n:
+        return invalid(
+            "SafetyLimits", ("effort_max",), limits.effort_max,
+            f"{limits.n} values per limit for robot {model}'s {n} joints",
+        )  # fmt: skip
+    for i, joint in enumerate(joint_names):
+        caps = (
+            ("effort_max", limits.effort_max[i], arm.effort_max[i], "Nm"),
+            ("velocity_max", limits.velocity_max[i], arm.velocity_max[i], "rad/s"),
+        )
+        for name, value, cap, unit in caps:
+            if value > cap:
+                return invalid(
+                    "SafetyLimits", (name, i), value,
+                    f"{name}[{i}]={value} exceeds {joint}'s {cap} {unit}",
+                )  # fmt: skip
+        lo, hi = limits.position_min[i], limits.position_max[i]
+        if not arm.position_min[i] <= lo < hi <= arm.position_max[i]:
+            return invalid(
+                "SafetyLimits", ("position_min", i), lo,
+                f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
+                f"{arm.position_min[i]} <= min < max <= {arm.position_max[i]} rad "
+                f"for joint {joint}",
+            )  # fmt: skip
+    return None

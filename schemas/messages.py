@@ -1,13 +1,15 @@
 """The wire contract: one pydantic model per key expression (see docs/architecture.md).
 
-Every model forbids extra fields and rejects NaN/Inf. Arrays are per joint in the order
-S0 S1 E0 E1 W0 W1 W2. Units are SI: rad, rad/s, Nm, N, s.
+Every model forbids extra fields and rejects NaN/Inf. Arrays are per joint, in the command
+order of the robot the message is for (its description's ``joint_names``; Baxter's S0 S1 E0
+E1 W0 W1 W2), all of one message the same length n. A receiver checks n against the
+robot's description (``schemas.description``). Units are SI: rad, rad/s, Nm, N, s.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Final, Literal, get_args
+from typing import Annotated, Any, ClassVar, Final, Literal, get_args
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import InitErrorDetails
@@ -15,9 +17,9 @@ from pydantic_core import InitErrorDetails
 from schemas.codec import MAX_VIOLATIONS, Violation
 from schemas.robot import (
     EFFORT_LIMIT,
+    EFFORT_RATE_HARD_CAP,
     EFFORT_RATE_LIMIT,
-    JOINT_SUFFIXES,
-    N_JOINTS,
+    MAX_JOINTS,
     NEUTRAL_POSE,
     POSITION_LOWER,
     POSITION_UPPER,
@@ -49,24 +51,46 @@ NonNegative = Annotated[float, Field(allow_inf_nan=False, ge=0.0)]
 def _broadcast(value: Any) -> Any:
     """Accept a scalar for a per-joint vector: the paper gives several gains as one number."""
     if isinstance(value, int | float) and not isinstance(value, bool):
-        return [float(value)] * N_JOINTS
+        return [float(value)]
     return value
 
 
-Vec7 = Annotated[list[Finite], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
-"""Seven finite values, S0..W2."""
-NonNegVec7 = Annotated[list[NonNegative], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
+Vec = Annotated[list[Finite], Field(min_length=1, max_length=MAX_JOINTS)]
+"""One finite value per joint of the robot (n of them)."""
+NonNegVec = Annotated[list[NonNegative], Field(min_length=1, max_length=MAX_JOINTS)]
 PerJoint = Annotated[
     list[NonNegative],
     BeforeValidator(_broadcast),
-    Field(min_length=N_JOINTS, max_length=N_JOINTS),
+    Field(min_length=1, max_length=MAX_JOINTS),
 ]
-"""Seven non-negative values; a scalar is broadcast to all seven joints."""
+"""One non-negative value per joint; a scalar (one value) stands for every joint."""
 Side = Literal["controller", "robot", "supervisor"]
 
 
 class Model(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+    per_joint: ClassVar[tuple[str, ...]] = ()
+    """The fields that hold one value per joint: all of one message have the same length."""
+
+    @model_validator(mode="after")
+    def _one_robot(self) -> Any:
+        n, first = 0, ""
+        for name in self.per_joint:
+            vector = getattr(self, name)
+            if vector is None:
+                continue
+            if not n:
+                n, first = len(vector), name
+            elif len(vector) != n:
+                raise invalid(
+                    type(self).__name__,
+                    (name,),
+                    vector,
+                    f"{name}: {len(vector)} values but {first} has {n}: every per-joint "
+                    "vector of a message is for the same robot's n joints",
+                )
+        return self
 
 
 class Message(Model):
@@ -80,13 +104,15 @@ class Message(Model):
 
 
 class JointState(Message):
-    name: Annotated[list[str], Field(min_length=N_JOINTS, max_length=N_JOINTS)] = Field(
+    per_joint: ClassVar = ("name", "position", "velocity", "effort")
+
+    name: Annotated[list[str], Field(min_length=1, max_length=MAX_JOINTS)] = Field(
         description="The robot's own joint names in command order: its description's "
         "joint_names (Baxter left: left_s0 .. left_w2; the controller checks them at activation)."
     )
-    position: Vec7 = Field(description="Joint angle q, rad.")
-    velocity: Vec7 = Field(description="Joint velocity q_dot, rad/s.")
-    effort: Vec7 = Field(description="Measured joint torque, Nm (what the joint actually applied).")
+    position: Vec = Field(description="Joint angle q, rad.")
+    velocity: Vec = Field(description="Joint velocity q_dot, rad/s.")
+    effort: Vec = Field(description="Measured joint torque, Nm (what the joint actually applied).")
     sim_time: NonNegative | None = Field(
         default=None, description="Simulated time, s; set by robot_sim only."
     )
@@ -103,24 +129,29 @@ class JointState(Message):
 class JointCommand(Message):
     state_seq: int = Field(ge=0, description="seq of the JointState this command answers.")
     mode: Literal["torque"] = Field(default="torque", description="Only joint torque control.")
-    effort: Vec7 = Field(
+    effort: Vec = Field(
         description="Commanded joint torque, Nm, before the robot side's own saturation."
     )
 
 
 class AdaptationState(Message):
+    per_joint: ClassVar = (
+        "error", "error_rate", "sliding_error", "gamma", "feedforward", "stiffness", "damping",
+        "torque", "q_desired",
+    )  # fmt: skip
+
     state_seq: int = Field(ge=0, description="seq of the JointState this tick used.")
-    error: Vec7 = Field(description="Posture error e = q0 - q, rad.")
-    error_rate: Vec7 = Field(description="Velocity error e_dot = qd0 - q_dot, rad/s.")
-    sliding_error: Vec7 = Field(description="Sliding error eps = pi (e + delta e_dot), rad.")
-    gamma: Vec7 = Field(description="Forgetting factor gamma = a / (1 + b |eps|), Nm/rad per tick.")
-    feedforward: Vec7 = Field(description="Learned feedforward torque u, Nm.")
-    stiffness: Vec7 = Field(description="Learned stiffness diag K, Nm/rad.")
-    damping: Vec7 = Field(description="Damping diag D = eta sqrt(K), Nm s/rad.")
-    torque: Vec7 = Field(
+    error: Vec = Field(description="Posture error e = q0 - q, rad.")
+    error_rate: Vec = Field(description="Velocity error e_dot = qd0 - q_dot, rad/s.")
+    sliding_error: Vec = Field(description="Sliding error eps = pi (e + delta e_dot), rad.")
+    gamma: Vec = Field(description="Forgetting factor gamma = a / (1 + b |eps|), Nm/rad per tick.")
+    feedforward: Vec = Field(description="Learned feedforward torque u, Nm.")
+    stiffness: Vec = Field(description="Learned stiffness diag K, Nm/rad.")
+    damping: Vec = Field(description="Damping diag D = eta sqrt(K), Nm s/rad.")
+    torque: Vec = Field(
         description="Commanded torque tau = u + K e + D e_dot after saturation, Nm."
     )
-    q_desired: Vec7 = Field(description="Posture q0 the law holds this tick, rad.")
+    q_desired: Vec = Field(description="Posture q0 the law holds this tick, rad.")
     period_s: float = Field(
         default=0.001,
         gt=0.0,
@@ -189,11 +220,14 @@ class Gains(Model):
     k_max: PerJoint = Field(
         description=f"Upper stiffness bound K_max, Nm/rad (at most {STIFFNESS_HARD_CAP})."
     )
-    q_desired: Vec7 | None = Field(
+    q_desired: Vec | None = Field(
         default=list(NEUTRAL_POSE),
-        description="Desired posture q0, rad; null latches the posture at activation.",
+        description="Desired posture q0, rad (n values, within the arm's joint range); null "
+        "latches the posture at activation. The default is Baxter's neutral pose.",
     )
-    qd_desired: Vec7 = Field(default=[0.0] * N_JOINTS, description="Desired velocity qd0, rad/s.")
+    qd_desired: Vec = Field(
+        default=[0.0], description="Desired velocity qd0, rad/s (one value: every joint)."
+    )
     revision: int = Field(default=0, ge=0, description="Revision, +1 per accepted change.")
     expected_revision: int | None = Field(
         default=None,
@@ -218,33 +252,62 @@ class Gains(Model):
         "0.1 rad (else walked at 0.25 rad/s): for experiments. Never stored.",
     )
 
+    broadcast: ClassVar = ("alpha", "beta", "eta", "k_min", "k_max", "qd_desired")
+    """Per-joint fields where one value stands for every joint; q_desired has n values."""
+
+    @property
+    def n(self) -> int:
+        """The joint count these gains are for (1: every vector is one value for all)."""
+        vectors = [len(getattr(self, f)) for f in self.broadcast]
+        return max(vectors + ([len(self.q_desired)] if self.q_desired is not None else []))
+
+    def for_joints(self, n: int) -> Gains:
+        """These gains with every per-joint vector n long (one value repeated); a
+        ValidationError at the field whose length is neither 1 nor n (q_desired: not n)."""
+        update: dict[str, list[float]] = {}
+        for name in self.broadcast:
+            vector = getattr(self, name)
+            if len(vector) == 1 and n != 1:
+                update[name] = vector * n
+            elif len(vector) != n:
+                raise invalid(
+                    "Gains", (name,), vector, f"{name}: {len(vector)} values for {n} joints"
+                )
+        if self.q_desired is not None and len(self.q_desired) != n:
+            raise invalid(
+                "Gains", ("q_desired",), self.q_desired,
+                f"q_desired: {len(self.q_desired)} values for {n} joints",
+            )  # fmt: skip
+        return self.model_copy(update=update) if update else self
+
     @model_validator(mode="after")
     def _check_ranges(self) -> Gains:
-        for i, (lo, hi) in enumerate(zip(self.k_min, self.k_max, strict=True)):
+        n = self.n
+        for name in (*self.broadcast, "q_desired"):
+            vector = getattr(self, name)
+            if vector is not None and len(vector) not in ((n,) if name == "q_desired" else (1, n)):
+                raise invalid(
+                    "Gains", (name,), vector,
+                    f"{name}: {len(vector)} values, the gains are for {n} joints (one value "
+                    "stands for every joint, but not in q_desired)",
+                )  # fmt: skip
+        for i in range(n):
+            lo_at, hi_at = i % len(self.k_min), i % len(self.k_max)  # one value: index 0
+            lo, hi = self.k_min[lo_at], self.k_max[hi_at]
             if lo > hi:
                 raise invalid(
                     "Gains",
-                    ("k_min", i),
+                    ("k_min", lo_at),
                     lo,
-                    f"k_min[{i}]={lo} exceeds k_max[{i}]={hi}: need k_min <= k_max",
+                    f"k_min[{lo_at}]={lo} exceeds k_max[{hi_at}]={hi}: need k_min <= k_max",
                 )
             if hi > STIFFNESS_HARD_CAP:
                 raise invalid(
                     "Gains",
-                    ("k_max", i),
+                    ("k_max", hi_at),
                     hi,
-                    f"k_max[{i}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad",
+                    f"k_max[{hi_at}]={hi} exceeds the hard cap {STIFFNESS_HARD_CAP} Nm/rad",
                 )
-        if self.q_desired is not None:
-            for i, q in enumerate(self.q_desired):
-                if not POSITION_LOWER[i] <= q <= POSITION_UPPER[i]:
-                    raise invalid(
-                        "Gains",
-                        ("q_desired", i),
-                        q,
-                        f"q_desired[{i}]={q} is outside joint {JOINT_SUFFIXES[i]} limits "
-                        f"[{POSITION_LOWER[i]}, {POSITION_UPPER[i]}] rad",
-                    )
         return self
 
 
@@ -252,30 +315,46 @@ class JointGains(Model):
     """The law's per-joint gains in force on a tick: a set's values are reached through the
     smoothing filter (``Gains.smoothing_s``), so for a while they lie between old and new."""
 
-    alpha: NonNegVec7 = Field(description="Feedforward learning rate alpha, Nm/rad per 1 ms.")
-    beta: NonNegVec7 = Field(description="Stiffness learning rate beta, Nm/rad^2 per 1 ms.")
-    eta: NonNegVec7 = Field(description="Damping ratio eta, sqrt(kg m^2).")
-    k_min: NonNegVec7 = Field(description="Lower stiffness bound, Nm/rad.")
-    k_max: NonNegVec7 = Field(description="Upper stiffness bound, Nm/rad.")
-    q_desired: Vec7 | None = Field(description="Posture q0, rad (null: none latched yet).")
+    per_joint: ClassVar = ("alpha", "beta", "eta", "k_min", "k_max", "q_desired")
+
+    alpha: NonNegVec = Field(description="Feedforward learning rate alpha, Nm/rad per 1 ms.")
+    beta: NonNegVec = Field(description="Stiffness learning rate beta, Nm/rad^2 per 1 ms.")
+    eta: NonNegVec = Field(description="Damping ratio eta, sqrt(kg m^2).")
+    k_min: NonNegVec = Field(description="Lower stiffness bound, Nm/rad.")
+    k_max: NonNegVec = Field(description="Upper stiffness bound, Nm/rad.")
+    q_desired: Vec | None = Field(description="Posture q0, rad (null: none latched yet).")
 
 
 class SafetyLimits(Model):
-    """Limits every safety layer enforces; never above the robot model's hard caps."""
+    """Limits every safety layer enforces; never above the arm's hard caps. The defaults are
+    Baxter's caps (the contract's arm); another arm starts from its description's
+    (``RobotDescription.limits``), and every side refuses limits above its arm's
+    (``RobotDescription.check_limits``)."""
 
-    effort_max: NonNegVec7 = Field(
+    per_joint: ClassVar = (
+        "effort_max", "effort_rate_max", "position_min", "position_max", "velocity_max"
+    )  # fmt: skip
+
+    effort_max: NonNegVec = Field(
         default=list(EFFORT_LIMIT),
-        description="Torque saturation per joint, Nm (> 0, at most 50 S0-E1 / 15 W0-W2).",
+        description="Torque saturation per joint, Nm (> 0, at most the arm's effort limit: "
+        "Baxter 50 S0-E1 / 15 W0-W2).",
     )
-    effort_rate_max: NonNegVec7 = Field(
+    effort_rate_max: NonNegVec = Field(
         default=list(EFFORT_RATE_LIMIT),
-        description="How fast a commanded torque may change per joint, Nm/s (> 0, at most 1000).",
+        description="How fast a commanded torque may change per joint, Nm/s "
+        f"(> 0, at most {EFFORT_RATE_HARD_CAP:.0f}).",
     )
-    position_min: Vec7 = Field(default=list(POSITION_LOWER), description="Lower joint angle, rad.")
-    position_max: Vec7 = Field(default=list(POSITION_UPPER), description="Upper joint angle, rad.")
-    velocity_max: NonNegVec7 = Field(
+    position_min: Vec = Field(
+        default=list(POSITION_LOWER), description="Lower joint angle, rad (within the arm's)."
+    )
+    position_max: Vec = Field(
+        default=list(POSITION_UPPER), description="Upper joint angle, rad (within the arm's)."
+    )
+    velocity_max: NonNegVec = Field(
         default=list(VELOCITY_LIMIT),
-        description="Joint speed above which the robot side damps (safe mode), rad/s.",
+        description="Joint speed above which the robot side damps (safe mode), rad/s "
+        "(> 0, at most the arm's).",
     )
     command_timeout_s: float = Field(
         default=0.02,
@@ -295,42 +374,35 @@ class SafetyLimits(Model):
 
     @model_validator(mode="after")
     def _check_caps(self) -> SafetyLimits:
-        for i in range(N_JOINTS):
-            name = JOINT_SUFFIXES[i]
-            if not 0.0 < self.effort_max[i] <= EFFORT_LIMIT[i]:
+        """The rules of any arm; the arm's own caps are its description's to check."""
+        for i in range(len(self.effort_max)):
+            if not self.effort_max[i] > 0.0:
                 raise invalid(
-                    "SafetyLimits",
-                    ("effort_max", i),
-                    self.effort_max[i],
-                    f"effort_max[{i}]={self.effort_max[i]} must be in (0, {EFFORT_LIMIT[i]}] Nm "
-                    f"for joint {name}",
-                )
-            if not 0.0 < self.effort_rate_max[i] <= EFFORT_RATE_LIMIT[i]:
+                    "SafetyLimits", ("effort_max", i), self.effort_max[i],
+                    f"effort_max[{i}]={self.effort_max[i]} must be > 0 Nm",
+                )  # fmt: skip
+            if not 0.0 < self.effort_rate_max[i] <= EFFORT_RATE_HARD_CAP:
                 raise invalid(
-                    "SafetyLimits",
-                    ("effort_rate_max", i),
-                    self.effort_rate_max[i],
+                    "SafetyLimits", ("effort_rate_max", i), self.effort_rate_max[i],
                     f"effort_rate_max[{i}]={self.effort_rate_max[i]} must be in "
-                    f"(0, {EFFORT_RATE_LIMIT[i]}] Nm/s for joint {name}",
-                )
-            if not 0.0 < self.velocity_max[i] <= VELOCITY_LIMIT[i]:
+                    f"(0, {EFFORT_RATE_HARD_CAP}] Nm/s",
+                )  # fmt: skip
+            if not self.velocity_max[i] > 0.0:
                 raise invalid(
-                    "SafetyLimits",
-                    ("velocity_max", i),
-                    self.velocity_max[i],
-                    f"velocity_max[{i}]={self.velocity_max[i]} must be in (0, {VELOCITY_LIMIT[i]}] "
-                    f"rad/s for joint {name}",
-                )
+                    "SafetyLimits", ("velocity_max", i), self.velocity_max[i],
+                    f"velocity_max[{i}]={self.velocity_max[i]} must be > 0 rad/s",
+                )  # fmt: skip
             lo, hi = self.position_min[i], self.position_max[i]
-            if not POSITION_LOWER[i] <= lo < hi <= POSITION_UPPER[i]:
+            if not lo < hi:
                 raise invalid(
-                    "SafetyLimits",
-                    ("position_min", i),
-                    lo,
-                    f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
-                    f"{POSITION_LOWER[i]} <= min < max <= {POSITION_UPPER[i]} rad for joint {name}",
-                )
+                    "SafetyLimits", ("position_min", i), lo,
+                    f"position_min[{i}]={lo} must be below position_max[{i}]={hi} rad",
+                )  # fmt: skip
         return self
+
+    @property
+    def n(self) -> int:
+        return len(self.effort_max)
 
 
 class EStop(Message):

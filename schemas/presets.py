@@ -18,7 +18,7 @@ from typing import Final, Literal, get_args
 from schemas.messages import Gains
 from schemas.robot import SAWING_POSE
 
-PresetName = Literal["disturbance", "sawing", "panda"]
+PresetName = Literal["disturbance", "sawing", "panda", "ur5"]
 PRESET_NAMES: Final[tuple[PresetName, ...]] = get_args(PresetName)
 ExperimentName = Literal["disturbance", "sawing"]
 """The paper's two tasks, each named after the Baxter preset it runs."""
@@ -51,17 +51,19 @@ SAWING: Final = Gains(
     q_desired=list(SAWING_POSE),
 )
 
-PANDA_ETA_ZETA: Final = 0.5
-PANDA_ERROR_AT_CAP_RAD: Final = 0.25
+RULE_ETA_ZETA: Final = 0.5
+RULE_CAP_NM: Final = 50.0
+"""The largest torque cap the rule uses: Baxter's shoulder's (the paper's K range is for it)."""
+RULE_ERROR_AT_CAP_RAD: Final = 0.25
 """K_max reaches the torque cap at this error: Baxter's 50 Nm / 200 Nm/rad."""
-PANDA_K_RANGE: Final = 40.0
+RULE_K_RANGE: Final = 40.0
 """K_max / K_min: Baxter's 200 / 5."""
 PANDA: Final = Gains(
     # The rule (docs/controller.md "Presets for other arms"), from bioimp.arm.models' panda:
     # eta = 2 zeta sqrt(M_ii) at its default posture, 2 significant digits; cap = min(the arm's
-    # effort_max, the contract's EFFORT_LIMIT); K_max = cap / 0.25 rad; K_min = K_max / 40;
-    # beta = 1 x K_max / 200; pi, delta, alpha, a, b the disturbance preset's; q_desired null
-    # (hold the posture found at activation). tests/services/test_any_arm.py recomputes it.
+    # effort_max, 50 Nm); K_max = cap / 0.25 rad; K_min = K_max / 40; beta = 1 x K_max / 200;
+    # pi, delta, alpha, a, b the disturbance preset's; q_desired null (hold the posture found
+    # at activation). tests/services/robot_sim/test_any_arm.py recomputes it.
     pi=1.3,
     delta=0.01,
     alpha=[8.0] * 7,
@@ -73,12 +75,31 @@ PANDA: Final = Gains(
     k_max=[200.0, 200.0, 200.0, 200.0, 48.0, 48.0, 48.0],
     q_desired=None,
 )
-PRESETS: Final[dict[str, Gains]] = {"disturbance": DISTURBANCE, "sawing": SAWING, "panda": PANDA}
+UR5: Final = Gains(
+    # The same rule from bioimp.arm.models' ur5 (6 joints; its caps 150 / 28 Nm).
+    pi=1.3,
+    delta=0.01,
+    alpha=[8.0] * 6,
+    beta=[1.0, 1.0, 1.0, 0.56, 0.56, 0.56],
+    a=0.1,
+    b=10.0,
+    eta=[1.3, 1.6, 0.92, 0.49, 0.5, 0.13],
+    k_min=[5.0, 5.0, 5.0, 2.8, 2.8, 2.8],
+    k_max=[200.0, 200.0, 200.0, 112.0, 112.0, 112.0],
+    q_desired=None,
+)
+PRESETS: Final[dict[str, Gains]] = {
+    "disturbance": DISTURBANCE,
+    "sawing": SAWING,
+    "panda": PANDA,
+    "ur5": UR5,
+}
 
 
 def preset(name: str) -> Gains:
-    """A fresh copy of a preset (callers may mutate it)."""
+    """A fresh copy of a preset (callers may mutate it), every vector n long."""
     try:
-        return PRESETS[name].model_copy(deep=True)
+        gains = PRESETS[name]
+        return gains.for_joints(gains.n).model_copy(deep=True)
     except KeyError:
         raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}") from None

@@ -6,9 +6,16 @@ arms share them. The inertial model used by the simulator lives in ``bioimp.arm`
 
 from __future__ import annotations
 
-from typing import Final, Literal
+from collections.abc import Sequence
+from typing import Final, Literal, NamedTuple
 
 N_JOINTS: Final = 7
+"""Baxter's joints per arm. Messages carry any robot's n (its description's); 7 is the
+contract's arm when no description is served."""
+MAX_JOINTS: Final = 32
+"""Joints of one robot id, the bound on every per-joint vector (both Baxter arms are 14)."""
+EFFORT_RATE_HARD_CAP: Final = 1000.0
+"""Nm/s, the largest effort_rate_max any arm may be given (libfranka's kMaxTorqueRate)."""
 JOINT_SUFFIXES: Final = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 Side = Literal["left", "right"]
 
@@ -26,7 +33,7 @@ VELOCITY_LIMIT: Final = (1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0)
 """rad/s, the URDF's per-joint velocity limits."""
 EFFORT_LIMIT: Final = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
 """Nm, the hard torque caps: no layer may ever command more."""
-EFFORT_RATE_LIMIT: Final = (1000.0,) * 7
+EFFORT_RATE_LIMIT: Final = (EFFORT_RATE_HARD_CAP,) * 7
 """Nm/s, the hard cap on how fast a commanded joint torque may change: libfranka's
 kMaxTorqueRate (1000 Nm/s per joint); Rethink publishes none for Baxter. The law's own torques
 change at under 250 Nm/s in the disturbance experiment."""
@@ -53,3 +60,16 @@ the sampled-data stability margin of the lightest (wrist) links; the paper uses 
 
 def joint_names(side: Side = "left") -> tuple[str, ...]:
     return tuple(f"{side}_{suffix}" for suffix in JOINT_SUFFIXES)
+
+
+class ArmCaps(NamedTuple):
+    """An arm's hard caps and joint range, per joint (what limits are checked against)."""
+
+    effort_max: Sequence[float]
+    velocity_max: Sequence[float]
+    position_min: Sequence[float]
+    position_max: Sequence[float]
+
+
+BAXTER_CAPS: Final = ArmCaps(EFFORT_LIMIT, VELOCITY_LIMIT, POSITION_LOWER, POSITION_UPPER)
+"""Either Baxter arm's: where a receiver has no robot description to check against."""

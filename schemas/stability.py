@@ -4,8 +4,9 @@ A joint of inertia I under the law's damping D = eta sqrt(K), sampled every T an
 between samples (the robot holds each command for a period), has the velocity map
 v <- (1 - D T / I) v: with D T / I >= 2 its velocity flips sign and grows every period, the
 arm rings at half the control rate (docs/controller.md "Stability guard"). So every joint
-needs eta_i sqrt(K_max_i) T / I_i < 2, with I_i the smallest inertia the joint can see
-(``JOINT_INERTIA_MIN``) and T the controller's period. During a smoothed change eta and K_max
+needs eta_i sqrt(K_max_i) T / I_i < 2, with I_i the smallest inertia the joint can see (the
+robot description's ``inertia_min``; Baxter's figures ``JOINT_INERTIA_MIN`` by default) and T
+the controller's period. During a smoothed change eta and K_max
 move together from the applied values to the target's, and eta sqrt(K_max) can peak between
 them (eta falling while K_max rises), so the path is checked too.
 
@@ -42,20 +43,23 @@ def damping_refusal(
     k_max: Sequence[float],
     period_s: float,
     start: tuple[Sequence[float], Sequence[float]] | None = None,
+    inertia_min: Sequence[float] = JOINT_INERTIA_MIN,
+    names: Sequence[str] = JOINT_SUFFIXES,
 ) -> tuple[str, str] | None:
     """(field, reason) for the first joint whose damping would be unstable at ``period_s``,
-    or None. ``start``: the (eta, k_max) in force, when the change moves there smoothly."""
-    for i, (e, k) in enumerate(zip(eta, k_max, strict=True)):
+    or None. ``start``: the (eta, k_max) in force, when the change moves there smoothly;
+    ``inertia_min`` and ``names``: the arm's (Baxter's by default)."""
+    for i, (e, k, inertia) in enumerate(zip(eta, k_max, inertia_min, strict=True)):
         d = e * math.sqrt(k) if start is None else peak_damping(start[0][i], start[1][i], e, k)
-        ratio = d * period_s / JOINT_INERTIA_MIN[i]
+        ratio = d * period_s / inertia
         if ratio >= DAMPING_RATIO_MAX:
-            limit = DAMPING_RATIO_MAX * JOINT_INERTIA_MIN[i] / period_s
+            limit = DAMPING_RATIO_MAX * inertia / period_s
             on_the_way = "" if start is None else " on the way from the gains in force"
             return (
                 f"eta.{i}",
-                f"joint {JOINT_SUFFIXES[i]}: damping eta sqrt(K_max) = {d:.3g} Nm s/rad"
+                f"joint {names[i]}: damping eta sqrt(K_max) = {d:.3g} Nm s/rad"
                 f"{on_the_way} would be unstable at {1.0 / period_s:g} Hz: D T / I = "
-                f"{ratio:.2f} >= {DAMPING_RATIO_MAX:g} with I = {JOINT_INERTIA_MIN[i]:g} kg m^2; "
+                f"{ratio:.2f} >= {DAMPING_RATIO_MAX:g} with I = {inertia:g} kg m^2; "
                 f"keep D below {limit:.3g} (lower eta[{i}] or k_max[{i}], or run faster)",
             )
     return None

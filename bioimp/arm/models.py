@@ -28,7 +28,7 @@ from bioimp.arm.figures import ARM_JOINTS
 from bioimp.arm.tools import TOOL_BY_NAME
 from bioimp.arm.urdf import ModelVariant, urdf_text
 from schemas.description import MODEL_NAMES, RobotDescription, sha256_of
-from schemas.robot import JOINT_SUFFIXES, NEUTRAL_POSE
+from schemas.robot import JOINT_INERTIA_MIN, JOINT_SUFFIXES, NEUTRAL_POSE
 
 MODELS: Final = MODEL_NAMES
 MOVABLE: Final = ("revolute", "continuous", "prismatic", "floating", "planar")
@@ -67,6 +67,7 @@ class ArmModel:
 
     def description(self, gravity_compensated: bool = True) -> RobotDescription:
         return RobotDescription(
+            inertia_min=list(inertia_min(self)),
             model=self.name,
             joint_names=list(self.joints),
             n=self.n,
@@ -80,6 +81,38 @@ class ArmModel:
             urdf=self.urdf,
             urdf_sha256=sha256_of(self.urdf),
         )
+
+
+INERTIA_POSTURES: Final = 2000
+INERTIA_MARGIN: Final = 0.9
+"""The sampled minimum is rounded 10 % down: 2 000 postures do not find the very least."""
+
+
+def inertia_min(arm: ArmModel) -> tuple[float, ...]:
+    """The smallest inertia each joint's torque can meet, kg m^2: min over postures of
+    1 / (M^-1)_ii (the joint moving with the others free). Baxter's arms keep the project's
+    figures (schemas.robot.JOINT_INERTIA_MIN: 20 000 postures, with its gripper, checked in
+    tests/bioimp/test_arm.py); any other arm is sampled here, seeded, within its joint range."""
+    if arm.name in ("baxter-left", "baxter-right"):
+        return JOINT_INERTIA_MIN
+    if arm.name == "baxter":
+        return JOINT_INERTIA_MIN * 2
+    return _sampled_inertia_min(arm)
+
+
+@cache
+def _sampled_inertia_min(arm: ArmModel) -> tuple[float, ...]:
+    import numpy as np
+
+    from bioimp.arm.dynamics import Dynamics  # pinocchio: only when an arm is described
+
+    dynamics = Dynamics(arm)
+    rng = np.random.default_rng(0)
+    low, high = np.array(arm.position_min), np.array(arm.position_max)
+    least = np.full(arm.n, np.inf)
+    for q in rng.uniform(low, high, (INERTIA_POSTURES, arm.n)):
+        least = np.minimum(least, 1.0 / np.diag(np.linalg.inv(dynamics.mass_matrix(q))))
+    return tuple(float(f"{x * INERTIA_MARGIN:.3g}") for x in least)
 
 
 def robots_dir() -> Path:

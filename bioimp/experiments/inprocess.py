@@ -73,7 +73,11 @@ def run(
 
 
 def run_seed(
-    experiment: ExperimentName, seed: int, seconds: float, effects: str = "all", controls: bool = True
+    experiment: ExperimentName,
+    seed: int,
+    seconds: float,
+    effects: str = "all",
+    controls: bool = True,
 ) -> dict[str, Any]:
     """Claims v2 of one seed (with the fixed-K runs and, with ``controls``, the controls),
     shaped like ``summary.json``'s claims/controls parts for ``stats.aggregate``."""

@@ -178,7 +178,7 @@ class Gateway:
         self.robot: AssemblyState | None = None
         self.sample: ArmSample | None = None
         self.sample_ns = 0
-        self.book = Forwarding(1.0 / settings.state_rate_hint_hz)
+        self.book = Forwarding(1.0 / settings.state_rate_hint_hz, len(self.names))
         self.link: Any = None
         self.actions = RobotActions(stop)
         self.actions.robot = lambda: self.robot

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 from typing import Final
 
 from schemas.messages import AdaptationState, Gains, Tank
-from schemas.robot import N_JOINTS
 
 PAPER_PERIOD_S: Final = 0.001
 """s, the period the paper's gains are defined at (its 1 kHz tick)."""
@@ -113,12 +112,12 @@ class BiomimeticLaw:
     )
 
     def __init__(self, gains: Gains, q_desired: Sequence[float] | None = None) -> None:
-        self._stiffness = [0.0] * N_JOINTS
-        self._feedforward = [0.0] * N_JOINTS
+        self._stiffness: list[float] = []  # sized to the gains' n by configure
+        self._feedforward: list[float] = []
         self._q0: list[float] | None = None
         self._tank: Tank | None = None
         self._level = 0.0
-        self._damping = [0.0] * N_JOINTS
+        self._damping: list[float] = []
         """The damping of the last step (the tank's inflow is what it dissipated)."""
         self.limited = False
         """The last step's tank could not pay in full: K's rise or u's injection was cut."""
@@ -165,6 +164,11 @@ class BiomimeticLaw:
         k_max) replaces the gains' own per-joint values (where the runner's smoothing filter
         starts from); K then stays as it is until the next step clamps it.
         """
+        gains = gains.for_joints(gains.n)  # a one-value vector stands for every joint
+        if len(self._stiffness) != gains.n:  # a new arm (before the first step): K0 = u0 = 0
+            self._stiffness = [0.0] * gains.n
+            self._feedforward = [0.0] * gains.n
+            self._damping = [0.0] * gains.n
         target = q_desired if q_desired is not None else gains.q_desired
         self._gains = gains
         if joint_gains is None:
@@ -216,9 +220,10 @@ class BiomimeticLaw:
 
     def reset(self) -> None:
         """Back to K^0 = 0, u^0 = 0; a posture latched from the robot is forgotten."""
-        self._stiffness = [0.0] * N_JOINTS
-        self._feedforward = [0.0] * N_JOINTS
-        self._damping = [0.0] * N_JOINTS
+        n = len(self._stiffness)
+        self._stiffness = [0.0] * n
+        self._feedforward = [0.0] * n
+        self._damping = [0.0] * n
         self.limited = False
         if self._tank is not None:
             self._level = self._tank.initial_j

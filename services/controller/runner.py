@@ -20,11 +20,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Final, Literal, NamedTuple
 
+from pydantic import ValidationError
+
 from bioimp.runtime.rejects import RejectCounter
-from schemas.codec import Rejected
-from schemas.description import RobotDescription
+from schemas.codec import Rejected, describe, violations_of
+from schemas.description import RobotDescription, limits_beyond
 from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
-from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, N_JOINTS
+from schemas.robot import (
+    BAXTER_CAPS,
+    EFFORT_LIMIT,
+    EFFORT_RATE_HARD_CAP,
+    JOINT_INERTIA_MIN,
+    JOINT_SUFFIXES,
+)
 from schemas.stability import damping_refusal
 from schemas.status import Lifecycle
 
@@ -102,6 +110,7 @@ class Runner:
         freshest admitted state, reusing it until it is older than ``state_timeout_s``.
         ``period_s``: the nominal period (1 / --rate): the robot side's publishing period
         with the state clock, the timer's with the internal clock."""
+        gains = gains.for_joints(gains.n)  # a one-value vector stands for every joint
         self._law = BiomimeticLaw(gains)
         self.period_s = period_s
         self._period_ns = max(1, round(period_s * 1e9))
@@ -132,7 +141,9 @@ class Runner:
         self.last_state_seq: int | None = None
         """seq of the last JointState received, whatever became of it (for status)."""
 
-        self._last_effort = [0.0] * N_JOINTS
+        self._n = gains.n
+        """The robot's joints: every state must carry this many."""
+        self._last_effort = [0.0] * gains.n
         """The torque commanded last: the reference of the rate limit."""
         self._posture_goal: list[float] | None = None
         """Where q0 is walking to (None: q0 is where it should be)."""
@@ -207,6 +218,11 @@ class Runner:
     def _admit(self, item: JointState | Rejected, now_ns: int) -> Literal["good", "bad", "repeat"]:
         if isinstance(item, Rejected):
             self._bad(item.reason, item.detail)
+            return "bad"
+        if len(item.position) != self._n:  # any state, active or not: the law zips n vectors
+            self._bad(
+                "wrong_length", f"state seq {item.seq}: {len(item.position)} joints, not {self._n}"
+            )
             return "bad"
         age_ns = now_ns - item.stamp_ns
         if age_ns > self._timeout_ns:
@@ -431,7 +447,7 @@ class Runner:
             if self._applied is not None:  # a re-arm is a fresh start: the gains' own values
                 self._law.configure(self.gains, q_desired=self._law.q_desired)
                 self._applied = None
-            self._last_effort = [0.0] * N_JOINTS
+            self._last_effort = [0.0] * self.gains.n
             self._law_stepped = False
             log.info("re-armed from K0 = 0, u0 = 0")
         for change in changes:
@@ -464,25 +480,24 @@ class Runner:
         The first description that fits is the one this controller runs on: another one (its
         URDF's sha256 differs) faults an active controller and keeps it from activating, as
         does one that stops fitting or stops being valid; ``None`` (no robot side answers the
-        key: one predating it) keeps the contract's 7 joints."""
+        key: one predating it) keeps the contract's 7 joints. The first one sizes the gains'
+        one-value vectors to its n and, while no limits were set (revision 0), puts the arm's
+        own limits in force, as the robot side does at its start."""
         d = self.description
         if isinstance(found, RobotDescription):
-            n = len(self.gains.alpha)
+            n = self.gains.n
             if d is not None and found.urdf_sha256 != d.urdf_sha256:
                 unfit: str | None = (
                     f"robot description changed from {d.model} (sha256 {d.urdf_sha256[:12]}) "
                     f"to {found.model} ({found.urdf_sha256[:12]}): restart the controller to "
                     "run the new arm"
                 )
-            elif found.n != n:
+            elif d is not None:
+                unfit = None
+            elif n not in (1, found.n):
                 unfit = f"robot {found.model} has n={found.n} joints; the gains are for {n}"
             else:
-                unfit = None
-                if d is None:
-                    self.description = found
-                    self._arm_caps = found.effort_max
-                    self._set_limits(self.limits)
-                    log.info("robot description: %s, %d joints", found.model, found.n)
+                unfit = self._adopt(found)
         elif isinstance(found, str):
             unfit = f"robot description invalid: {found}"[:200]
         else:  # no answer: a robot side predating the key, or one query lost (not a change)
@@ -495,17 +510,66 @@ class Runner:
         elif unfit is not None:
             self._set_lifecycle(self.lifecycle, unfit)
 
+    def _adopt(self, found: RobotDescription) -> str | None:
+        """Run on ``found`` (the first description that answers): why not, or None."""
+        gains = found.fit_gains(self.gains)
+        if isinstance(gains, ValidationError):
+            return f"the gains do not fit robot {found.model}: {describe(gains)}"[:200]
+        if (unstable := self.unstable(gains, description=found)) is not None:
+            return f"the gains would be unstable on robot {found.model}: {unstable[1]}"[:200]
+        limits = self.limits
+        if limits.revision == 0:  # never set: the arm's own, as the robot side starts with
+            limits = found.limits(
+                command_timeout_s=limits.command_timeout_s,
+                state_timeout_s=limits.state_timeout_s,
+            )
+        elif (refused := found.check_limits(limits)) is not None:
+            return f"the limits do not fit robot {found.model}: {describe(refused)}"[:200]
+        self.description = found
+        self._arm_caps = found.effort_max
+        if gains is not self.gains:
+            self.gains = gains
+            self._law.configure(gains, q_desired=self._law.q_desired)
+            self._n = gains.n
+            self._last_effort = [0.0] * gains.n
+        self._set_limits(limits)
+        log.info("robot description: %s, %d joints", found.model, found.n)
+        return None
+
+    def unstable(
+        self,
+        gains: Gains,
+        start: tuple[Sequence[float], Sequence[float]] | None = None,
+        description: RobotDescription | None = None,
+    ) -> tuple[str, str] | None:
+        """The stability guard (schemas.stability) at this period with the arm's inertias:
+        the description's, else Baxter's figures for 7 joints; an arm of another n without a
+        description waits for it (``_adopt`` checks then)."""
+        d = description or self.description
+        if d is not None and d.inertia_min is not None:
+            return damping_refusal(
+                gains.eta, gains.k_max, self.period_s, start, d.inertia_min, d.joint_names
+            )
+        if gains.n == len(JOINT_INERTIA_MIN):
+            return damping_refusal(gains.eta, gains.k_max, self.period_s, start)
+        return None
+
+    def limits_refusal(self, limits: SafetyLimits) -> ValidationError | None:
+        """Why ``limits`` cannot run on this robot: its description's caps, or without one
+        (a robot side predating the key) the contract's arm's, Baxter's. Any thread."""
+        d = self.description
+        if d is not None:
+            return d.check_limits(limits)
+        return limits_beyond(limits, "baxter", JOINT_SUFFIXES, BAXTER_CAPS)
+
     def _set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
-        # SafetyLimits already refuses values above the hard caps; min() keeps that true here
-        # even for a model built without validation. The arm's own caps may be lower.
+        # Every side refuses limits above the arm's caps (RobotDescription.check_limits);
+        # min() keeps that true here even for a model built without validation.
         self._caps = tuple(
-            min(m, cap, arm)
-            for m, cap, arm in zip(limits.effort_max, EFFORT_LIMIT, self._arm_caps, strict=True)
+            min(m, arm) for m, arm in zip(limits.effort_max, self._arm_caps, strict=True)
         )
-        self._rates = tuple(
-            min(m, cap) for m, cap in zip(limits.effort_rate_max, EFFORT_RATE_LIMIT, strict=True)
-        )
+        self._rates = tuple(min(m, EFFORT_RATE_HARD_CAP) for m in limits.effort_rate_max)
         self._timeout_ns = int(limits.state_timeout_s * 1e9)
 
     def submit_gains(self, gains: Gains) -> Change | ErrorReply:
@@ -522,12 +586,21 @@ class Runner:
             )
             self._rejects.reject("revision_conflict", detail)
             return ErrorReply(error="revision_conflict", detail=detail, side="controller")
+        d = self.description
+        fitted = d.fit_gains(gains) if d is not None else _for_joints(gains, self.gains.n)
+        if isinstance(fitted, ValidationError):
+            self._rejects.reject("validation", describe(fitted))
+            return ErrorReply(
+                error="validation",
+                detail=describe(fitted),
+                side="controller",
+                violations=list(violations_of(fitted)),
+            )
+        gains = fitted
         # A smoothed change moves eta and K_max from the values in force: check that path.
         smoothed = not gains.immediate and self._law_stepped
         _, _, eta, _, k_max = self._law.joint_gains()
-        refusal = damping_refusal(
-            gains.eta, gains.k_max, self.period_s, (eta, k_max) if smoothed else None
-        )
+        refusal = self.unstable(gains, (eta, k_max) if smoothed else None)
         if refusal is not None:
             field, detail = refusal
             self._rejects.reject("unstable", detail)
@@ -544,8 +617,18 @@ class Runner:
             self._described[:] = [found]  # only the newest answer matters
             self._requests = True
 
-    def submit_limits(self, limits: SafetyLimits) -> Change:
-        """Queue new limits for the next tick; the revision is the one proposed in them."""
+    def submit_limits(self, limits: SafetyLimits) -> Change | ErrorReply:
+        """Queue new limits for the next tick (the revision is the one proposed in them), or
+        refuse limits this robot cannot run (``limits_refusal``)."""
+        refused = self.limits_refusal(limits)
+        if refused is not None:
+            self._rejects.reject("validation", describe(refused))
+            return ErrorReply(
+                error="validation",
+                detail=describe(refused),
+                side="controller",
+                violations=list(violations_of(refused)),
+            )
         return self._submit(Change(limits))
 
     def _submit(self, change: Change) -> Change:
@@ -589,3 +672,10 @@ class Runner:
             self.estop_reason, self.estop_source = reason, source
             self.estop_engaged = False  # last: the loop reads this flag before the requests
         return True
+
+
+def _for_joints(gains: Gains, n: int) -> Gains | ValidationError:
+    try:
+        return gains.for_joints(n)
+    except ValidationError as exc:
+        return exc

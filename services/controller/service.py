@@ -244,7 +244,10 @@ class Queries:
         return LimitsReport(side="controller", limits=self._runner.limits)
 
     def set_limits(self, limits: SafetyLimits) -> Ack | ErrorReply:
-        reply = self._await(self._runner.submit_limits(limits), "limits")
+        change = self._runner.submit_limits(limits)
+        if isinstance(change, ErrorReply):
+            return change
+        reply = self._await(change, "limits")
         if isinstance(reply, Ack):
             log.info(
                 "limits revision %d in force from state seq %s",
@@ -299,7 +302,10 @@ def main(settings: ControllerSettings, stop: threading.Event) -> int:
     gains = preset(settings.preset)
     if settings.latch_posture:
         gains.q_desired = None
-    refusal = damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate_hz)
+    # Baxter's inertias for a 7-joint preset; any arm is checked again on its description.
+    refusal = (
+        damping_refusal(gains.eta, gains.k_max, 1.0 / settings.rate_hz) if gains.n == 7 else None
+    )
     if refusal is not None:
         log.error(
             "preset %s cannot run at %g Hz: %s", settings.preset, settings.rate_hz, refusal[1]

@@ -11,7 +11,6 @@ from typing import Any
 
 from bioimp.runtime.timing import Window
 from schemas.messages import SafetyLimits
-from schemas.robot import N_JOINTS
 from services.robot_side.limits import overspeed, saturate
 from services.robot_side.shell import CommandWatchdog
 from services.robot_side.stamps import StateStamps
@@ -21,15 +20,16 @@ class Forwarding:
     """States in, torques out: numbering, staleness, the rate limit's reference and counters.
 
     ``state_period_s``: the robot's state period (from the gateway's rate hint), the rate
-    limit's elapsed time for the first torque forwarded after safe mode.
+    limit's elapsed time for the first torque forwarded after safe mode; ``n`` its joints.
     """
 
-    def __init__(self, state_period_s: float) -> None:
+    def __init__(self, state_period_s: float, n: int) -> None:
         self.state_period_s = state_period_s
+        self.n = n
         self.stamps = StateStamps()
         self.watchdog = CommandWatchdog()
         """Fed (monotonic ns) by every forwarded command."""
-        self.last_efforts = [0.0] * N_JOINTS
+        self.last_efforts = [0.0] * self.n
         """The torques forwarded last (in torque mode): the rate limit's reference."""
         self.steps = self.forwarded = self.missed_commands = 0
         self.limit_ticks: dict[str, int] = {}
@@ -88,7 +88,7 @@ class Forwarding:
         if torque:
             previous, elapsed_s = self.last_efforts, (now_ns - self.watchdog.last) / 1e9
         else:
-            previous, elapsed_s = [0.0] * N_JOINTS, self.state_period_s
+            previous, elapsed_s = [0.0] * self.n, self.state_period_s
         return saturate(effort, limits, position, previous, elapsed_s)
 
     def sent(self, efforts: list[float], acted: frozenset[str], now_ns: int) -> None:
@@ -102,7 +102,7 @@ class Forwarding:
 
     def zeroed(self) -> None:
         """The robot was told zero torque (or to hold): the rate limit starts from zero."""
-        self.last_efforts = [0.0] * N_JOINTS
+        self.last_efforts = [0.0] * self.n
 
     def counters(self) -> dict[str, Any]:
         """The RobotStatus fields this book fills."""

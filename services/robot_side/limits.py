@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from schemas.messages import SafetyLimits
-from schemas.robot import N_JOINTS
 
 
 def saturate(
@@ -27,7 +26,7 @@ def saturate(
     """
     out = []
     acted = set()
-    for i in range(N_JOINTS):
+    for i in range(len(effort)):
         cap = limits.effort_max[i]
         tau = min(max(effort[i], -cap), cap)
         if tau != effort[i]:
@@ -47,7 +46,7 @@ def saturate(
 
 def overspeed(velocity: Sequence[float], limits: SafetyLimits) -> int | None:
     """Index of the first joint moving faster than velocity_max, or None."""
-    for i in range(N_JOINTS):
+    for i in range(len(velocity)):
         if abs(velocity[i]) > limits.velocity_max[i]:
             return i
     return None

@@ -20,7 +20,7 @@ from bioimp.runtime.estop import latched_at_startup, serve_estop, subscribe_enga
 from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.timing import AnsweredShare, AnswerLatency
 from schemas import keys
-from schemas.codec import Rejected, decode
+from schemas.codec import Rejected, decode, describe, violations_of
 from schemas.description import RobotDescription
 from schemas.messages import (
     Ack,
@@ -134,6 +134,8 @@ class RobotShell:
         self._status_pub = node.publisher(keys.status(robot, "robot"), RobotStatus, bus.STATUS)
         self._closing = threading.Event()
         self._token: zenoh.LivelinessToken | None = None
+        self._n: int | None = None
+        """The robot's joint count, once its description is known (it never changes)."""
 
     def start(self) -> None:
         """Latch an e-stop some side reports engaged (asked before anything is taken), then
@@ -175,6 +177,11 @@ class RobotShell:
             label = command_label(command) if self._fine_labels else command.reason
             self.rejects.reject(label, f"{sample.key_expr}: {command.detail}")
             return
+        n = self._n or self._joints()
+        if len(command.effort) != n:  # n None: no description yet, nothing can fit
+            detail = f"{len(command.effort)} efforts for {n} joints (state {command.state_seq})"
+            self.rejects.reject("wrong_length" if n else "no_description", detail)
+            return
         try:
             refused = self.backend.apply(command)
         except Exception:  # a backend bug must not kill Zenoh's thread
@@ -208,7 +215,27 @@ class RobotShell:
             error="refused", detail="the description is the robot's own: get only", side="robot"
         )
 
-    def _set_limits(self, limits: SafetyLimits) -> Ack:
+    def _joints(self) -> int | None:
+        """The description's n (None: the backend has none yet, e.g. ROS has not served it)."""
+        try:
+            self._n = self.backend.description().n
+        except RuntimeError:
+            return None
+        return self._n
+
+    def _set_limits(self, limits: SafetyLimits) -> Ack | ErrorReply:
+        try:
+            refused = self.backend.description().check_limits(limits)
+        except RuntimeError as exc:  # no description yet: nothing to check the caps against
+            return ErrorReply(error="refused", detail=str(exc)[:4000], side="robot")
+        if refused is not None:
+            self.rejects.reject("validation", describe(refused))
+            return ErrorReply(
+                error="validation",
+                detail=describe(refused),
+                side="robot",
+                violations=list(violations_of(refused)),
+            )
         applied = self.backend.set_limits(limits)
         log.info("limits revision %d in force from state %d", limits.revision, applied)
         return Ack(side="robot", revision=limits.revision, applied_at_state_seq=applied)

@@ -19,7 +19,7 @@ control period:
    above velocity_max a brake -Kv (|q_dot| - v_max) acts. Then the rate limit: the channel's
    torque changes by at most SafetyLimits.effort_rate_max x dt per physics step, whatever the
    mode (so a mode switch does not step the motors either). Then saturation to
-   SafetyLimits.effort_max (never above the hard caps 50 Nm S0-E1, 15 Nm W0-W2).
+   SafetyLimits.effort_max (never above the model's effort caps: Baxter 50 Nm S0-E1, 15 Nm W0-W2).
 3. Gravity channel (on by default, like Baxter's built-in compensation): the model's holding
    torque g(q) at the measured q, added after the saturation. It is not capped by
    effort_max: on the real arm this channel is the robot's own (KDL gravity model plus the
@@ -54,7 +54,7 @@ from bioimp.arm.bullet import load_model
 from bioimp.arm.models import ArmModel, figures_model
 from bioimp.arm.models import model as arm_model
 from schemas.messages import SafetyLimits, ScenarioName
-from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, JOINT_SUFFIXES
+from schemas.robot import EFFORT_RATE_HARD_CAP, JOINT_SUFFIXES
 from services.robot_sim.nonideal import NonIdeal
 from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
 
@@ -110,9 +110,9 @@ class ArmSim:
     """One simulated arm with its partner: Baxter's left (the figures, the default) or any
     ``bioimp.arm.models`` model. Not thread-safe: callers serialise.
 
-    A model other than ``baxter-left`` runs the ``none`` scenario on the ideal arm, with the
-    model's own limits (``limits`` is then only the timeouts: length-n limits come with the
-    description wiring)."""
+    A model other than ``baxter-left`` runs the ``none`` scenario on the ideal arm. ``limits``
+    default to the model's own (``RobotDescription.limits``); whatever they say, no torque
+    passes the model's effort caps and no joint range is wider than the model's."""
 
     def __init__(
         self,
@@ -157,11 +157,11 @@ class ArmSim:
             start = self.scenario.start_pose if start is None else start
         else:
             self.model = arm_model(model) if isinstance(model, str) else model
-            if self.scenario.name != "none" or self.nonideal is not None or limits is not None:
+            if self.scenario.name != "none" or self.nonideal is not None:
                 raise ValueError(
-                    f"model {self.model.name}: the disturbance and sawing scenarios, the "
-                    "effects and SafetyLimits are built on Baxter left's geometry (model "
-                    "baxter-left); other arms run scenario none, no effects, default limits"
+                    f"model {self.model.name}: the disturbance and sawing scenarios and the "
+                    "effects are built on Baxter left's geometry (model baxter-left); other "
+                    "arms run scenario none, no effects"
                 )
             start = self.model.default_posture if start is None else start
         self.n = self.model.n
@@ -181,7 +181,7 @@ class ArmSim:
         self.gravity_compensation = gravity_compensation
         inertia = np.diag(self.arm.mass_matrix(start))
         self._hold_stiffness = hold_stiffness(self.model, inertia, self.dt)
-        self.set_limits(limits or SafetyLimits())
+        self.set_limits(limits or self.model.description(gravity_compensation).limits())
         self.steps = 0
         """Control periods simulated (the published states' seq)."""
         self.physics_steps = 0
@@ -221,23 +221,19 @@ class ArmSim:
         return max(1, math.ceil(self.limits.command_timeout_s / self.period_s - 1e-9))
 
     def set_limits(self, limits: SafetyLimits) -> None:
+        """Put ``limits`` (n values each: the robot side checked them against the model's
+        description) in force; min/max with the model's own caps keeps a model built without
+        validation safe too."""
+        m = self.model
+        if limits.n != self.n:
+            raise ValueError(f"limits for {limits.n} joints, model {m.name} has {self.n}")
         self.limits = limits
-        if not self._figures:  # SafetyLimits' vectors are Baxter left's
-            m = self.model
-            self._position_min, self._position_max = (
-                np.array(m.position_min),
-                np.array(m.position_max),
-            )
-            self._velocity_max = np.array(m.velocity_max)
-            self._effort_cap = np.array(m.effort_max)
-            self._effort_step = np.full(self.n, EFFORT_RATE_LIMIT[0] * self.dt)
-            return
-        self._position_min = np.array(limits.position_min)
-        self._position_max = np.array(limits.position_max)
-        self._velocity_max = np.array(limits.velocity_max)
-        self._effort_cap = np.minimum(np.array(limits.effort_max), EFFORT_LIMIT)
+        self._position_min = np.maximum(np.array(limits.position_min), m.position_min)
+        self._position_max = np.minimum(np.array(limits.position_max), m.position_max)
+        self._velocity_max = np.minimum(np.array(limits.velocity_max), m.velocity_max)
+        self._effort_cap = np.minimum(np.array(limits.effort_max), m.effort_max)
         self._effort_step = (
-            np.minimum(np.array(limits.effort_rate_max), EFFORT_RATE_LIMIT) * self.dt
+            np.minimum(np.array(limits.effort_rate_max), EFFORT_RATE_HARD_CAP) * self.dt
         )
 
     def engage_estop(self, reason: str = "", source: str = "") -> None:

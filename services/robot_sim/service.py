@@ -32,7 +32,6 @@ from schemas.messages import (
     ScenarioState,
     Vec3,
 )
-from schemas.robot import N_JOINTS
 from schemas.status import RobotBackend
 from services.robot_side import RobotShell
 from services.robot_sim.core import ArmSim
@@ -341,16 +340,6 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
         )
     except (RuntimeError, ValueError, OSError) as exc:
         log.error("cannot start the simulation: %s", exc)
-        return 2
-    if sim.n != N_JOINTS:  # JointState and JointCommand carry 7 until length-n messages
-        log.error(
-            "cannot start the simulation: model %s has %d joints; the contract's messages "
-            "carry %d until length-n messages land",
-            sim.model.name,
-            sim.n,
-            N_JOINTS,
-        )
-        sim.close()
         return 2
     if sim.nonideal is not None:
         log.info("non-ideal arm: %s", sim.nonideal.describe())

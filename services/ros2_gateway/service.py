@@ -65,7 +65,7 @@ class Ros2Gateway:
         self.link: RosLink | None = None
         self.state: State | None = None
         self.state_ns = 0
-        self.book = Forwarding(1.0 / settings.state_rate_hint_hz)
+        self.book = Forwarding(1.0 / settings.state_rate_hint_hz, len(self.names))
         self.zeroed = 0
         self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
         self._description: RobotDescription | None = None  # from /robot_description, once read
@@ -164,7 +164,14 @@ class Ros2Gateway:
 
     def describe(self, urdf: str, name: str) -> None:
         model = from_urdf(name, urdf, arm_joints=tuple(self.settings.joints))
-        self._description = model.description(self.settings.gravity_compensation)
+        description = model.description(self.settings.gravity_compensation)
+        with self.lock:
+            if self.limits.revision == 0:  # never set: the arm's own caps, as the sim starts
+                self.limits = description.limits(
+                    command_timeout_s=self.limits.command_timeout_s,
+                    state_timeout_s=self.limits.state_timeout_s,
+                )
+        self._description = description
 
     def set_limits(self, limits: SafetyLimits) -> int:
         with self.lock:

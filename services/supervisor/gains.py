@@ -10,7 +10,6 @@ from pydantic import ValidationError
 
 from schemas import keys
 from schemas.messages import ErrorReply, Gains
-from schemas.stability import damping_refusal
 from services.supervisor.errors import Problem, refusal_fields, validation_problem
 from services.supervisor.fleet import RobotLink
 from services.supervisor.models import FieldError, GainsApplied, GainsPatch
@@ -22,11 +21,15 @@ def same_gains(a: Gains, b: Gains) -> bool:
     return dump(a) == dump(b)
 
 
-def merge_gains(current: Gains, patch: GainsPatch) -> Gains:
-    data = current.model_dump(exclude={"expected_revision"})
-    data.update(patch.model_dump(include=patch.model_fields_set))
+def merge_gains(current: Gains, new: Gains | GainsPatch) -> Gains:
+    """``new`` (all the gains, or a patch of some over ``current``) for the robot's n joints:
+    a one-value vector stands for every joint."""
+    if isinstance(new, GainsPatch):
+        data = current.model_dump(exclude={"expected_revision"})
+        data.update(new.model_dump(include=new.model_fields_set))
     try:
-        return Gains.model_validate(data)
+        gains = Gains.model_validate(data) if isinstance(new, GainsPatch) else new
+        return gains.for_joints(current.n)
     except ValidationError as exc:
         raise validation_problem(exc) from None
 
@@ -60,7 +63,7 @@ class GainsWrites:
         async with link.write_lock:
             current = await self.read(link)
             is_patch = isinstance(new, GainsPatch)
-            target = merge_gains(current, new) if isinstance(new, GainsPatch) else new
+            target = merge_gains(current, new)
             expected = if_match if if_match is not None or not is_patch else current.revision
             audit: dict[str, Any] = {
                 "who": who,
@@ -78,12 +81,6 @@ class GainsWrites:
                     f"If-Match {if_match} but the controller is at revision {current.revision}",
                     current_revision=current.revision,
                 )
-            unstable = self._unstable(link, target)
-            if unstable is not None:
-                self.store.audit(
-                    **audit, after=dump(target), result="validation", detail=unstable.body.detail
-                )
-                raise unstable
             payload = target.model_copy(
                 update={"revision": current.revision, "expected_revision": expected}
             )
@@ -119,25 +116,6 @@ class GainsWrites:
                 gains_applied=ack.gains_applied,
                 audit_id=audit_id,
             )
-
-    def _unstable(self, link: RobotLink, target: Gains) -> Problem | None:
-        """The stability guard at the controller's rate (from its last status; none yet: the
-        controller's own guard still holds), along the way from the gains it applies."""
-        status = link.controller_status
-        if status is None:
-            return None
-        applied = status.gains_applied
-        start = None if target.immediate or applied is None else (applied.eta, applied.k_max)
-        refusal = damping_refusal(target.eta, target.k_max, status.period_s, start)
-        if refusal is None:
-            return None
-        field, detail = refusal
-        return Problem(
-            422,
-            "validation",
-            detail,
-            fields=[FieldError(field=field, message=detail, type="unstable")],
-        )
 
     def _refusal(self, link: RobotLink, error: ErrorReply | None, revision: int) -> Problem:
         if error is None:

@@ -20,7 +20,7 @@ from schemas.messages import (
     PerJoint,
     SafetyLimits,
     Tank,
-    Vec7,
+    Vec,
 )
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
@@ -87,10 +87,10 @@ class GainsPatch(ApiModel):
     eta: PerJoint | None = None
     k_min: PerJoint | None = None
     k_max: PerJoint | None = None
-    q_desired: Vec7 | None = Field(
+    q_desired: Vec | None = Field(
         default=None, description="Give `null` explicitly to latch the posture at activation."
     )
-    qd_desired: Vec7 | None = None
+    qd_desired: Vec | None = None
     smoothing_s: float | None = Field(default=None, ge=0.05, le=10.0, allow_inf_nan=False)
     tank: Tank | None = Field(
         default=None, description="The energy tank; give `null` explicitly to switch it off."

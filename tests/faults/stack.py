@@ -315,9 +315,7 @@ class Stack:
     def assert_alive(self, *names: str) -> None:
         for name in names:
             proc = self.procs[name]
-            assert proc.alive(), (
-                f"{name} crashed (exit {proc.reap()}):\n{proc.output[-3000:]}"
-            )
+            assert proc.alive(), f"{name} crashed (exit {proc.reap()}):\n{proc.output[-3000:]}"
 
     def http(self, token: str | None = TOKEN) -> httpx.Client:
         headers = {} if token is None else {"Authorization": f"Bearer {token}"}

@@ -236,7 +236,8 @@ def gains_payload(**changes: object) -> dict:
         ({"pi": 0.0}, "pi"),
         ({"a": -0.1}, "a"),
         ({"eta": [float("inf")] * 7}, "eta"),
-        ({"q_desired": [0.0, -3.0, 0.0, 0.75, 0.0, 1.26, 0.0]}, "q_desired[1]"),
+        ({"q_desired": [0.0] * 6}, "q_desired: 6 values"),
+        ({"k_max": [200.0] * 8}, "the gains are for 8 joints"),
         ({"surprise": True}, "surprise"),
     ],
 )
@@ -244,9 +245,17 @@ def test_invalid_gains_are_rejected_naming_the_field(changes: dict, needle: str)
     assert needle in rejected(Gains, gains_payload(**changes)).detail
 
 
-def test_gains_accept_scalars_for_per_joint_vectors() -> None:
-    gains = Gains.model_validate(gains_payload(alpha=8, eta=0.5, k_min=5, k_max=200))
-    assert gains.alpha == [8.0] * 7 and gains.eta == [0.5] * 7 and gains.k_max == [200.0] * 7
+def test_gains_accept_one_value_for_every_joint() -> None:
+    gains = Gains.model_validate(gains_payload(alpha=8, eta=[0.5], k_min=5, k_max=200))
+    assert gains.alpha == [8.0] and gains.n == 7, "q_desired's 7 values say n"
+    sized = gains.for_joints(7)
+    assert sized.alpha == [8.0] * 7 and sized.eta == [0.5] * 7 and sized.k_max == [200.0] * 7
+    assert sized.beta == gains.beta and sized.qd_desired == [0.0] * 7
+    with pytest.raises(ValidationError, match="beta: 7 values for 6 joints"):
+        gains.for_joints(6)
+    one_value = {name: 1.0 for name in ("alpha", "beta", "eta", "k_min", "k_max")}
+    latching = Gains.model_validate(gains_payload(**one_value, q_desired=None, qd_desired=[0.0]))
+    assert latching.n == 1 and latching.for_joints(6).alpha == [1.0] * 6, "fits any n"
 
 
 def test_presets_carry_the_papers_values() -> None:
@@ -265,11 +274,11 @@ def test_presets_carry_the_papers_values() -> None:
 @pytest.mark.parametrize(
     ("changes", "needle"),
     [
-        ({"effort_max": [60.0] + [15.0] * 6}, "effort_max[0]"),
-        ({"effort_max": [50.0] * 7}, "effort_max[4]"),
         ({"effort_max": [0.0] * 7}, "effort_max[0]"),
-        ({"velocity_max": [2.0] * 7}, "velocity_max[0]"),
+        ({"effort_rate_max": [1001.0] * 7}, "effort_rate_max[0]"),
+        ({"velocity_max": [2.0, 0.0] + [1.0] * 5}, "velocity_max[1]"),
         ({"position_min": [0.5] * 7, "position_max": [0.4] * 7}, "position_min[0]"),
+        ({"effort_max": [10.0] * 6}, "effort_rate_max: 7 values but effort_max has 6"),
         ({"command_timeout_s": 0.0}, "command_timeout_s"),
         ({"state_timeout_s": 5.0}, "state_timeout_s"),
     ],
@@ -287,8 +296,8 @@ LIMITS = json.loads(SafetyLimits().model_dump_json())
     [
         (Gains, gains_payload(k_min=[300.0] * 7), "k_min.0"),
         (Gains, gains_payload(k_max=[600.0] * 7, k_min=[5.0] * 7), "k_max.0"),
-        (Gains, gains_payload(q_desired=[0.0, -3.0, 0.0, 0.75, 0.0, 1.26, 0.0]), "q_desired.1"),
-        (SafetyLimits, {**LIMITS, "effort_max": [50.0] * 7}, "effort_max.4"),
+        (Gains, gains_payload(eta=[1.0] * 6), "eta"),
+        (SafetyLimits, {**LIMITS, "effort_max": [0.0] * 7}, "effort_max.0"),
         (
             SafetyLimits,
             {**LIMITS, "position_min": [0.5] * 7, "position_max": [0.4] * 7},

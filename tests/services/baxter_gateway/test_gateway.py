@@ -220,7 +220,7 @@ def test_bad_commands_are_counted_and_never_reach_the_robot(stack: Stack) -> Non
     commands.put(good.model_copy(update={"state_seq": state.seq + 1_000_000}))
     commands.undeclare()
 
-    expected = {"malformed": 1, "validation": 3, "unknown_state": 1}
+    expected = {"malformed": 1, "validation": 2, "wrong_length": 1, "unknown_state": 1}
     new: dict[str, int] = {}
 
     def counted() -> bool:

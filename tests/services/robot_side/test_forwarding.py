@@ -12,7 +12,7 @@ LIMITS = SafetyLimits()
 
 
 def test_a_state_without_a_command_since_the_last_is_a_missed_command_in_torque_mode() -> None:
-    book = Forwarding(0.01)
+    book = Forwarding(0.01, 7)
     book.state_in(0, 0, STILL, LIMITS, torque=False)
     book.state_in(1, 10 * MS, STILL, LIMITS, torque=False)
     assert book.missed_commands == 0, "safe mode misses nothing"
@@ -27,7 +27,7 @@ def test_a_state_without_a_command_since_the_last_is_a_missed_command_in_torque_
 
 def test_overspeed_is_reported_and_counted_in_torque_mode_only() -> None:
     fast = [0.0, 0.0, -1.6, 0.0, 0.0, 0.0, 0.0]  # E0 over its 1.5 rad/s
-    book = Forwarding(0.01)
+    book = Forwarding(0.01, 7)
     assert book.state_in(0, 0, fast, LIMITS, torque=False) is None
     assert book.state_in(1, 10 * MS, fast, LIMITS, torque=True) == 2
     assert book.limit_ticks == {"velocity": 1}
@@ -35,20 +35,20 @@ def test_overspeed_is_reported_and_counted_in_torque_mode_only() -> None:
 
 def test_a_command_is_refused_by_closing_estop_then_its_state_age() -> None:
     limits = SafetyLimits(state_timeout_s=0.01)
-    book = Forwarding(0.001)  # 5 periods = 5 ms < 10 ms: state_timeout_s rules
+    book = Forwarding(0.001, 7)  # 5 periods = 5 ms < 10 ms: state_timeout_s rules
     book.state_in(0, 0, STILL, limits, torque=False)
     assert book.refusal(0, 5 * MS, limits, closing=False, estop=False) is None
     assert book.refusal(0, 20 * MS, limits, closing=False, estop=False) == "stale_state"
     assert book.refusal(1, 5 * MS, limits, closing=False, estop=False) == "unknown_state"
     assert book.refusal(0, 5 * MS, limits, closing=False, estop=True) == "estop_latched"
     assert book.refusal(0, 5 * MS, limits, closing=True, estop=True) == "shutting_down"
-    slow = Forwarding(0.01)  # a 100 Hz robot: fresh for 5 periods, 50 ms
+    slow = Forwarding(0.01, 7)  # a 100 Hz robot: fresh for 5 periods, 50 ms
     assert slow.fresh_s(limits) == 0.05
 
 
 def test_the_rate_limit_starts_from_zero_one_state_period_before_torque_mode() -> None:
     limits = SafetyLimits(effort_rate_max=[1000.0] * 7)  # 10 Nm per 10 ms period
-    book = Forwarding(0.01)
+    book = Forwarding(0.01, 7)
     first, acted = book.saturated([50.0] * 7, limits, STILL, 0, torque=False)
     assert first[0] == 10.0 and "rate" in acted
     book.sent(first, acted, 0)

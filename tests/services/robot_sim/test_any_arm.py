@@ -1,5 +1,5 @@
 """``bioimp sim --model``: the sim serves its description, and the unchanged controller closes
-the loop on other 7-joint arms (real router, sim and controller processes)."""
+the loop on other arms, 7 joints or 6 (real router, sim and controller processes)."""
 
 from __future__ import annotations
 
@@ -17,12 +17,12 @@ from schemas import keys
 from schemas.description import RobotDescription
 from schemas.messages import AdaptationState, Perturbation, Vec3
 from schemas.presets import (
-    PANDA_ERROR_AT_CAP_RAD,
-    PANDA_ETA_ZETA,
-    PANDA_K_RANGE,
+    RULE_CAP_NM,
+    RULE_ERROR_AT_CAP_RAD,
+    RULE_ETA_ZETA,
+    RULE_K_RANGE,
     preset,
 )
-from schemas.robot import EFFORT_LIMIT
 from tests.support import Proc, wait_until
 
 ROBOT = "any-arm"
@@ -33,7 +33,7 @@ def sim(procs: Callable[..., Proc], router: str, *args: str) -> Proc:
     return procs("sim", "--connect", router, "--robot", ROBOT, *args, name="sim")
 
 
-@pytest.mark.parametrize("arm", ["baxter-left", "baxter-right", "panda"])
+@pytest.mark.parametrize("arm", ["baxter-left", "baxter-right", "panda", "ur5"])
 def test_the_sim_serves_the_description_of_its_model(
     procs: Callable[..., Proc], router: str, session: zenoh.Session, arm: str
 ) -> None:
@@ -57,7 +57,6 @@ def test_the_sim_serves_the_description_of_its_model(
     [
         (("--model", "panda", "--scenario", "disturbance"), "Baxter left's geometry"),
         (("--model", "baxter-right", "--scenario", "sawing"), "Baxter left's geometry"),
-        (("--model", "ur5"), "model ur5 has 6 joints"),
         (("--model", "no/such/arm.urdf"), "cannot start the simulation"),
     ],
 )
@@ -70,25 +69,22 @@ def test_the_sim_refuses_what_a_model_cannot_run(
     assert message in proc.output
 
 
-def test_the_panda_preset_follows_its_rule() -> None:
-    """schemas/presets.py's PANDA from the model (docs/controller.md "Presets for other arms")."""
-    arm = model("panda")
+@pytest.mark.parametrize("arm_name", ["panda", "ur5"])
+def test_the_preset_of_another_arm_follows_the_rule(arm_name: str) -> None:
+    """schemas/presets.py's PANDA and UR5 from the models (docs/controller.md "Presets for
+    other arms")."""
+    arm = model(arm_name)
     inertia = np.diag(Dynamics(arm).mass_matrix(np.array(arm.default_posture)))
-    cap = np.minimum(arm.effort_max, EFFORT_LIMIT)
-    k_max = cap / PANDA_ERROR_AT_CAP_RAD
-    gains, paper = preset("panda"), preset("disturbance")
-    eta = [float(f"{e:.2g}") for e in 2 * PANDA_ETA_ZETA * np.sqrt(inertia)]
+    cap = np.minimum(arm.effort_max, RULE_CAP_NM)
+    k_max = cap / RULE_ERROR_AT_CAP_RAD
+    gains, paper = preset(arm_name), preset("disturbance")
+    eta = [float(f"{e:.2g}") for e in 2 * RULE_ETA_ZETA * np.sqrt(inertia)]
     assert gains.eta == eta
     assert gains.k_max == pytest.approx(k_max)
-    assert gains.k_min == pytest.approx(k_max / PANDA_K_RANGE)
+    assert gains.k_min == pytest.approx(k_max / RULE_K_RANGE)
     assert gains.beta == pytest.approx(k_max / 200.0)
-    assert (gains.pi, gains.delta, gains.alpha, gains.a, gains.b) == (
-        paper.pi,
-        paper.delta,
-        paper.alpha,
-        paper.a,
-        paper.b,
-    )
+    assert (gains.pi, gains.delta, gains.a, gains.b) == (paper.pi, paper.delta, paper.a, paper.b)
+    assert gains.alpha == paper.alpha[: arm.n]
     assert gains.q_desired is None
 
 
@@ -106,7 +102,11 @@ class Adaptation:
 
 @pytest.mark.parametrize(
     ("arm", "gains", "link"),
-    [("baxter-right", "disturbance", "right_wrist"), ("panda", "panda", "panda_link7")],
+    [
+        ("baxter-right", "disturbance", "right_wrist"),
+        ("panda", "panda", "panda_link7"),
+        ("ur5", "ur5", "wrist_3_link"),  # 6 joints: length-n messages end to end
+    ],
 )
 def test_the_unchanged_controller_holds_and_stiffens_on_another_arm(
     procs: Callable[..., Proc],
@@ -139,5 +139,6 @@ def test_the_unchanged_controller_holds_and_stiffens_on_another_arm(
     assert np.array([a.stiffness for a in before]).max(axis=0) == pytest.approx(k_min, rel=0.05)
     during = np.array([a.stiffness for a in runs if a.state_seq > at]).max(axis=0)
     assert (during > 3.0 * k_min).any(), f"stiffens under the push: K peaks {during.round(1)}"
-    caps = np.minimum(model(arm).effort_max, EFFORT_LIMIT)
+    assert {len(a.torque) for a in runs} == {model(arm).n}
+    caps = np.array(model(arm).effort_max)
     assert (np.abs([a.torque for a in runs]) <= caps + 1e-9).all(), "within the arm's caps"

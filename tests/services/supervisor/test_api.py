@@ -83,7 +83,7 @@ def test_gains_with_unstable_damping_are_422_naming_the_field(api: httpx.Client,
     body = res.json()
     assert body["error"] == "validation"
     assert [(f["field"], f["type"]) for f in body["fields"]] == [("eta.6", "unstable")]
-    assert "joint w2" in body["detail"] and "1000 Hz" in body["detail"]
+    assert "joint left_w2" in body["detail"] and "1000 Hz" in body["detail"]
     assert bus.controller_gains() == before
 
 
