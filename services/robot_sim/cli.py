@@ -95,8 +95,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--model",
         metavar="NAME|PATH.urdf",
         help=f"the arm: one of {', '.join(MODEL_NAMES)} or a PATH.urdf (default baxter-left, the "
-        "project's figures); the contract's messages carry 7 joints, so 7-joint arms run, and "
-        "the disturbance and sawing scenarios need baxter-left",
+        "project's figures); the contract's messages carry 7 joints, so 7-joint arms run; the "
+        "disturbance scenario runs on any of them (the partner grips the link the last joint "
+        "moves; Baxter right gets the mirrored force), sawing needs baxter-left",
     )
     add_service_arguments(parser)
 

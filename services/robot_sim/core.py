@@ -56,7 +56,7 @@ from bioimp.arm.models import model as arm_model
 from schemas.messages import SafetyLimits, ScenarioName
 from schemas.robot import EFFORT_LIMIT, EFFORT_RATE_LIMIT, JOINT_SUFFIXES
 from services.robot_sim.nonideal import NonIdeal
-from services.robot_sim.scenarios import PartnerSample, Scenario, make_scenario
+from services.robot_sim.scenarios import Disturbance, PartnerSample, Scenario, make_scenario
 
 Mode = Literal["torque", "safe", "estop"]
 
@@ -110,7 +110,8 @@ class ArmSim:
     """One simulated arm with its partner: Baxter's left (the figures, the default) or any
     ``bioimp.arm.models`` model. Not thread-safe: callers serialise.
 
-    A model other than ``baxter-left`` runs the ``none`` scenario on the ideal arm, with the
+    A model other than ``baxter-left`` runs the ``none`` or ``disturbance`` scenario (the
+    partner gripping the link the last joint moves) on the ideal arm, with the
     model's own limits (``limits`` is then only the timeouts: length-n limits come with the
     description wiring)."""
 
@@ -157,11 +158,11 @@ class ArmSim:
             start = self.scenario.start_pose if start is None else start
         else:
             self.model = arm_model(model) if isinstance(model, str) else model
-            if self.scenario.name != "none" or self.nonideal is not None or limits is not None:
+            if self.scenario.name == "sawing" or self.nonideal is not None or limits is not None:
                 raise ValueError(
-                    f"model {self.model.name}: the disturbance and sawing scenarios, the "
-                    "effects and SafetyLimits are built on Baxter left's geometry (model "
-                    "baxter-left); other arms run scenario none, no effects, default limits"
+                    f"model {self.model.name}: the sawing scenario, the effects and "
+                    "SafetyLimits are built on Baxter left's geometry (model baxter-left); "
+                    "other arms run scenario none or disturbance, no effects, default limits"
                 )
             start = self.model.default_posture if start is None else start
         self.n = self.model.n
@@ -177,6 +178,9 @@ class ArmSim:
                 figures_model(self.scenario.tool, self.nonideal.gravity_variant()),
                 start,
             )
+        if isinstance(self.scenario, Disturbance) and not self._figures:
+            gripped = next(name for name, i in self.arm.links.items() if i == self.arm.joints[-1])
+            self.scenario.grip(gripped, mirrored=self.model.joints[-1].startswith("right_"))
         self.scenario.setup(self.arm)
         self.gravity_compensation = gravity_compensation
         inertia = np.diag(self.arm.mass_matrix(start))

@@ -9,7 +9,9 @@ disturbance (Fig. 3 of the paper)
     From 2 s to 16 s the partner grips the wrist and shakes the arm: per world axis a sum of
     12 sinusoids with seeded frequencies in 0.2-1.5 Hz and phases (smooth, band-limited,
     direction-changing), 10 N RMS per axis, magnitude limited to 40 N (a firm one-handed
-    shake), faded in and out over 0.5 s with a raised cosine. Zero before and after.
+    shake), faded in and out over 0.5 s with a raised cosine. Zero before and after. Another
+    arm is gripped at the link its last joint moves (Baxter's wrist, the Panda's link7, the
+    UR5's wrist_3_link); Baxter's right arm, the left's mirror image, gets the mirrored force.
 sawing (Figs. 4-5)
     The arm starts in the sawing posture (schemas.robot.SAWING_POSE, the sawing preset's q0:
     elbow bent, forearm forward). The saw on the hand sits in a guide block on a table whose
@@ -76,6 +78,9 @@ class Scenario:
 class Disturbance(Scenario):
     name = "disturbance"
     link = "left_wrist"
+    """Where the partner grips: Baxter left's wrist; other arms: ``grip``."""
+    signs = np.ones(3)
+    """Per world axis, the force's sign (the mirrored arm is pushed with the mirrored force)."""
     start_s, stop_s, fade_s = 2.0, 16.0, 0.5
     rms_per_axis_n, max_n = 10.0, 40.0
     components = 12
@@ -87,6 +92,12 @@ class Disturbance(Scenario):
         self.phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, self.components))
         # A sum of n unit sinusoids has RMS sqrt(n/2).
         self.gain = self.rms_per_axis_n / math.sqrt(self.components / 2.0)
+
+    def grip(self, link: str, mirrored: bool) -> None:
+        """Shake another arm at ``link``; ``mirrored``: it is the left arm's mirror image through
+        the world's x-z plane (Baxter's right arm), so the force's y is the left's negated."""
+        self.link = link
+        self.signs = np.array([1.0, -1.0, 1.0]) if mirrored else np.ones(3)
 
     def envelope(self, t: float) -> float:
         if t <= self.start_s or t >= self.stop_s:
@@ -104,7 +115,7 @@ class Disturbance(Scenario):
         magnitude = float(np.linalg.norm(force))
         if magnitude > self.max_n:
             force = force * (self.max_n / magnitude)
-        return scale * force
+        return scale * self.signs * force
 
     def apply(self, step: int, arm: ArmHandle) -> PartnerSample:
         t = step * self.dt

@@ -61,5 +61,5 @@ class SimSettings(ServiceSettings):
         min_length=1,
         max_length=500,
         description="The arm: a bioimp.arm.models name (baxter-left, baxter-right, panda, ...) "
-        "or a PATH.urdf; scenarios other than none need baxter-left.",
+        "or a PATH.urdf; sawing needs baxter-left.",
     )

@@ -55,7 +55,7 @@ def test_the_sim_serves_the_description_of_its_model(
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (("--model", "panda", "--scenario", "disturbance"), "Baxter left's geometry"),
+        (("--model", "panda", "--effects", "friction"), "Baxter left's geometry"),
         (("--model", "baxter-right", "--scenario", "sawing"), "Baxter left's geometry"),
         (("--model", "ur5"), "model ur5 has 6 joints"),
         (("--model", "no/such/arm.urdf"), "cannot start the simulation"),
