@@ -6,11 +6,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bioimp.experiments.recording import Recording
+from bioimp.experiments.recording import BAXTER_JOINTS, Recording
 
-JOINTS = ("S0", "S1", "E0", "E1", "W0", "W1", "W2")
+JOINTS = BAXTER_JOINTS
 PROXIMAL = (0, 1, 2, 3)
 WRIST = (4, 5, 6)
+WRIST_JOINTS = 3
+"""Any arm: its last three joints are the wrist, the others proximal (Baxter's S0-E1 and
+W0-W2, the Panda's 1-4 and 5-7, the UR5's shoulder and elbow and wrist 1-3)."""
+
+
+def proximal(rec: Recording) -> tuple[int, ...]:
+    return tuple(range(len(rec.joints) - WRIST_JOINTS))
+
+
+def wrist(rec: Recording) -> tuple[int, ...]:
+    n = len(rec.joints)
+    return tuple(range(n - WRIST_JOINTS, n))
+
+
+def span(rec: Recording, joints: tuple[int, ...]) -> str:
+    """Joints ``joints`` as text: Baxter's proximal ones are S0-E1."""
+    return f"{rec.joints[joints[0]]}-{rec.joints[joints[-1]]}"
+
 SAWING_JOINTS = (1, 3, 5)
 """S1, E1, W1: the pitch joints the cut line is laid along (paper, Fig. 5)."""
 SAWING_OTHERS = (0, 2, 4, 6)
@@ -71,7 +89,7 @@ def between(t: np.ndarray, start: float, end: float) -> np.ndarray:
 
 
 def error_norm(rec: Recording) -> np.ndarray:
-    """(N,) Euclidean norm of the seven joints' posture error, rad."""
+    """(N,) Euclidean norm of the joints' posture error, rad."""
     return np.linalg.norm(rec.error, axis=1)
 
 

@@ -19,17 +19,18 @@ import numpy as np
 
 from bioimp.experiments.analysis import (
     JOINTS,
-    PROXIMAL,
     SAWING_JOINTS,
     SAWING_OTHERS,
-    WRIST,
     Cycle,
     Performance,
     Window,
     between,
     contact_window,
     dominant_frequency,
+    proximal,
     sawing_cycles,
+    span,
+    wrist,
 )
 from bioimp.experiments.recording import Recording
 from schemas.messages import Gains
@@ -171,7 +172,7 @@ def claim_d1(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
     t, k = rec.t[inside], rec.stiffness[inside]
     per_joint: dict[str, dict[str, float | None]] = {}
     passed = True
-    for j in PROXIMAL:
+    for j in proximal(rec):
         left = np.flatnonzero(k[:, j] > k_min[j] + D1_LEFT_MARGIN)
         rise = float(t[left[0]] - window.start) if len(left) else None
         held = 0.0
@@ -186,7 +187,7 @@ def claim_d1(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
             and held >= D1_HELD_FRACTION
         )
         passed &= ok
-        per_joint[JOINTS[j]] = {
+        per_joint[rec.joints[j]] = {
             "rise_s": None if rise is None else _r(rise),
             "held_fraction": _r(held),
             "mean_k": _r(mean_after, 2),
@@ -214,7 +215,7 @@ def claim_d2(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
     t, k = rec.t[after], rec.stiffness[after]
     per_joint: dict[str, float] = {}
     passed = True
-    for j, name in enumerate(JOINTS):
+    for j, name in enumerate(rec.joints):
         above = np.flatnonzero(k[:, j] > k_min[j] + D2_TOLERANCE)
         settle = float(t[above[-1]] - window.end) if len(above) else 0.0
         per_joint[name] = _r(settle, 2)
@@ -231,14 +232,16 @@ def claim_d2(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
 def claim_d3(rec: Recording, window: Window, k_min: np.ndarray) -> Claim:
     inside = between(rec.t, window.start, window.end)
     increase = (rec.stiffness[inside] - k_min).mean(axis=0)
-    proximal = float(increase[list(PROXIMAL)].mean())
-    wrist = float(increase[list(WRIST)].mean())
-    ratio = proximal / wrist if wrist > 1e-9 else float("inf") if proximal > 1e-9 else 0.0
+    near, far = proximal(rec), wrist(rec)
+    proximal_k = float(increase[list(near)].mean())
+    wrist_k = float(increase[list(far)].mean())
+    ratio = proximal_k / wrist_k if wrist_k > 1e-9 else float("inf") if proximal_k > 1e-9 else 0.0
     measured = (
-        f"S0-E1 mean increase {proximal:.1f} Nm/rad, W0-W2 {wrist:.1f} Nm/rad, ratio {ratio:.1f}"
+        f"{span(rec, near)} mean increase {proximal_k:.1f} Nm/rad, {span(rec, far)} "
+        f"{wrist_k:.1f} Nm/rad, ratio {ratio:.1f}"
     )
     values = {
-        "increase_nm_per_rad": {n: _r(v, 2) for n, v in zip(JOINTS, increase, strict=True)},
+        "increase_nm_per_rad": {n: _r(v, 2) for n, v in zip(rec.joints, increase, strict=True)},
         "ratio": _r(ratio, 2) if np.isfinite(ratio) else None,
     }
     return Claim("D3", D3_STATEMENT, D3_CRITERION, measured, ratio >= D3_RATIO, values)

@@ -20,16 +20,16 @@ import numpy as np
 
 from bioimp.experiments.analysis import (
     JOINTS,
-    PROXIMAL,
     SAWING_JOINTS,
     SAWING_OTHERS,
-    WRIST,
     Cycle,
     Window,
     between,
     contact_window,
     error_norm,
+    proximal,
     sawing_cycles,
+    wrist,
 )
 from bioimp.experiments.claims import Claim
 from bioimp.experiments.recording import Recording
@@ -147,7 +147,8 @@ def claim_d1(rec: Recording, window: Window, gains: Gains) -> Claim:
     t, k, eps = rec.t[inside], rec.stiffness[inside], rec.sliding_error[inside]
     joints: dict[str, dict[str, float | None]] = {}
     margins = []
-    for j in PROXIMAL:
+    near = proximal(rec)
+    for j in near:
         crossed = np.flatnonzero(np.abs(eps[:, j]) > eps_star[j])
         onset = float(t[crossed[0]]) if len(crossed) else None
         rise = None
@@ -161,7 +162,7 @@ def claim_d1(rec: Recording, window: Window, gains: Gains) -> Claim:
         m_rise = _ratio_at_most(rise, t_["rise_max_s"]) if rise is not None else -CAP
         m_mean = _ratio_at_least(mean_k, t_["mean_factor"] * k_min[j])
         margins.append(min(m_rise, m_mean))
-        joints[JOINTS[j]] = {
+        joints[rec.joints[j]] = {
             "eps_threshold": _r(eps_star[j], 4),
             "onset_s": None if onset is None else _r(onset - window.start),
             "rise_after_onset_s": _r(rise),
@@ -169,7 +170,7 @@ def claim_d1(rec: Recording, window: Window, gains: Gains) -> Claim:
             "margin": _r(min(m_rise, m_mean), 4),
         }
     criterion = (
-        f"each of S0 S1 E0 E1: K > K_min + {t_['left_margin_nm_per_rad']:g} within "
+        f"each of {' '.join(rec.joints[j] for j in near)}: K > K_min + {t_['left_margin_nm_per_rad']:g} within "
         f"{t_['rise_max_s']:g} s of |eps| first exceeding the joint's rise threshold eps* "
         f"during the shaking, and mean K from then to the shaking's end >= "
         f"{t_['mean_factor']:g} K_min"
@@ -203,7 +204,7 @@ def claim_d2(rec: Recording, window: Window, gains: Gains, d1: Claim) -> Claim:
     inside = between(rec.t, window.start, window.end)
     rose = [
         j
-        for j in range(len(JOINTS))
+        for j in range(len(rec.joints))
         if rec.stiffness[inside, j].max() > k_min[j] + thresholds()["D1"]["left_margin_nm_per_rad"]
     ]
     after = rec.t > window.end
@@ -211,7 +212,7 @@ def claim_d2(rec: Recording, window: Window, gains: Gains, d1: Claim) -> Claim:
     settle: dict[str, float | None] = {}
     for j in rose:
         above = np.flatnonzero(k[:, j] > k_min[j] + t_["tolerance_nm_per_rad"])
-        settle[JOINTS[j]] = float(t[above[-1]] - window.end) if len(above) else 0.0
+        settle[rec.joints[j]] = float(t[above[-1]] - window.end) if len(above) else 0.0
     if not d1.passed:
         margin = -CAP
         measured = "D1 does not hold (nothing to relax from); for information: " + (
@@ -236,18 +237,19 @@ def claim_d3(rec: Recording, window: Window, gains: Gains) -> Claim:
     t_ = thresholds()["D3"]
     inside = between(rec.t, window.start, window.end)
     rise = (rec.stiffness[inside] - np.asarray(gains.k_min)).mean(axis=0)
-    smallest = float(min(rise[j] for j in PROXIMAL))
-    largest = float(max(rise[j] for j in WRIST))
+    near, far = proximal(rec), wrist(rec)
+    smallest = float(min(rise[j] for j in near))
+    largest = float(max(rise[j] for j in far))
     m_rel = _ratio_at_least(smallest, t_["factor"] * largest) if largest > 1e-9 else CAP
     margin = min(m_rel, _ratio_at_least(smallest, t_["min_rise_nm_per_rad"]))
-    sj = JOINTS[min(PROXIMAL, key=lambda j: rise[j])]
-    lj = JOINTS[max(WRIST, key=lambda j: rise[j])]
+    sj = rec.joints[min(near, key=lambda j: rise[j])]
+    lj = rec.joints[max(far, key=lambda j: rise[j])]
     criterion = (
         f"smallest proximal mean rise of K over the shaking >= {t_['factor']:g} x the largest "
         f"wrist one, and >= {t_['min_rise_nm_per_rad']:g} Nm/rad"
     )
     measured = f"smallest proximal {sj} {smallest:.2f}, largest wrist {lj} {largest:.2f} Nm/rad"
-    values = {"rise_nm_per_rad": {n: _r(v, 3) for n, v in zip(JOINTS, rise, strict=True)}}
+    values = {"rise_nm_per_rad": {n: _r(v, 3) for n, v in zip(rec.joints, rise, strict=True)}}
     return _claim("D3", criterion, measured, margin, values)
 
 

@@ -2,6 +2,7 @@
 
   bioimp experiment disturbance [--seed N | --seeds N] [--duration-s S] [--out DIR] [--controls]
   bioimp experiment sawing      [--ideal | --effects LIST] [--no-ablation] [--gains FILE.json] ...
+  bioimp experiment disturbance --model baxter-right|panda|ur5|PATH.urdf ...
 
 Launches the real distributed stack as separate processes on a private Zenoh router: the
 recorder, the controller (the experiment's preset), and the sim in lockstep with the
@@ -11,6 +12,7 @@ recorder take the others. When the sim's duration is over everything is stopped,
 MCAP is analysed and DIR (default runs/<experiment>-<timestamp>/) receives run.mcap, the
 figures (PNG), summary.json and report.md with every claim, its measured value and verdict.
 Exit code 0 when every claim holds, 1 when one fails, 3 when the stack itself failed.
+The paper's claims are about Baxter (bioimp.experiments.arms); another arm's report says so.
 """
 
 from __future__ import annotations
@@ -21,13 +23,16 @@ import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from pydantic import Field
 
 from bioimp.runtime.cli import add_old_spelling, keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import CommandSettings
 from schemas.presets import EXPERIMENT_NAMES, PRESET_NAMES, ExperimentName, PresetName
+
+if TYPE_CHECKING:
+    from bioimp.experiments.arms import ExperimentArm
 
 EXPERIMENTS = EXPERIMENT_NAMES  # each experiment is named after the preset it runs
 
@@ -54,6 +59,12 @@ class ExperimentSettings(CommandSettings):
     rate_hz: float = Field(
         default=1000.0, ge=50.0, le=5000.0, description="Control rate of sim and controller, Hz."
     )
+    model: str = Field(
+        default="baxter-left",
+        min_length=1,
+        max_length=500,
+        description="The arm: baxter-left, baxter-right, panda, ur5 or a PATH.urdf.",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -74,9 +85,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="output directory (default runs/<experiment>-<timestamp>/)",
     )
     parser.add_argument(
+        "--model",
+        metavar="NAME|PATH.urdf",
+        help="the arm: baxter-left (default: the paper's arm, the project's figures), "
+        "baxter-right (the mirrored arm, shaken with the mirrored force), panda, ur5 or a "
+        "PATH.urdf. The paper's claims are about Baxter (left and right); on another arm the "
+        "report shows the same figures and verdicts, labelled as not the paper's arm. Arms "
+        "other than baxter-left run the ideal arm (--ideal); sawing runs on baxter-left only "
+        "(it needs the saw's tool frame, which only that model carries); ur5 (6 joints) "
+        "needs length-n messages",
+    )
+    parser.add_argument(
         "--preset",
         choices=PRESET_NAMES,
-        help="gain preset the controller starts with (default: the experiment's own)",
+        help="gain preset the controller starts with (default: the experiment's own): "
+        "disturbance or sawing on baxter-left and baxter-right, panda on panda; other arms "
+        "have none, their gains follow the rule of docs/controller.md \"Presets for other "
+        "arms\"",
     )
     parser.add_argument(
         "--gains",
@@ -146,16 +171,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(parsed: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
+    from bioimp.experiments.arms import ArmRefused, experiment_arm
     from bioimp.experiments.experiment import DEFAULT_DURATION_S, reanalyse
     from bioimp.experiments.launcher import StackError
     from bioimp.runtime.service import setup_logging, stop_on_signals
     from schemas.messages import Gains, Tank
-    from schemas.presets import preset
 
     settings = settings_from_args(ExperimentSettings, parsed)
     keep_env_to_self(ExperimentSettings)
     experiment = parsed.experiment
     setup_logging("info", "experiment")
+    if settings.analyse is None:
+        try:
+            arm = experiment_arm(_model_name(settings.model), experiment)
+            preset_name = arm.preset_for(experiment, settings.preset)
+        except ArmRefused as exc:
+            print(f"bioimp experiment: {exc}", file=sys.stderr)
+            return 2
     gains = None
     if settings.gains is not None:
         try:
@@ -163,8 +195,10 @@ def run(parsed: argparse.Namespace) -> int:
         except (OSError, ValidationError) as exc:
             print(f"bioimp experiment: cannot use --gains {settings.gains}: {exc}", file=sys.stderr)
             return 2
-    if settings.tank:
-        base = gains if gains is not None else preset(settings.preset or experiment)
+    elif settings.analyse is None and preset_name is None:
+        gains = arm.gains(None)  # the rule's, set through the gains queryable
+    if settings.tank and settings.analyse is None:
+        base = gains if gains is not None else arm.gains(preset_name)
         gains = base.model_copy(update={"tank": Tank()})
     duration = (
         settings.duration_s if settings.duration_s is not None else DEFAULT_DURATION_S[experiment]
@@ -177,9 +211,14 @@ def run(parsed: argparse.Namespace) -> int:
         return _conclude(experiment, settings.analyse, reanalyse(settings.analyse), started)
     from services.robot_sim.nonideal import parse_effects
 
-    effects = "none" if settings.ideal else (settings.effects or "all")
+    figures = arm.name == "baxter-left"  # the non-ideal arm is built on its figures
+    effects = "none" if settings.ideal else (settings.effects or ("all" if figures else "none"))
     try:
-        parse_effects(effects)
+        if parse_effects(effects) and not figures:
+            raise ValueError(
+                f"the non-ideal arm is built on Baxter left's figures; --model {arm.name} runs "
+                "the ideal arm (--ideal)"
+            )
     except ValueError as exc:
         print(f"bioimp experiment: --effects: {exc}", file=sys.stderr)
         return 2
@@ -206,6 +245,8 @@ def run(parsed: argparse.Namespace) -> int:
                     gains,
                     effects,
                     stop,
+                    arm,
+                    preset_name,
                 )
             except StackError as exc:
                 print(f"bioimp experiment: seed {seed}: the stack failed: {exc}", file=sys.stderr)
@@ -241,6 +282,8 @@ def _one(
     gains: Any,
     effects: str,
     stop: threading.Event,
+    arm: ExperimentArm,
+    preset_name: PresetName | None,
 ) -> dict[str, Any]:
     from bioimp.experiments.experiment import run_experiment
 
@@ -249,12 +292,20 @@ def _one(
         seed=seed,
         duration=duration,
         out_dir=out,
-        preset_name=settings.preset or experiment,
+        # An arm without a stored preset starts from the disturbance one; its rule's gains are
+        # set over it before the first state.
+        preset_name=preset_name or "disturbance",
         gains=gains,
+        arm=arm,
         ablation=settings.ablation,
         stop=stop,
         label=", ".join(
             ([f"gains from {settings.gains.name}"] if settings.gains is not None else [])
+            + (
+                [f"{arm.name}, gains by the rule for other arms"]
+                if preset_name is None and settings.gains is None
+                else []
+            )
             + (["energy tank"] if settings.tank else [])
         )
         or None,
@@ -264,11 +315,20 @@ def _one(
     )
 
 
+def _model_name(name: str) -> str:
+    """A PATH.urdf made absolute: the sim process resolves it too."""
+    return str(Path(name).resolve()) if name.endswith(".urdf") else name
+
+
 def _conclude(experiment: str, out: Path, summary: dict[str, Any], started: float) -> int:
     for claim in summary["claims"]:
         print(f"  {claim['id']}: {claim['verdict']:4}  {claim['measured']}")
+    arm = summary["config"].get("arm") or {"paper": True}
+    model = summary["config"].get("model")
     print(
-        f"{experiment}: {'all claims hold' if summary['passed'] else 'SOME CLAIMS FAIL'}; "
+        f"{experiment}"
+        + ("" if arm["paper"] else f" on {model} (not the paper's arm)")
+        + f": {'all claims hold' if summary['passed'] else 'SOME CLAIMS FAIL'}; "
         f"report {out / 'report.md'} ({time.monotonic() - started:.0f} s)"
     )
     return 0 if summary["passed"] else 1

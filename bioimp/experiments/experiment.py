@@ -13,6 +13,7 @@ from typing import Any, Final, TextIO
 
 from mcap.reader import make_reader
 
+from bioimp.experiments.arms import ExperimentArm, experiment_arm
 from bioimp.experiments.claims_v2 import CONTROLS, control_gains
 from bioimp.experiments.launcher import StackConfig, run_stack
 from bioimp.experiments.report import RunResult, build
@@ -101,8 +102,12 @@ def run_experiment(
     rate_hz: float = 1000.0,
     effects: str = "none",
     controls: bool = False,
+    arm: ExperimentArm | None = None,
 ) -> dict[str, Any]:
+    """``arm``: the arm to run on (default baxter-left); ``preset_name`` is the controller's
+    ``--preset`` (``gains``, when given, are set over it before the first state)."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    arm = arm or experiment_arm("baxter-left", experiment)
     base = gains if gains is not None else preset(preset_name)
     runs: dict[str, RunResult] = {}
     for name, variant in variants(base, ablation, controls).items():
@@ -119,8 +124,14 @@ def run_experiment(
             gains=None if variant == preset(preset_name) else variant,
             rate_hz=rate_hz,
             effects=effects,
+            robot=arm.robot,
+            model=arm.name,
         )
-        say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
+        say(
+            f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed}"
+            + ("" if arm.name == "baxter-left" else f", arm {arm.name}")
+            + ")"
+        )
         load_average = round(os.getloadavg()[0], 2)
         stack = run_stack(config, stop, ProgressBar(f"{experiment} [{name}]"))
         runs[name] = RunResult(
@@ -145,6 +156,9 @@ def run_experiment(
         "rate_hz": rate_hz,
         "effects": effects,
         "controls": controls,
+        "model": arm.name,
+        "robot": arm.robot,
+        "arm": {"title": arm.title, "paper": arm.paper, "joints": list(arm.arm.joints)},
     }
     return build(out_dir, experiment, config_out, runs)
 

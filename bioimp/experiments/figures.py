@@ -1,6 +1,6 @@
 """The paper's figures from a recording (matplotlib, Agg: no display needed).
 
-Fig. 3 (disturbance): one panel per joint S0..W2, each with joint angle (and q0), measured
+Fig. 3 (disturbance): one panel per joint (Baxter's S0..W2; another arm's own), each with joint angle (and q0), measured
 torque and learned stiffness against time, the shaking shaded. Fig. 5 (sawing): the involved
 joints S1 E1 W1, then the others together, then the saw's displacement and the partner's
 force, the pull half of every cycle shaded.
@@ -65,7 +65,7 @@ def _joint_row(
     stiffness.axhline(k_min, color="0.5", lw=0.6, ls=":")
     # From 0, so a K that stays at K_min reads as flat instead of filling the panel with noise.
     stiffness.set_ylim(0.0, max(2.0 * k_min, float(rec.stiffness[:, j].max()) * 1.08))
-    angle.set_ylabel(f"{JOINTS[j]}\nangle (rad)")
+    angle.set_ylabel(f"{rec.joints[j]}\nangle (rad)")
     torque.set_ylabel("torque (Nm)")
     stiffness.set_ylabel("K (Nm/rad)")
     for ax in axes:
@@ -77,8 +77,11 @@ def _joint_row(
 def disturbance_figure(
     rec: Recording, window: Window | None, k_min: Sequence[float], path: Path, title: str
 ) -> Path:
-    fig, axes = plt.subplots(7, 3, figsize=(13, 16), sharex=True, constrained_layout=True)
-    for j in range(7):
+    n = len(rec.joints)
+    fig, axes = plt.subplots(
+        n, 3, figsize=(13, 16 * n / 7), sharex=True, constrained_layout=True, squeeze=False
+    )
+    for j in range(n):
         _joint_row(axes[j], rec, j, window, (), k_min[j])
     axes[0][0].legend(loc="upper right", fontsize=7)
     axes[0][0].set_title("joint angle")

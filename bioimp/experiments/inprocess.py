@@ -12,11 +12,12 @@ from typing import Any, cast
 
 import numpy as np
 
+from bioimp.experiments.arms import experiment_arm
 from bioimp.experiments.claims_v2 import CONTROLS, control_gains, evaluate_v2
 from bioimp.experiments.experiment import DEFAULT_DURATION_S, fixed
-from bioimp.experiments.recording import Recording
+from bioimp.experiments.recording import Recording, joint_labels
 from schemas.messages import Gains
-from schemas.presets import PRESET_NAMES, ExperimentName, preset
+from schemas.presets import PRESET_NAMES, ExperimentName
 from services.controller.law import BiomimeticLaw
 from services.robot_sim.core import ArmSim
 from services.robot_sim.nonideal import parse_effects
@@ -26,13 +27,21 @@ SCENARIO_EVERY = 10
 
 
 def run(
-    experiment: ExperimentName, gains: Gains, seconds: float, seed: int = 1, effects: str = "all"
+    experiment: ExperimentName,
+    gains: Gains,
+    seconds: float,
+    seed: int = 1,
+    effects: str = "all",
+    model: str = "baxter-left",
 ) -> Recording:
-    sim = ArmSim(experiment, seed=seed, effects=parse_effects(effects))
+    """``model``: the arm (bioimp.experiments.arms; other than baxter-left, effects none)."""
+    sim = ArmSim(experiment, seed=seed, effects=parse_effects(effects), model=model)
     try:
         law = BiomimeticLaw(gains)
+        if gains.q_desired is None:  # hold where the arm starts, as the controller does
+            law.latch(sim.measured[0].tolist())
         n = round(seconds / sim.period_s) + 1
-        cols = {k: np.empty((n, 7)) for k in ("q", "e", "q0", "k", "tau", "u", "eps")}
+        cols = {k: np.empty((n, sim.n)) for k in ("q", "e", "q0", "k", "tau", "u", "eps")}
         t = np.empty(n)
         scen_t, phase, force, saw, cycle = [], [], [], [], []
         for i in range(n):
@@ -67,21 +76,33 @@ def run(
             force=np.asarray(force, dtype=float).reshape(-1, 3),
             saw_position=np.asarray(saw, dtype=float),
             cycle=np.asarray(cycle, dtype=int),
+            joints=joint_labels(list(sim.model.joints)),
         )
     finally:
         sim.close()
 
 
 def run_seed(
-    experiment: ExperimentName, seed: int, seconds: float, effects: str = "all", controls: bool = True
+    experiment: ExperimentName,
+    seed: int,
+    seconds: float,
+    effects: str = "all",
+    controls: bool = True,
+    model: str = "baxter-left",
 ) -> dict[str, Any]:
     """Claims v2 of one seed (with the fixed-K runs and, with ``controls``, the controls),
-    shaped like ``summary.json``'s claims/controls parts for ``stats.aggregate``."""
-    gains = preset(experiment)
+    shaped like ``summary.json``'s claims/controls parts for ``stats.aggregate``; ``model``'s
+    gains as ``bioimp experiment --model`` chooses them."""
+    arm = experiment_arm(model, experiment)
+    gains = arm.gains(arm.preset_for(experiment))
+
+    def one(g: Gains) -> Recording:
+        return run(experiment, g, seconds, seed, effects, model)
+
     recs = {
-        "adaptive": run(experiment, gains, seconds, seed, effects),
-        "fixed_k_min": run(experiment, fixed(gains, gains.k_min), seconds, seed, effects),
-        "fixed_k_max": run(experiment, fixed(gains, gains.k_max), seconds, seed, effects),
+        "adaptive": one(gains),
+        "fixed_k_min": one(fixed(gains, gains.k_min)),
+        "fixed_k_max": one(fixed(gains, gains.k_max)),
     }
     ref = {k: recs[k] for k in ("fixed_k_min", "fixed_k_max")}
     claims = evaluate_v2(experiment, recs["adaptive"], gains, ref)
@@ -90,14 +111,20 @@ def run_seed(
         rec = (
             recs["fixed_k_min"]
             if control == "kfixed"
-            else run(experiment, control_gains(gains, control), seconds, seed, effects)
+            else one(control_gains(gains, control))
         )
         judged[control] = {
             c.id: {"verdict": "pass" if c.passed else "FAIL", "margin": c.values.get("margin")}
             for c in evaluate_v2(experiment, rec, gains, ref)
         }
     return {
-        "config": {"effects": effects, "duration_s": seconds, "seed": seed, "in_process": True},
+        "config": {
+            "effects": effects,
+            "duration_s": seconds,
+            "seed": seed,
+            "in_process": True,
+            "model": model,
+        },
         "claims": [c.as_dict() for c in claims],
         "controls": judged,
     }

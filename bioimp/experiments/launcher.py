@@ -114,6 +114,8 @@ class StackConfig:
     """Control rate of sim and controller (the paper's is 1000)."""
     effects: str = "none"
     """The sim's non-ideal arm and partner (``bioimp sim --effects``; none: the ideal ones)."""
+    model: str = "baxter-left"
+    """The sim's arm (``bioimp sim --model``)."""
 
 
 Progress = Callable[[float, float], None]
@@ -217,6 +219,7 @@ def run_stack(
                 f"{LOCKSTEP_COMMAND_WAIT_S:g}",
                 "--effects",
                 config.effects,
+                *(() if config.model == "baxter-left" else ("--model", config.model)),
                 *connect,
                 *direct,
                 chain=True,

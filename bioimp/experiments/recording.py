@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import NonSeekingReader, make_reader
 
+BAXTER_JOINTS = ("S0", "S1", "E0", "E1", "W0", "W1", "W2")
+"""How the figures and claims name Baxter's joints (left_s0 or right_s0 is S0)."""
+
 _SUFFIXES = (
     "joint_state",
     "joint_command",
@@ -29,19 +32,19 @@ class Recording:
     received: np.ndarray
     """(N,) when the recorder received each JointState (MCAP log time), s since the first."""
     position: np.ndarray
-    """(N, 7) joint angle q, rad."""
+    """(N, n) joint angle q, rad (n = len(joints), 7 for Baxter)."""
     effort: np.ndarray
-    """(N, 7) measured joint torque, Nm."""
+    """(N, n) measured joint torque, Nm."""
     q_desired: np.ndarray
-    """(N, 7) posture q0 the law held, rad."""
+    """(N, n) posture q0 the law held, rad."""
     stiffness: np.ndarray
-    """(N, 7) learned stiffness K, Nm/rad."""
+    """(N, n) learned stiffness K, Nm/rad."""
     torque: np.ndarray
-    """(N, 7) commanded torque tau after saturation, Nm."""
+    """(N, n) commanded torque tau after saturation, Nm."""
     feedforward: np.ndarray
-    """(N, 7) learned feedforward u, Nm."""
+    """(N, n) learned feedforward u, Nm."""
     sliding_error: np.ndarray
-    """(N, 7) the law's sliding error eps = pi (e + delta e_dot), rad."""
+    """(N, n) the law's sliding error eps = pi (e + delta e_dot), rad."""
     scenario_t: np.ndarray
     """(M,) simulated time of each ScenarioState, s."""
     phase: list[str]
@@ -55,10 +58,12 @@ class Recording:
     """Messages per stream: joint_state, joint_command, adaptation, scenario, unmatched."""
     seq_gaps: dict[str, int] = field(default_factory=dict)
     """Messages missing from each stream's seq sequence, as seen in the file."""
+    joints: tuple[str, ...] = BAXTER_JOINTS
+    """The joints' labels, one per column (``joint_labels`` of the states' names)."""
 
     @property
     def error(self) -> np.ndarray:
-        """(N, 7) posture error q0 - q, rad."""
+        """(N, n) posture error q0 - q, rad."""
         return self.q_desired - self.position
 
     @property
@@ -70,6 +75,13 @@ class Recording:
         """Simulated over wall time between the first and the last state received."""
         wall = float(self.received[-1]) if len(self.received) > 1 else 0.0
         return self.duration / wall if wall > 0 else 0.0
+
+
+def joint_labels(names: list[str]) -> tuple[str, ...]:
+    """Baxter's S0..W2 for either arm's joint names, any other arm's names as they are."""
+    suffixes = tuple(name.split("_", 1)[-1].upper() for name in names)
+    baxter = suffixes == BAXTER_JOINTS and all(n.split("_")[0] in ("left", "right") for n in names)
+    return BAXTER_JOINTS if baxter else tuple(names)
 
 
 def _stream(topic: str) -> str | None:
@@ -106,6 +118,7 @@ def _gaps(seqs: list[int]) -> int:
 
 def load(path: Path, robot: str = "baxter-left") -> Recording:
     states: dict[int, tuple[float | None, int, list[float], list[float], int]] = {}
+    names: list[str] = []
     adaptation: dict[int, dict[str, list[float]]] = {}
     scenario: list[dict] = []  # type: ignore[type-arg]
     command_seqs: list[int] = []
@@ -119,6 +132,7 @@ def load(path: Path, robot: str = "baxter-left") -> Recording:
             continue
         msg = json.loads(message.data)
         if kind == "joint_state":
+            names = names or msg.get("name", [])
             states[msg["seq"]] = (
                 msg.get("sim_time"),
                 msg["stamp_ns"],
@@ -185,4 +199,5 @@ def load(path: Path, robot: str = "baxter-left") -> Recording:
             "adaptation": _gaps(adaptation_seqs),
             "scenario": _gaps([m["seq"] for m in scenario]),
         },
+        joints=joint_labels(names) if names else BAXTER_JOINTS,
     )

@@ -18,6 +18,7 @@ from bioimp.experiments.claims import Claim, ablation_claim, disturbance_claims,
 from bioimp.experiments.claims_v2 import evaluate_v2, thresholds
 from bioimp.experiments.figures import ablation_figure, disturbance_figure, sawing_figure
 from bioimp.experiments.recording import Recording
+from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import Gains
 from schemas.presets import PresetName
 
@@ -88,7 +89,7 @@ def build(
     recordings = recordings or {}
     for name, run in runs.items():
         if name not in recordings:
-            recordings[name] = _load(run.mcap)
+            recordings[name] = _load(run.mcap, config.get("robot", DEFAULT_ROBOT))
     main = runs["adaptive"]
     rec = recordings["adaptive"]
     figure_name = "fig3_disturbance.png" if experiment == "disturbance" else "fig5_sawing.png"
@@ -203,10 +204,10 @@ def build(
     return summary
 
 
-def _load(path: Path) -> Recording:
+def _load(path: Path, robot: str) -> Recording:
     from bioimp.experiments.recording import load
 
-    return load(path)
+    return load(path, robot)
 
 
 def _effects_text(effects: str) -> str:
@@ -244,13 +245,24 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
     paper = "Fig. 3 (anti-disturbance test)" if experiment == "disturbance" else "Fig. 5 (sawing)"
     main = summary["runs"]["adaptive"]
     verdict = "all claims hold" if summary["passed"] else "SOME CLAIMS FAIL"
+    arm = config.get("arm") or {"title": "the simulated Baxter left arm", "paper": True}
+    does = "Reproduces" if arm["paper"] else "Runs the scenario of"
     lines = [
         f"# bioimp experiment: {experiment}",
         "",
-        f"Reproduces the paper's {paper} on the simulated Baxter left arm, with the real "
+        f"{does} the paper's {paper} on {arm['title']}, with the real "
         "distributed stack (router, sim in lockstep, controller, recorder as separate processes).",
         "",
-        f"- **Verdict: {verdict}** ({sum(c.passed for c in claims)}/{len(claims)} pass)",
+        (
+            "The claims are the paper's: they are about Baxter, the arm this run is on."
+            if arm["paper"]
+            else f"**Not the paper's arm.** The paper's claims are about Baxter; here they are "
+            f"judged on {config.get('model')} with the same thresholds, for comparison: these "
+            "verdicts are not the paper's."
+        ),
+        "",
+        f"- **Verdict: {verdict}** ({sum(c.passed for c in claims)}/{len(claims)} pass)"
+        + ("" if arm["paper"] else f" on {config.get('model')}, not the paper's arm"),
         f"- seed {config.get('seed')}, {main['sim_s']:.1f} s simulated at "
         f"{main['real_time_factor']:.2f}x real time (lockstep; the sim process ran "
         f"{main['wall_s']:.1f} s including start-up; 1-minute load average "
@@ -267,7 +279,8 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         f"(messages {main['integrity']['messages']})",
         f"- arm and partner: {_effects_text(config.get('effects', 'none'))}",
         "",
-        "## Claims (v2, `bioimp/experiments/thresholds_v2.toml`)",
+        "## Claims (v2, `bioimp/experiments/thresholds_v2.toml`)"
+        + ("" if arm["paper"] else f", judged on {config.get('model')}: not the paper's arm"),
         "",
         "| claim | statement | criterion | measured | margin | verdict | controls that must fail it |",
         "|---|---|---|---|---|---|---|",
