@@ -19,7 +19,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from bioimp.experiments.recording import load
 from schemas import preset
+from services.robot_sim.scenarios import Disturbance
 from tests.support import REPO, Proc, wait_until
 
 RUN_TIMEOUT_S = 240.0
@@ -88,6 +92,41 @@ def test_disturbance_reproduces_fig3(procs: Callable[..., Proc], tmp_path: Path)
     assert run["integrity"]["messages"]["ticks"] == 21_001
     report = (out / "report.md").read_text()
     assert "](fig3_disturbance.png)" in report and (out / "fig3_disturbance.png").stat().st_size > 0
+
+
+def test_the_mirrored_right_arm_passes_d1_to_d3(procs: Callable[..., Proc], tmp_path: Path) -> None:
+    """Issue #18's done-when: ``--model baxter-right``, the left test's run (21 s, seed 1, the
+    ideal arm, the paper's disturbance preset) over the same real processes. The thresholds are
+    the left arm's, unchanged (claims.py for v1, thresholds_v2.toml for v2): the right arm is the
+    left's mirror image shaken with the mirrored force, so the same claims must hold on it. One
+    run serves every assertion (CI's time)."""
+    out = tmp_path / "right"
+    code, summary = experiment(
+        procs, out, "disturbance", "--model", "baxter-right", "--duration-s", "21", "--seed", "1",
+        *IDEAL,
+    )  # fmt: skip
+    assert verdicts(summary) == {"D1": "pass", "D2": "pass", "D3": "pass"}, measured(summary)
+    v2 = {k: v for k, v in verdicts(summary, "claims").items() if k in ("D1", "D2", "D3")}
+    assert v2 == {"D1": "pass", "D2": "pass", "D3": "pass"}, measured(summary, "claims")
+    config = summary["config"]
+    assert (config["model"], config["robot"], config["arm"]["paper"]) == (
+        "baxter-right", "baxter-right", True,
+    )  # fmt: skip
+    assert config["arm"]["joints"][0] == "right_s0"
+    run = summary["runs"]["adaptive"]
+    assert run["integrity"]["lossless"] and run["integrity"]["messages"]["ticks"] == 21_001
+    assert run["gains"]["k_max"] == preset("disturbance").k_max  # the paper's preset
+    # What the partner did, as recorded: the left arm's force for the seed with y negated (a
+    # ScenarioState at sim_time t tells the force of the physics step just before t).
+    rec = load(out / "run.mcap", "baxter-right")
+    left = Disturbance(1)
+    steps = np.round(rec.scenario_t / left.dt).astype(int) - 1
+    expected = np.array([left.force_at(max(s, 0) * left.dt) for s in steps]) * [1.0, -1.0, 1.0]
+    assert np.abs(rec.force).max() > 10.0
+    np.testing.assert_allclose(rec.force, expected, atol=1e-9)
+    report = (out / "report.md").read_text()
+    assert "the simulated Baxter right arm" in report and "The claims are the paper's" in report
+    assert (out / "fig3_disturbance.png").stat().st_size > 0
 
 
 def test_sawing_reproduces_fig5(procs: Callable[..., Proc], tmp_path: Path) -> None:

@@ -23,6 +23,7 @@ from schemas.presets import (
     preset,
 )
 from schemas.robot import EFFORT_LIMIT
+from services.robot_sim.core import ArmSim
 from tests.support import Proc, wait_until
 
 ROBOT = "any-arm"
@@ -141,3 +142,30 @@ def test_the_unchanged_controller_holds_and_stiffens_on_another_arm(
     assert (during > 3.0 * k_min).any(), f"stiffens under the push: K peaks {during.round(1)}"
     caps = np.minimum(model(arm).effort_max, EFFORT_LIMIT)
     assert (np.abs([a.torque for a in runs]) <= caps + 1e-9).all(), "within the arm's caps"
+
+
+@pytest.mark.parametrize(
+    ("arm", "link", "signs"),
+    [("baxter-right", "right_wrist", (1.0, -1.0, 1.0)), ("panda", "panda_link7", (1.0, 1.0, 1.0))],
+)
+def test_the_disturbance_grips_the_last_joints_link_and_mirrors_for_the_right_arm(
+    arm: str, link: str, signs: tuple[float, ...]
+) -> None:
+    """The right arm is the left's mirror image through the world's x-z plane (at the same
+    angles its wrist is the left's with y negated), so it is pushed with the left's force, y
+    negated."""
+    left, other = ArmSim("disturbance", seed=3), ArmSim("disturbance", seed=3, model=arm)
+    try:
+        if arm == "baxter-right":
+            assert other.arm.link_pose(link)[0] == pytest.approx(
+                left.arm.link_pose("left_wrist")[0] * np.array(signs), abs=1e-3
+            )
+        while other.sim_time < 5.0:  # into the shaking
+            left.step(None)
+            other.step(None)
+        assert other.partner.link == link and other.partner.phase == "shaking"
+        assert np.linalg.norm(left.partner.force) > 1.0
+        assert other.partner.force == pytest.approx(left.partner.force * np.array(signs))
+    finally:
+        left.close()
+        other.close()
