@@ -292,9 +292,7 @@ def _one(
         seed=seed,
         duration=duration,
         out_dir=out,
-        # An arm without a stored preset starts from the disturbance one; its rule's gains are
-        # set over it before the first state.
-        preset_name=preset_name or "disturbance",
+        preset_name=preset_name,
         gains=gains,
         arm=arm,
         ablation=settings.ablation,
@@ -302,7 +300,7 @@ def _one(
         label=", ".join(
             ([f"gains from {settings.gains.name}"] if settings.gains is not None else [])
             + (
-                [f"{arm.name}, gains by the rule for other arms"]
+                [f"{arm.arm.name}, gains by the rule for other arms"]
                 if preset_name is None and settings.gains is None
                 else []
             )

@@ -93,7 +93,7 @@ def run_experiment(
     seed: int,
     duration: float,
     out_dir: Path,
-    preset_name: str,
+    preset_name: str | None,
     gains: Gains | None,
     ablation: bool,
     stop: threading.Event,
@@ -105,10 +105,13 @@ def run_experiment(
     arm: ExperimentArm | None = None,
 ) -> dict[str, Any]:
     """``arm``: the arm to run on (default baxter-left); ``preset_name`` is the controller's
-    ``--preset`` (``gains``, when given, are set over it before the first state)."""
+    ``--preset`` (``gains``, when given, are set over it before the first state); None for an
+    arm without one: the controller starts from the disturbance preset and ``gains`` (the
+    rule's) are set over it."""
     out_dir.mkdir(parents=True, exist_ok=True)
     arm = arm or experiment_arm("baxter-left", experiment)
-    base = gains if gains is not None else preset(preset_name)
+    start = preset_name or "disturbance"
+    base = gains if gains is not None else preset(start)
     runs: dict[str, RunResult] = {}
     for name, variant in variants(base, ablation, controls).items():
         mcap = out_dir / ("run.mcap" if name == "adaptive" else f"run-{name}.mcap")
@@ -116,16 +119,17 @@ def run_experiment(
             scenario=experiment,
             seed=seed,
             duration_s=duration,
-            preset=preset_name,
+            preset=start,
             mcap=mcap,
             log_dir=out_dir / "logs" / name,
             # The preset as the controller loads it needs no set; anything else goes through
             # the gains queryable before the first state.
-            gains=None if variant == preset(preset_name) else variant,
+            gains=None if variant == preset(start) else variant,
             rate_hz=rate_hz,
             effects=effects,
             robot=arm.robot,
             model=arm.name,
+            latch_posture=variant.q_desired is None,
         )
         say(
             f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed}"

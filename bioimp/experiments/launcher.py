@@ -116,6 +116,9 @@ class StackConfig:
     """The sim's non-ideal arm and partner (``bioimp sim --effects``; none: the ideal ones)."""
     model: str = "baxter-left"
     """The sim's arm (``bioimp sim --model``)."""
+    latch_posture: bool = False
+    """The controller holds the posture found at activation (``--latch-posture``), not its
+    preset's q0: for gains whose q_desired is null (a gains set keeps the q0 the law holds)."""
 
 
 Progress = Callable[[float, float], None]
@@ -189,6 +192,7 @@ def run_stack(
                 "--rate-hz",
                 f"{config.rate_hz:g}",
                 "--no-realtime",
+                *(("--latch-posture",) if config.latch_posture else ()),
                 *connect,
                 *direct,
                 chain=True,

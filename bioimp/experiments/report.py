@@ -272,7 +272,8 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         + "; "
         + _placement(main.get("cpus", {}))
         + ")",
-        f"- gains: preset `{config.get('preset')}`"
+        "- gains: "
+        + (f"preset `{config['preset']}`" if config.get("preset") else "no stored preset")
         + (f", {config['label']}" if config.get("label") else "")
         + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",
         f"- recording: `{main['mcap']}`, lossless: {main['integrity']['lossless']} "

@@ -14,6 +14,7 @@ import pytest
 from bioimp.arm.models import model
 from bioimp.experiments import inprocess
 from bioimp.experiments.arms import ArmRefused, experiment_arm, rule_gains
+from bioimp.experiments.recording import load
 from bioimp.experiments.report import RunResult, build
 from schemas.presets import preset
 from tests.support import Proc, wait_until
@@ -53,6 +54,34 @@ def test_an_arm_that_cannot_run_the_experiment_is_refused_with_the_reason(
 ) -> None:
     with pytest.raises(ArmRefused, match=reason):
         experiment_arm(name, experiment)  # type: ignore[arg-type]
+
+
+def test_a_rule_arm_holds_its_own_posture_over_the_stack(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    """A PATH.urdf arm has no preset: the rule's gains (q_desired null) are set over the
+    controller's start preset and the controller starts latched, so it holds the posture the
+    arm stands in, not Baxter's neutral pose (the start preset's q0). A 2 s run (before the
+    shaking) over the real processes."""
+    path = tmp_path / "myarm.urdf"
+    path.write_text(model("panda").urdf)
+    arm = experiment_arm(str(path), "disturbance")
+    assert (arm.robot, arm.presets, arm.preset_for("disturbance"), arm.paper) == (
+        "myarm", (), None, False,
+    )  # fmt: skip
+    out = tmp_path / "run"
+    proc = procs("experiment", "disturbance", "--model", str(path), "--duration-s", "2",
+                 "--no-ablation", "--out", str(out), name="experiment")  # fmt: skip
+    wait_until(lambda: not proc.alive(), 240, "the 2 s run")
+    proc.stop()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["preset"] is None and summary["config"]["robot"] == "myarm"
+    assert summary["runs"]["adaptive"]["gains"]["k_max"] == rule_gains(arm.arm).k_max
+    rec = load(out / "run.mcap", "myarm")
+    start = np.array(arm.arm.default_posture)
+    assert np.abs(rec.q_desired - start).max() < 1e-6, "q0 is the posture the arm started in"
+    assert np.abs(rec.position[-1] - start).max() < 0.01
+    assert "no stored preset" in (out / "report.md").read_text()
 
 
 @pytest.mark.parametrize(
