@@ -29,6 +29,7 @@ def span(rec: Recording, joints: tuple[int, ...]) -> str:
     """Joints ``joints`` as text: Baxter's proximal ones are S0-E1."""
     return f"{rec.joints[joints[0]]}-{rec.joints[joints[-1]]}"
 
+
 SAWING_JOINTS = (1, 3, 5)
 """S1, E1, W1: the pitch joints the cut line is laid along (paper, Fig. 5)."""
 SAWING_OTHERS = (0, 2, 4, 6)

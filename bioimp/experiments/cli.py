@@ -100,8 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=PRESET_NAMES,
         help="gain preset the controller starts with (default: the experiment's own): "
         "disturbance or sawing on baxter-left and baxter-right, panda on panda; other arms "
-        "have none, their gains follow the rule of docs/controller.md \"Presets for other "
-        "arms\"",
+        'have none, their gains follow the rule of docs/controller.md "Presets for other '
+        'arms"',
     )
     parser.add_argument(
         "--gains",

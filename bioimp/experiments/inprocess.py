@@ -108,11 +108,7 @@ def run_seed(
     claims = evaluate_v2(experiment, recs["adaptive"], gains, ref)
     judged: dict[str, dict[str, Any]] = {}
     for control in CONTROLS if controls else ():
-        rec = (
-            recs["fixed_k_min"]
-            if control == "kfixed"
-            else one(control_gains(gains, control))
-        )
+        rec = recs["fixed_k_min"] if control == "kfixed" else one(control_gains(gains, control))
         judged[control] = {
             c.id: {"verdict": "pass" if c.passed else "FAIL", "margin": c.values.get("margin")}
             for c in evaluate_v2(experiment, rec, gains, ref)

@@ -28,7 +28,9 @@ def test_each_arm_offers_only_its_presets_and_the_rule_reproduces_pandas() -> No
     assert right.gains(right.preset_for("disturbance")) == preset("disturbance")
     panda = experiment_arm("panda", "disturbance")
     assert not panda.paper and panda.preset_for("disturbance") == "panda"
-    with pytest.raises(ArmRefused, match="--preset disturbance is not for panda; its presets: panda"):
+    with pytest.raises(
+        ArmRefused, match="--preset disturbance is not for panda; its presets: panda"
+    ):
         panda.preset_for("disturbance", "disturbance")
     with pytest.raises(ArmRefused, match="not for baxter-right; its presets: disturbance, sawing"):
         right.preset_for("disturbance", "panda")
@@ -37,7 +39,12 @@ def test_each_arm_offers_only_its_presets_and_the_rule_reproduces_pandas() -> No
     assert ruled.eta == stored.eta and ruled.q_desired is None
     for field in ("k_min", "k_max", "beta", "alpha"):
         assert getattr(ruled, field) == pytest.approx(getattr(stored, field)), field
-    assert (ruled.pi, ruled.delta, ruled.a, ruled.b) == (stored.pi, stored.delta, stored.a, stored.b)
+    assert (ruled.pi, ruled.delta, ruled.a, ruled.b) == (
+        stored.pi,
+        stored.delta,
+        stored.a,
+        stored.b,
+    )
 
 
 @pytest.mark.parametrize(
@@ -113,7 +120,10 @@ def test_a_report_on_another_arm_has_the_figures_and_says_it_is_not_the_papers(
     run = RunResult("adaptive", tmp_path / "run.mcap", gains, wall_s=1.0)
     summary = build(tmp_path, "disturbance", config, {"adaptive": run}, {"adaptive": rec})
     report = (tmp_path / "report.md").read_text()
-    assert "**Not the paper's arm.**" in report and "not the paper's arm" in report.split("## Claims")[1]
+    assert (
+        "**Not the paper's arm.**" in report
+        and "not the paper's arm" in report.split("## Claims")[1]
+    )
     assert (tmp_path / "fig3_disturbance.png").stat().st_size > 0
     verdicts = {c["id"]: c["verdict"] for c in summary["claims"]}
     assert verdicts["D1"] == verdicts["D2"] == verdicts["D3"] == "pass", summary["claims"]
