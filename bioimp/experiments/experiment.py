@@ -13,6 +13,7 @@ from typing import Any, Final, TextIO
 
 from mcap.reader import make_reader
 
+from bioimp.experiments.arms import ExperimentArm, experiment_arm
 from bioimp.experiments.claims_v2 import CONTROLS, control_gains
 from bioimp.experiments.launcher import StackConfig, run_stack
 from bioimp.experiments.report import RunResult, build
@@ -92,7 +93,7 @@ def run_experiment(
     seed: int,
     duration: float,
     out_dir: Path,
-    preset_name: str,
+    preset_name: str | None,
     gains: Gains | None,
     ablation: bool,
     stop: threading.Event,
@@ -101,9 +102,16 @@ def run_experiment(
     rate_hz: float = 1000.0,
     effects: str = "none",
     controls: bool = False,
+    arm: ExperimentArm | None = None,
 ) -> dict[str, Any]:
+    """``arm``: the arm to run on (default baxter-left); ``preset_name`` is the controller's
+    ``--preset`` (``gains``, when given, are set over it before the first state); None for an
+    arm without one: the controller starts from the disturbance preset and ``gains`` (the
+    rule's) are set over it."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    base = gains if gains is not None else preset(preset_name)
+    arm = arm or experiment_arm("baxter-left", experiment)
+    start = preset_name or "disturbance"
+    base = gains if gains is not None else preset(start)
     runs: dict[str, RunResult] = {}
     for name, variant in variants(base, ablation, controls).items():
         mcap = out_dir / ("run.mcap" if name == "adaptive" else f"run-{name}.mcap")
@@ -111,16 +119,23 @@ def run_experiment(
             scenario=experiment,
             seed=seed,
             duration_s=duration,
-            preset=preset_name,
+            preset=start,
             mcap=mcap,
             log_dir=out_dir / "logs" / name,
             # The preset as the controller loads it needs no set; anything else goes through
             # the gains queryable before the first state.
-            gains=None if variant == preset(preset_name) else variant,
+            gains=None if variant == preset(start) else variant,
             rate_hz=rate_hz,
             effects=effects,
+            robot=arm.robot,
+            model=arm.name,
+            latch_posture=variant.q_desired is None,
         )
-        say(f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed})")
+        say(
+            f"{experiment} [{name}]: starting router, recorder, controller, sim (seed {seed}"
+            + ("" if arm.name == "baxter-left" else f", arm {arm.name}")
+            + ")"
+        )
         load_average = round(os.getloadavg()[0], 2)
         stack = run_stack(config, stop, ProgressBar(f"{experiment} [{name}]"))
         runs[name] = RunResult(
@@ -145,6 +160,9 @@ def run_experiment(
         "rate_hz": rate_hz,
         "effects": effects,
         "controls": controls,
+        "model": arm.name,
+        "robot": arm.robot,
+        "arm": {"title": arm.title, "paper": arm.paper, "joints": list(arm.arm.joints)},
     }
     return build(out_dir, experiment, config_out, runs)
 
