@@ -24,10 +24,12 @@ applied explicitly (bioimp.arm). Topics are relative: ``--ros-args -r __ns:=/arm
 Parameters: ``urdf_path`` ("" = bioimp's Baxter left arm with ``tool``), ``controller``,
 ``joints`` (the controller's; [] = the URDF's order), ``rate_hz``, ``gravity_compensation``,
 ``extra_joints``, ``print_commands``, ``perturb_force`` (N, world frame, on the last link:
-the push SIGUSR1 starts, for ``perturb_s``). Test hooks: JSON lines on stdout ({"event": ...}):
-ready, refused (with the count by reason), controller_deactivated, perturbation (active
-true/false), command (every change of
-the held command, with ``print_commands``).
+the push SIGUSR1 starts, for ``perturb_s``), ``stats_s`` (0: off). Test hooks: JSON lines on
+stdout ({"event": ...}): ready, refused (with the count by reason), controller_deactivated,
+perturbation (active true/false), command (every change of the held command, with
+``print_commands``), stats (every ``stats_s``, since start: ``steps``, ``fresh``: steps that
+applied a command received since the step before, ``commands`` received, ``late``: steps
+started more than a period after their deadline; for ``bioimp bench ros2``).
 """
 
 from __future__ import annotations
@@ -184,6 +186,8 @@ class Emulator(Node):
         self.push = threading.Event()
         """Set by SIGUSR1's handler; the loop starts the push (and says so) at its next step."""
         self.refused: dict[str, int] = {}
+        self.stats_steps = int(float(p("stats_s", 0.0).value) * self.rate_hz)
+        self.commands = 0
 
         self.description = self.create_publisher(
             String, "robot_description", qos(latched=True, depth=1)
@@ -208,6 +212,7 @@ class Emulator(Node):
     def on_command(self, msg: Any) -> None:
         before = self.controller.held
         reason = self.controller.receive(msg.data)
+        self.commands += 1
         if reason is not None:
             self.refuse(reason)
         elif self.print_commands and self.controller.held != before:
@@ -225,8 +230,13 @@ class Emulator(Node):
         velocity = [0.0] * self.width
         effort = [0.0] * self.width
         applied = np.zeros(len(self.plant.names))
+        steps = fresh = late = 0
+        last_held = self.controller.held
         while not self.stop.is_set():
             q, qd = self.plant.state()
+            held = self.controller.held  # replaced whole by each accepted command
+            fresh += held is not last_held
+            last_held = held
             command = self.controller.update()
             if isinstance(command, str):
                 self.controller.active = False
@@ -256,8 +266,12 @@ class Emulator(Node):
             self.message.position, self.message.velocity = position, velocity
             self.message.effort = effort
             self.states.publish(self.message)
+            steps += 1
+            if self.stats_steps and steps % self.stats_steps == 0:
+                emit("stats", steps=steps, fresh=fresh, commands=self.commands, late=late)
             deadline += period_ns
             wait_ns = deadline - time.monotonic_ns()
+            late += wait_ns < -period_ns
             if wait_ns > 0:
                 PAUSE.wait(wait_ns / 1e9)
             elif wait_ns < -100 * period_ns:

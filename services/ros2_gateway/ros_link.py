@@ -11,7 +11,12 @@ standard interfaces (docs/ros2.md).
   names and limits (services/ros2_gateway/urdf.py).
 
 Runs inside a ROS 2 interpreter (.venv-ros2). One context per link, so the ROS domain is the
-link's own; the executor spins in a thread and hands states to ``on_state``.
+link's own. Two nodes, each spun by an executor thread of its own: ``io_node``
+(``<node_name>_io``: /joint_states in, commands out, nothing else, no parameter services) hands
+states to ``on_state``; ``node`` (the description, parameters, anything the embedding service
+adds) may block in a callback (a parameter set waits for the controller's ack) without delaying
+a state. rclpy's executor rebuilds its wait set from every entity of its nodes on each wake-up,
+so the hot path's node holds two.
 """
 
 from __future__ import annotations
@@ -151,27 +156,37 @@ class RosLink:
             signal_handler_options=SignalHandlerOptions.NO,
         )  # fmt: skip
         self.node = Node(node_name, context=self.context)
+        self.io_node = Node(
+            f"{node_name}_io", context=self.context, start_parameter_services=False,
+            enable_rosout=False,
+        )  # fmt: skip
         ns = config.namespace
         self.node.create_subscription(
             String, topic(ns, "robot_description"), self._on_description, qos(latched=True, depth=1)
         )
-        self.node.create_subscription(
+        self.io_node.create_subscription(
             JointState, topic(ns, "joint_states"), self._on_joint_state,
             qos(config.state_reliability, config.state_depth),
         )  # fmt: skip
-        self.commands = self.node.create_publisher(
+        self.commands = self.io_node.create_publisher(
             Float64MultiArray, topic(ns, f"{config.controller}/commands"),
             qos(config.command_reliability, config.command_depth),
         )  # fmt: skip
         self._message = Float64MultiArray()
-        self._executor = SingleThreadedExecutor(context=self.context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name="ros2-link", daemon=True)
-        self._thread.start()
+        self._executors: list[SingleThreadedExecutor] = []
+        self._threads: list[threading.Thread] = []
+        for node, name in ((self.io_node, "ros2-link-io"), (self.node, "ros2-link")):
+            executor = SingleThreadedExecutor(context=self.context)
+            executor.add_node(node)
+            thread = threading.Thread(target=self._spin, args=(executor,), name=name, daemon=True)
+            self._executors.append(executor)
+            self._threads.append(thread)
+            thread.start()
 
-    def _spin(self) -> None:
+    @staticmethod
+    def _spin(executor: SingleThreadedExecutor) -> None:
         with contextlib.suppress(ExternalShutdownException):
-            self._executor.spin()
+            executor.spin()
 
     # -- the description ------------------------------------------------------------------
 
@@ -250,8 +265,11 @@ class RosLink:
         """Zero the efforts (delivered before the node goes), then leave the ROS graph."""
         if self.zero():
             self.commands.wait_for_all_acked(Duration(seconds=timeout_s))
-        self._executor.shutdown(timeout_sec=timeout_s)
+        for executor in self._executors:
+            executor.shutdown(timeout_sec=timeout_s)
+        self.io_node.destroy_node()
         self.node.destroy_node()
         if self.context.ok():
             self.context.shutdown()
-        self._thread.join(timeout_s)
+        for thread in self._threads:
+            thread.join(timeout_s)

@@ -2,15 +2,21 @@
 
 Threads:
 
-- the link's rclpy executor thread: each /joint_states message, matched by name (ros_link.py),
+- the link's io executor thread: each /joint_states message, matched by name (ros_link.py),
   becomes a JointState on Zenoh at once, at the robot's rate; an over-speed in torque mode
   zeroes the efforts there.
+- the link's node executor thread: the gains parameters (a set waits there for the
+  controller's ack, adaptation.py) and the description.
 - Zenoh's receive thread (through the robot-side shell, services/robot_side): each
   JointCommand is checked and saturated to the SafetyLimits and published on
   /<controller>/commands, all under ``Ros2Gateway.lock``: an rclpy keep-last publish does not
   block, and under the lock no torque can follow the zero of an e-stop, a trip or the exit.
+  Only the first command answering each state is forwarded (a controller on its own 1 kHz
+  clock answers a 500 Hz arm twice; the forward controller applies one command per update,
+  and each publish costs both ends a DDS delivery and an rclpy callback); a later one for the
+  same state feeds the watchdog only. The adaptation telemetry goes to ROS from here too.
 - the shell's query threads (limits, e-stop) and its status thread (RobotStatus once a second).
-- the main thread: the command watchdog and health.
+- the main thread: the command watchdog, health and ``~/bridge_latency`` once a second.
 
 Safe mode is zero effort: a forward command controller holds the last command forever, so
 every way out of torque mode (watchdog, stale state, over-speed, e-stop, exit) publishes zeros
@@ -24,20 +30,25 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, Final
 
 from rcl_interfaces.msg import ParameterDescriptor
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from bioimp.arm.models import from_urdf
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL
+from bioimp.runtime.timing import AnswerLatency
+from schemas.codec import encode
 from schemas import keys
 from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
-from schemas.status import RobotBackend, RobotMode
+from schemas.status import LATENCY_BUCKET_US, RobotBackend, RobotMode
 from services.robot_side import RobotShell
 from services.robot_side.forwarding import Forwarding
 from services.robot_side.limits import overspeed
+from services.ros2_gateway.adaptation import AdaptationTopics, GainsParameters
 from services.ros2_gateway.ros_link import LinkConfig, RosLink, State
 from services.ros2_gateway.settings import Ros2GatewaySettings
 
@@ -47,6 +58,8 @@ WATCHDOG_PERIOD_S = 0.005
 """Main loop period: the watchdog trips at most this much after command_timeout_s."""
 CONNECTED_S = 1.0
 """ROS counts as connected while a joint state arrived within this long."""
+BRIDGE_PERIOD_S = 1.0
+"""``~/bridge_latency`` is published this often."""
 
 
 class Ros2Gateway:
@@ -67,6 +80,10 @@ class Ros2Gateway:
         self.state_ns = 0
         self.book = Forwarding(1.0 / settings.state_rate_hint_hz)
         self.zeroed = 0
+        self.bridge = AnswerLatency()
+        """A state's ROS stamp -> the first command answering it handed to DDS (epoch ns)."""
+        self.answered_seq = -1
+        """The newest state a forwarded command answered: later ones for it are not sent."""
         self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
         self._description: RobotDescription | None = None  # from /robot_description, once read
         self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
@@ -83,14 +100,18 @@ class Ros2Gateway:
             if fast is not None:
                 self._enter_safe(f"{self.names[fast]} over velocity_max")
             last_efforts = self.book.last_efforts
+            self.bridge.published(seq, state.stamp_ns)
         stamp_ns = time.time_ns()
         self.shell.answers.published(seq, stamp_ns)
         self.book.state_out(stamp_ns, state.stamp_ns)
-        self.state_pub.put(
-            JointState(
-                seq=seq, stamp_ns=stamp_ns, name=self.names, position=list(state.position),
-                velocity=list(state.velocity),
-                effort=list(state.effort) if state.effort else last_efforts,
+        # Not validated again: the link let only finite values of the configured joints through.
+        self.state_pub.put_raw(
+            encode(
+                JointState.model_construct(
+                    seq=seq, stamp_ns=stamp_ns, name=self.names, position=list(state.position),
+                    velocity=list(state.velocity),
+                    effort=list(state.effort) if state.effort else last_efforts,
+                )
             )
         )  # fmt: skip
 
@@ -104,6 +125,9 @@ class Ros2Gateway:
                 return reason
             assert self.state is not None and self.link is not None
             torque = self.mode == "torque"
+            if torque and command.state_seq <= self.answered_seq:
+                self.book.watchdog.fed(now)  # the controller is alive; the arm has its answer
+                return None
             efforts, acted = self.book.saturated(
                 command.effort, self.limits, self.state.position, now, torque
             )
@@ -111,6 +135,8 @@ class Ros2Gateway:
             if refused is not None:  # cannot happen after saturate; the link still guards
                 return f"ros_{refused}"
             self.book.sent(efforts, acted, now)
+            self.answered_seq = command.state_seq
+            self.bridge.answered(command.state_seq, time.time_ns())
             if not torque:
                 log.info("forwarding efforts to %s", self.link.commands.topic_name)
                 self.mode = "torque"
@@ -242,6 +268,7 @@ def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
         )  # fmt: skip
         # The link counts refused ROS input with the shell's counter: one RobotStatus.rejected.
         link = RosLink(config, gateway.on_ros_state, settings.node_name, rejects=gateway.rejects)
+        closing: list[Callable[[], None]] = []
         try:
             log.info("waiting for %s", link.node.resolve_topic_name("robot_description"))
             warned = False
@@ -256,22 +283,50 @@ def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
             declare_parameters(link, settings, list(settings.command_joints or description.names))
             with gateway.lock:
                 gateway.link = link
+            gains = GainsParameters(link.node, node.session, settings.robot, gateway.rejects)
+            gains.start()
+            closing.append(gains.close)
+            telemetry = AdaptationTopics(
+                link.node, node.session, settings.robot, gateway.names, gateway.rejects
+            )
+            closing.append(telemetry.close)
             log.info(
                 "ros2 gateway ready: %s (%d joints) <-> Zenoh %s", description.robot,
                 len(description.names), keys.joint_state(settings.robot).rsplit("/", 1)[0],
             )  # fmt: skip
-            _run(gateway, stop)
+            _run(gateway, link, stop)
         finally:
             gateway.close()
+            for close in reversed(closing):  # nothing reaches ROS from Zenoh any more
+                close()
             link.close()
     return 0
 
 
-def _run(gateway: Ros2Gateway, stop: threading.Event) -> None:
+def bridge_message(histogram: Any) -> Float64MultiArray:
+    """The bridge's latency histogram as a labelled Float64MultiArray."""
+    size = len(histogram)
+    msg = Float64MultiArray(data=[float(c) for c in histogram])
+    msg.layout.dim = [
+        MultiArrayDimension(
+            label=f"states_answered_per_{LATENCY_BUCKET_US}us_since_start", size=size, stride=size
+        )
+    ]
+    return msg
+
+
+def _run(gateway: Ros2Gateway, link: RosLink, stop: threading.Event) -> None:
     declared = False
+    bridge = link.node.create_publisher(Float64MultiArray, "~/bridge_latency", 1)
+    next_bridge_s = time.monotonic()
     while not stop.wait(WATCHDOG_PERIOD_S):
         gateway.watchdog(time.monotonic_ns())
         if not declared and gateway.state is not None:
             declared = True
             gateway.shell.ready()
             log.info("joint states arriving: health/robot declared")
+        if time.monotonic() >= next_bridge_s:
+            next_bridge_s += BRIDGE_PERIOD_S
+            with gateway.lock:
+                histogram = gateway.bridge.histogram.copy()
+            bridge.publish(bridge_message(histogram))

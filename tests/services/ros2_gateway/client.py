@@ -6,7 +6,10 @@ Requests ({"op": ...}): ``description``; ``state`` (the newest state and the cou
 ``send`` {efforts} once through the link; ``stream`` {efforts, rate_hz} through the link until
 ``silence``; ``raw_state`` {name, position, velocity, effort} and ``raw_command`` {data}
 published as given; ``params`` {node, names} another node's parameters (through its
-parameter services, as ``ros2 param get`` does); ``close`` (the link's shutdown: zero efforts, then leave).
+parameter services, as ``ros2 param get`` does); ``set_params`` {node, params: {name: value}}
+set through SetParameters (as ``ros2 param set`` does), one result each;
+``subscribe_telemetry`` {node} then ``telemetry``: the newest ``~/impedance`` and
+``~/tracking`` messages of that node; ``close`` (the link's shutdown: zero efforts, then leave).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import os
 import sys
 import threading
 
-from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -39,6 +42,7 @@ def main() -> int:
         Float64MultiArray, topic(ns, f"{config.controller}/commands"), qos("reliable", 1)
     )
     streaming = threading.Event()
+    telemetry: dict[str, JointState] = {}
     emit("ready")
     for line in sys.stdin:
         request = json.loads(line)
@@ -88,6 +92,35 @@ def main() -> int:
                 got.wait(30.0)  # the link's executor thread spins the node
             values = future.result().values if got.is_set() else []
             emit("params", values=[parameter_value_to_python(v) for v in values])
+        elif op == "set_params":  # as `ros2 param set` does: SetParameters, one result each
+            remote = AsyncParameterClient(link.node, request["node"])
+            got = threading.Event()
+            results = []
+            if remote.wait_for_services(30.0):
+                params = [Parameter(k, value=v) for k, v in request["params"].items()]
+                future = remote.set_parameters(params, lambda _f, got=got: got.set())
+                if got.wait(60.0):
+                    results = [
+                        {"successful": r.successful, "reason": r.reason}
+                        for r in future.result().results
+                    ]
+            emit("set", results=results)
+        elif op == "subscribe_telemetry":  # the gateway's ~/impedance and ~/tracking
+            for name in ("impedance", "tracking"):
+                link.node.create_subscription(
+                    JointState, f"/{request['node']}/{name}",
+                    lambda msg, name=name: telemetry.__setitem__(name, msg), 10,
+                )  # fmt: skip
+            emit("subscribed")
+        elif op == "telemetry":
+            emit(
+                "telemetry",
+                **{
+                    name: {"name": list(m.name), "position": list(m.position),
+                           "velocity": list(m.velocity), "effort": list(m.effort)}
+                    for name, m in telemetry.items()
+                },
+            )  # fmt: skip
         elif op == "close":
             streaming.set()
             link.close()

@@ -12,13 +12,14 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 
 import pytest
 
 from bioimp.runtime.bus import SAFETY, Publisher, open_session, query, subscribe
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
-from schemas.messages import Ack, AdaptationState, EStop, SafetyLimits
+from schemas.messages import Ack, AdaptationState, EStop, Gains, SafetyLimits
 from schemas.robot import NEUTRAL_POSE, joint_names
 from tests.services.baxter_gateway.ros_stack import Watch
 from tests.services.ros2_gateway.conftest import STARTUP_S, Ros2, events, wait_event
@@ -35,6 +36,7 @@ TEST_LIMITS = SafetyLimits(command_timeout_s=0.3, state_timeout_s=0.3, revision=
 machine (load average 15-17) stalls for 100-150 ms at times, which tripped 100 ms watchdogs
 on both sides often enough to leave the arm off q0 after the push."""
 ZERO = [0.0] * 7
+NODE = "bioimp_gateway"
 
 
 def test_without_rclpy_the_gateway_says_how_to_get_it() -> None:
@@ -155,4 +157,91 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
     finally:
         subscriber.undeclare()
         watch.close()
+        session.close()
+
+
+def controller_gains(session: Any) -> Gains:
+    replies = query(session, keys.gains(ROBOT), Gains, timeout=5)
+    gains = next((r.value for r in replies if r.value is not None), None)
+    assert gains is not None, "no gains from the controller"
+    return gains
+
+
+def test_gains_are_ros2_parameters_acked_by_the_controller_and_adaptation_is_on_ros2(
+    ros2: Ros2, procs: Callable[..., Proc]
+) -> None:
+    def start_router(port: int) -> str:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        procs("router", "--listen", endpoint, name="router").wait_output("router ready", STARTUP_S)
+        return endpoint
+
+    router = on_free_port(start_router)
+    ros2.emulator()
+    procs("ros2-gateway", "--connect", router, name="gateway", env=ros2.env, python=ros2.python)
+    controller = procs(
+        "controller", "--connect", router, "--clock", "internal", "--no-realtime",
+        name="controller",
+    )  # fmt: skip
+    controller.wait_output("controller ready", timeout=STARTUP_S)
+    client = ros2.client("user")
+    session = open_session(ServiceSettings(connect=[router]), wait_s=10)
+    try:
+        # The parameters mirror the controller's gains.
+        before = controller_gains(session)
+        names = ["gains.k_max", "gains.pi", "gains.q_desired", "gains.revision"]
+        expected = [before.k_max, before.pi, before.q_desired, before.revision]
+        wait_until(
+            lambda: client.ask("params", "params", 90, node=NODE, names=names)["values"]
+            == expected,
+            90, "the gains parameters to mirror the controller's",
+        )  # fmt: skip
+
+        # The law's adaptation, by joint name, on ~/impedance (K, D, u) and ~/tracking (e, tau).
+        client.ask("subscribe_telemetry", "subscribed", node=NODE)
+        seen = wait_until(
+            lambda: (t := client.ask("telemetry", "telemetry")).get("tracking") and t, 60,
+            "~/impedance and ~/tracking",
+        )  # fmt: skip
+        for topic in ("impedance", "tracking"):
+            assert seen[topic]["name"] == list(joint_names("left"))
+            assert all(len(seen[topic][f]) == 7 for f in ("position", "velocity", "effort"))
+        stiffness = seen["impedance"]["position"]
+        assert all(lo <= k <= hi for k, lo, hi in zip(stiffness, before.k_min, before.k_max))
+
+        # A valid set reaches the controller, acked (checked over Zenoh), and the mirror follows.
+        k_max = [150.0] * 7
+        done = client.ask("set_params", "set", 90, node=NODE, params={"gains.k_max": k_max})
+        assert done["results"] == [{"successful": True, "reason": ""}]
+        after = controller_gains(session)
+        assert after.k_max == k_max and after.revision == before.revision + 1
+        assert after.model_dump(exclude={"k_max", "revision"}) == before.model_dump(
+            exclude={"k_max", "revision"}
+        )
+        wait_until(
+            lambda: client.ask("params", "params", node=NODE, names=["gains.revision"])["values"]
+            == [after.revision],
+            30, "gains.revision to follow",
+        )  # fmt: skip
+
+        # Invalid sets: refused with the broken rule as the reason; nothing changes anywhere.
+        refused = {
+            "gains.k_min": ([500.0] * 7, "gains.k_min.0 (value_error)"),
+            "gains.eta": ([-1.0] * 7, "gains.eta.0 (greater_than_equal)"),
+            "gains.pi": (float("nan"), "gains.pi (finite_number)"),
+            "gains.alpha": ([0.1] * 6, "gains.alpha (too_short)"),
+            "gains.revision": (7, "read-only"),
+        }
+        for name, (value, reason) in refused.items():
+            done = client.ask("set_params", "set", 90, node=NODE, params={name: value})
+            [result] = done["results"]
+            assert not result["successful"] and reason in result["reason"], (name, result)
+        # The controller's own rule (damping unstable at its rate): its refusal, by its fields.
+        done = client.ask("set_params", "set", 90, node=NODE, params={"gains.eta": [100.0] * 7})
+        [result] = done["results"]
+        assert not result["successful"], result
+        assert result["reason"].startswith("controller refused (unstable) at gains.eta.0"), result
+        assert controller_gains(session) == after
+        params = client.ask("params", "params", node=NODE, names=["gains.k_min", "gains.eta"])
+        assert params["values"] == [after.k_min, after.eta]
+    finally:
         session.close()
