@@ -31,6 +31,15 @@ services:
     command: ["gateway", "--connect", "tcp/router:7447"]
     healthcheck:
       test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
+  ros2-controller:
+    command:
+      ["controller", "--preset", "sawing", "--clock", "internal", "--connect", "tcp/router:7447"]
+    healthcheck:
+      test: ["CMD", "bioimp", "health", "controller", "--connect", "tcp/router:7447"]
+  ros2-gateway:
+    command: ["ros2-gateway", "--connect", "tcp/router:7447"]
+    healthcheck:
+      test: ["CMD", "bioimp", "health", "robot", "--connect", "tcp/router:7447"]
   supervisor:
     command:
       [

@@ -3,6 +3,8 @@
 #   export BIOIMP_API_TOKEN=$(python3 -c 'import secrets; print(secrets.token_urlsafe(32))')
 #   docker compose up --build                          # router, sim, controller, supervisor, recorder
 #   COMPOSE_PROFILES=gateway docker compose up --build # the Baxter gateway instead of the sim
+#   COMPOSE_PROFILES=ros2 docker compose up --build    # the ROS 2 gateway to a ros2_control arm
+#   COMPOSE_PROFILES=ros2,ros2-emulator docker compose up --build # ... to the project's emulator
 #
 # Secure by default: the one-shot `certs` service makes a private CA and one certificate per
 # identity (bioimp certs), each into a volume of its own; the router runs mutual TLS with the
@@ -10,8 +12,8 @@
 # key) and connects over tls/. On a closed lab bench only, plain TCP is an explicit opt-out:
 #   docker compose -f compose.yaml -f compose.plain.yaml up --build
 #
-# The robot side is chosen by profile (.env enables `sim` by default); with the gateway the
-# controller runs on its internal clock (gateway-controller), as with `bioimp up`. Every service connects
+# The robot side is chosen by profile (.env enables `sim` by default); with a gateway the
+# controller runs on its internal clock (gateway-controller, ros2-controller), as with `bioimp up`. Every service connects
 # to the router by name; across machines only --connect changes (docs/deploy.md). The
 # service command lines below are the ones tests/deploy runs (with only the endpoints and the
 # certificate directory changed).
@@ -185,6 +187,77 @@ services:
           "CMD", "bioimp", "health", "robot",
           "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
         ]
+
+  # A ros2_control arm publishes at its own rate (UR 500 Hz, Franka 1 kHz, a joint_state_broadcaster
+  # often 100 Hz): the controller ticks on its own 1 kHz clock, as with Baxter.
+  ros2-controller:
+    <<: *controller
+    profiles: [ros2]
+    command:
+      [
+        "controller", "--preset", "sawing", "--clock", "internal",
+        "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+      ]
+
+  # The image with PyPI's ROS 2 wheels (the `ros2` extra; x86_64 only). Topics, controller and
+  # joints come from the environment (BIOIMP_NAMESPACE, BIOIMP_CONTROLLER, BIOIMP_JOINTS ...,
+  # docs/ros2.md); ROS_DOMAIN_ID from your shell.
+  ros2-gateway:
+    <<: *bioimp
+    image: bioimp-ros2:0.1.0
+    build:
+      context: .
+      dockerfile: deploy/ros2.Dockerfile
+      additional_contexts:
+        base: service:ros2-controller
+    profiles: [ros2]
+    command:
+      ["ros2-gateway", "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447"]
+    volumes:
+      - tls-robot:/etc/bioimp/tls:ro
+    environment:
+      BIOIMP_ROBOT: ${BIOIMP_ROBOT:-baxter-left}
+      BIOIMP_NAMESPACE: ${BIOIMP_NAMESPACE:-}
+      BIOIMP_CONTROLLER: ${BIOIMP_CONTROLLER:-effort_controller}
+      ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    # DDS discovers the robot's graph by multicast on the host's network: the gateway lives
+    # there, and reaches the router where compose publishes it, as the Baxter gateway does.
+    network_mode: host
+    extra_hosts: ["router:127.0.0.1"]
+    depends_on:
+      <<: *needs-router
+      ros2-controller:
+        condition: service_healthy
+    healthcheck:
+      <<: *health
+      test:
+        [
+          "CMD", "bioimp", "health", "robot",
+          "--zenoh-config", "/etc/bioimp/tls/zenoh.json5", "--connect", "tls/router:7447",
+        ]
+
+  # Without an arm: the project's ros2_control emulator and its ROS-side command watchdog
+  # (docs/ros2.md), in the same ROS domain on the host's network. Not on the Zenoh bus.
+  ros2-emulator:
+    image: bioimp-ros2:0.1.0
+    init: true
+    restart: unless-stopped
+    profiles: [ros2-emulator]
+    entrypoint: ["python", "-m", "services.ros2_gateway.emulator"]
+    command: ["--ros-args"]
+    environment:
+      ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    network_mode: host
+  ros2-watchdog:
+    image: bioimp-ros2:0.1.0
+    init: true
+    restart: unless-stopped
+    profiles: [ros2-emulator]
+    entrypoint: ["python", "-m", "services.ros2_gateway.watchdog"]
+    command: ["--ros-args", "-p", "timeout_s:=0.1"]
+    environment:
+      ROS_DOMAIN_ID: ${ROS_DOMAIN_ID:-0}
+    network_mode: host
 
   supervisor:
     <<: *bioimp

@@ -292,6 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         node.run()
     finally:
         executor.shutdown(timeout_sec=1.0)
+        spinner.join(1.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0

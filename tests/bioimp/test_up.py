@@ -27,6 +27,7 @@ from schemas import keys
 from schemas.messages import Gains
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
+from tests.services.ros2_gateway.conftest import NO_ROS2, find_ros2_python
 from tests.support import Proc, free_port, gone, on_free_port, wait_until
 
 ROBOT = "baxter-left"
@@ -218,6 +219,78 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
     assert stopped == ["robot", "controller", "supervisor", "recorder", "router"], up.output
     assert all(gone(pid) for pid in pids.values()), up.output[-3000:]
     assert (tmp_path / "run.mcap").stat().st_size > 0
+
+
+def test_the_ros2_backend_adds_the_emulated_arm_in_a_namespace_of_its_own() -> None:
+    sim = plan(parse_up("--state-dir", "/tmp/x"))
+    ros2 = plan(parse_up("--state-dir", "/tmp/x", "--backend", "ros2"))
+    argv = {s.name: s.argv for s in ros2.services}
+    assert list(argv) == ["router", "arm", "arm_watchdog", "robot", "controller", "supervisor"]
+    assert ros2.expected_health == sim.expected_health == ("robot", "controller", "supervisor")
+    assert argv["robot"][3:6] == ["ros2-gateway", "--namespace", "/bioimp_emulator"]
+    assert argv["arm"][1:] == [
+        "-m", "services.ros2_gateway.emulator", "--ros-args", "-r", "__ns:=/bioimp_emulator",
+    ]  # fmt: skip
+    assert "--clock" in argv["controller"] and "internal" in argv["controller"]
+    stages = {s.name: s.stage for s in ros2.services}
+    assert stages["robot"] < stages["arm"] == stages["arm_watchdog"] < stages["router"]
+    external = plan(parse_up("--state-dir", "/tmp/x", "--backend", "ros2", "--external-arm"))
+    argv = {s.name: s.argv for s in external.services}
+    assert list(argv) == ["router", "robot", "controller", "supervisor"]
+    assert "--namespace" not in argv["robot"]
+
+
+def test_bioimp_up_ros2_drives_the_emulated_arm_and_stops_robot_side_first(
+    procs: Callable[..., Proc], tmp_path: Path
+) -> None:
+    python = find_ros2_python()
+    if python is None:
+        pytest.skip(NO_ROS2)
+    router = f"tcp/127.0.0.1:{free_port()}"
+    env = {"ROS_DOMAIN_ID": str(os.getpid() % 100 + 101), "ROS_LOG_DIR": str(tmp_path / "ros")}
+    up = procs(
+        "up", "--backend", "ros2", "--ros2-python", python, "--router", router,
+        "--port", str(free_port()), "--state-dir", str(tmp_path / "state"), name="up", env=env,
+    )  # fmt: skip
+    up.wait_output("All services healthy", timeout=240)
+    with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
+        robot: list[RobotStatus] = []
+        subscriber = subscribe(
+            session, keys.status(ROBOT, "robot"), RobotStatus,
+            lambda m, _s: robot.append(m), RejectCounter("test"),
+        )  # fmt: skip
+        try:  # the controller's efforts reach the emulated arm through the ROS 2 gateway
+            wait_until(
+                lambda: robot and robot[-1].mode == "torque" and robot[-1].commands_forwarded,
+                120, "the ROS 2 gateway forwarding the controller's commands",
+            )  # fmt: skip
+            assert robot[-1].backend == "ros2" and robot[-1].ros_connected
+        finally:
+            subscriber.undeclare()
+    pids = started_pids(up.output)
+    assert set(pids) == {"router", "arm", "arm_watchdog", "robot", "controller", "supervisor"}
+    up.signal(signal.SIGINT)
+    up.popen.wait(timeout=15)
+    assert up.popen.returncode == 0, up.output[-3000:]
+    stopped = re.findall(r"^(\w+): stopped", up.output, re.M)
+    assert stopped[0] == "robot" and sorted(stopped) == sorted(pids), up.output[-3000:]
+    for name in ("robot", "arm", "arm_watchdog"):  # the ROS processes leave cleanly
+        assert f"{name}: stopped (exit code 0)" in up.output, up.output[-3000:]
+    assert all(gone(pid) for pid in pids.values()), up.output[-3000:]
+    # The gateway zeroed the arm on its way out: the emulated forward controller took it.
+    assert "ros2 gateway ready" in (tmp_path / "state" / "logs" / "robot.log").read_text()
+
+
+def test_the_ros2_backend_without_rclpy_stops_before_starting_anything(tmp_path: Path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "bioimp.cli", "up", "--backend", "ros2",
+         "--ros2-python", str(tmp_path / "no-python"), "--state-dir", str(tmp_path),
+         "--router", f"tcp/127.0.0.1:{free_port()}", "--port", str(free_port())],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 3, result.stdout + result.stderr
+    assert "needs a Python with ROS 2" in result.stderr
+    assert "started" not in result.stdout
 
 
 def test_the_gateway_backend_without_ros_stops_before_starting_anything(tmp_path: Path) -> None:

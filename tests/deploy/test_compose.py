@@ -45,11 +45,15 @@ BIOIMP_SERVICES = {
     "gateway": "robot",
     "controller": "controller",
     "gateway-controller": "controller",
+    "ros2-gateway": "robot",
+    "ros2-controller": "controller",
     "supervisor": "supervisor",
     "recorder": "recorder",
 }
 """Compose service -> the liveliness name its healthcheck must ask for: also its identity
 (the common name of the certificate it mounts)."""
+ROS_ONLY = {"ros2-emulator", "ros2-watchdog"}
+"""The emulated ros2_control arm: ROS processes, not on the Zenoh bus (no certificate)."""
 ZENOH_CONFIG = f"{TLS_DIR}/{CONFIG}"
 
 
@@ -93,20 +97,24 @@ def test_router_is_the_official_image_pinned_to_the_zenoh_version_of_the_service
 
 def test_every_bioimp_service_connects_to_the_router_by_name_and_is_supervised() -> None:
     services = load(ENV)["services"]
-    assert set(services) == {"certs", "router", *BIOIMP_SERVICES}
+    assert set(services) == {"certs", "router", *BIOIMP_SERVICES, *ROS_ONLY}
+    for name in ROS_ONLY:
+        assert services[name]["profiles"] == ["ros2-emulator"] and "volumes" not in services[name]
     for name, health_name in BIOIMP_SERVICES.items():
         service = services[name]
         argv = bioimp_argv(service)
         assert argv[argv.index("--connect") + 1] == ROUTER_BY_NAME, name
         assert argv[argv.index("--zenoh-config") + 1] == ZENOH_CONFIG, name
-        assert service["image"].startswith("bioimp:"), name
+        assert service["image"].startswith(("bioimp:", "bioimp-ros2:")), name
         assert service["restart"] == "unless-stopped", name
         assert service["depends_on"]["router"] == {"condition": "service_healthy"}, name
         check = healthcheck_argv(service)
         assert check[:2] == ["health", health_name], name
         assert check[check.index("--connect") + 1] == ROUTER_BY_NAME, name
         assert check[check.index("--zenoh-config") + 1] == ZENOH_CONFIG, name
-    for robot_side, controller in (("sim", "controller"), ("gateway", "gateway-controller")):
+    for robot_side, controller in (
+        ("sim", "controller"), ("gateway", "gateway-controller"), ("ros2-gateway", "ros2-controller")
+    ):  # fmt: skip
         # The robot side is the last up, and so the first down.
         assert services[robot_side]["depends_on"][controller] == {"condition": "service_healthy"}
 
@@ -203,8 +211,9 @@ def test_controller_may_schedule_in_real_time_and_state_lives_on_volumes() -> No
     [
         (dotenv()["COMPOSE_PROFILES"], "sim", "controller"),
         ("gateway", "gateway", "gateway-controller"),
+        ("ros2", "ros2-gateway", "ros2-controller"),
     ],
-    ids=["default", "gateway"],
+    ids=["default", "gateway", "ros2"],
 )
 def test_a_profile_picks_the_robot_side_and_the_controllers_clock(
     profiles: str, robot_side: str, controller: str
@@ -219,7 +228,7 @@ def test_a_profile_picks_the_robot_side_and_the_controllers_clock(
     # The two controllers differ by the clock only, as in `bioimp up --backend gateway`.
     sim_argv, hw_argv = (
         bioimp_argv(services["controller"]),
-        bioimp_argv(services["gateway-controller"]),
+        bioimp_argv(services[controller if controller != "controller" else "gateway-controller"]),
     )
     assert hw_argv == [*sim_argv[:3], "--clock", "internal", *sim_argv[3:]]
     ignore = {"command", "profiles"}
