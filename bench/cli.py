@@ -2,6 +2,7 @@
 
     bioimp bench law|transport|loop|lockstep|up|all [--duration-s S] [--quick] [--out FILE.json]
     bioimp bench up [--duration-s S] [--record] [--baseline-duration-s S]
+    bioimp bench ros2 [--duration-s S]   (the ROS 2 bridge; needs .venv-ros2, not in `all`)
 
 Every figure that matters is a ratio of two things measured side by side in the same run,
 so a busy or slow machine moves both: law against a literal Algorithm 1 in the same process;
@@ -55,11 +56,13 @@ class BenchSettings(CommandSettings):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "which",
-        choices=[*BENCHMARKS, "all"],
+        choices=[*BENCHMARKS, "ros2", "all"],
         help="law: tick cost vs a literal Algorithm 1; transport: raw zenoh RTT; "
         "loop: realtime sim+controller latency vs that RTT; lockstep: steps/s vs the raw "
         "back-to-back rate; up: exactly what `bioimp up` runs plus a dashboard client, "
-        "against the same loop alone and the raw RTT of its placement; all: the five in turn "
+        "against the same loop alone and the raw RTT of its placement; ros2: `bioimp up "
+        "--backend ros2`'s loop through the ROS 2 bridge to the emulated arm (stamp -> "
+        "command latency, on-time share at the arm's 500 Hz); all: the first five in turn "
         "(up last), sharing one transport measurement",
     )
     parser.add_argument(
@@ -111,7 +114,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(parsed: argparse.Namespace) -> int:
-    from bench import costs, law, lockstep, loop, transport, up
+    from bench import costs, law, lockstep, loop, ros2, transport, up
     from bench.report import machine, print_table, write_json
     from bioimp.ops.process import ChildFailed, Group, router_on_free_port
 
@@ -129,7 +132,7 @@ def run(parsed: argparse.Namespace) -> int:
     if "law" in which:
         results["law"] = law.measure(50_000 if settings.quick else 300_000)
         print_table("law: us per tick, 7 joints", law.rows(results["law"]))
-    over_zenoh = [name for name in which if name not in ("law", "up")]
+    over_zenoh = [name for name in which if name not in ("law", "up", "ros2")]
     with tempfile.TemporaryDirectory(prefix="bioimp-bench-") as tmp:
         log_dir = settings.keep_logs or Path(tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -175,6 +178,10 @@ def run(parsed: argparse.Namespace) -> int:
                         settings.backend,
                     )
                     print_table("up: the deployed stack + dashboard", up.rows(results["up"]))
+                if "ros2" in which:
+                    seconds = settings.duration_s or (5.0 if settings.quick else 60.0)
+                    results["ros2"] = ros2.run(group, seconds)
+                    print_table("ros2: the bridge to the emulated arm", ros2.rows(results["ros2"]))
             except ChildFailed as exc:
                 print(f"bioimp bench: {exc}", file=sys.stderr)
                 results["error"] = str(exc)[:4000]

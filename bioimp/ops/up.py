@@ -208,7 +208,8 @@ EXIT_NO_ROS = 3
 """The gateways' exit code when their Python has no rospy / rclpy: no restart fixes that."""
 ROS2_LOCAL = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
 """The emulated arm and the gateway driving it find each other on this host only."""
-PROJECT = Path(__file__).resolve().parents[1]
+PROJECT = Path(__file__).resolve().parents[2]
+"""The repository (bioimp/ops/up.py is two levels down): where ./dev makes the venvs."""
 
 
 def has_rospy(python: str, client: str = "rospy") -> bool:

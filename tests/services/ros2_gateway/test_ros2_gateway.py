@@ -130,11 +130,10 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
             ROBOT, "effort_controller", list(joint_names("left")), list(joint_names("left")),
             100.0,
         ]  # fmt: skip
-        # 5. A force on the emulated arm: the error grows and the law stiffens through the bridge.
-        # Not asserted: that the arm settles back at q0 afterwards. Through this bridge on a
-        # loaded 2-vCPU machine it did in 4 of 6 runs; in the others the stiffened loop
-        # oscillated, joints passed velocity_max and the gateway zeroed repeatedly (safe, but not
-        # the behaviour issue #19 asks for: reported there, not hidden here).
+        # 5. A force on the emulated arm: the error grows and the law stiffens through the bridge,
+        # and after it the arm comes back to q0. (Through the bridge before its hot path had a
+        # node of its own and one command per state, the stiffened loop could oscillate on a
+        # loaded machine: docs/ros2.md, "The push test".)
         k_before = max(adaptation[-1].stiffness)
         mark = len(events(emulator))
         emulator.signal(signal.SIGUSR1)
@@ -146,7 +145,7 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
         )  # fmt: skip
         assert max(abs(e) for e in stiffened.error) > HOLD_TOLERANCE
         wait_event(emulator, "perturbation", mark, active=False)
-        wait_until(lambda: watch.next_status().mode == "torque", 60, "torque mode after the push")
+        wait_until(held, 90, "200 ticks in torque mode within 0.02 rad of q0 after the push")
         wait_until(lambda: observer.ask("state", "state")["effort"] != ZERO, 30, "efforts again")
 
         # 6. The gateway killed: the ROS-side watchdog zeroes.
