@@ -16,6 +16,7 @@ command lines and CPUs of ``bioimp.ops.up.plan``), measured where it matters for
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -40,10 +41,8 @@ def _events(child: Child, event: str) -> list[dict[str, Any]]:
     out = []
     for line in child.log_path.read_text(errors="replace").splitlines():
         if line.startswith("{") and f'"{event}"' in line:
-            try:
+            with contextlib.suppress(json.JSONDecodeError):  # a line being written
                 out.append(json.loads(line))
-            except json.JSONDecodeError:  # a line being written
-                pass
     return out
 
 
@@ -51,10 +50,8 @@ def _histograms(probe: Child) -> list[np.ndarray]:
     out = []
     for line in probe.log_path.read_text(errors="replace").splitlines():
         if line.startswith('{"histogram"'):
-            try:
+            with contextlib.suppress(json.JSONDecodeError):
                 out.append(np.asarray(json.loads(line)["histogram"], dtype=np.int64))
-            except json.JSONDecodeError:
-                pass
     return out
 
 

@@ -23,13 +23,13 @@ import threading
 from collections.abc import Sequence
 from typing import Any, Final
 
+import zenoh
 from pydantic import ValidationError
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState as RosJointState
 
-import zenoh
 from bioimp.runtime import bus
 from bioimp.runtime.rejects import RejectCounter
 from schemas import keys
@@ -44,6 +44,8 @@ PREFIX: Final = "gains."
 REVISION: Final = "gains.revision"
 SYNC_PERIOD_S = 1.0
 """How often the parameters are compared with the controller's gains (one small query)."""
+QUERY_TIMEOUT_S = 0.5
+"""A get of the controller's gains (answered from memory): also bounds the gateway's exit."""
 ACK_TIMEOUT_S = 3.0
 """A set waits this long for the controller's ack (it acks once its loop took the change)."""
 
@@ -61,10 +63,14 @@ def refusal_text(error: ErrorReply) -> str:
 
 
 def as_parameters(gains: Gains) -> list[Parameter[Any]]:
-    params: list[Parameter[Any]] = [Parameter(PREFIX + f, value=float(getattr(gains, f))) for f in SCALARS]
+    params: list[Parameter[Any]] = [
+        Parameter(PREFIX + f, value=float(getattr(gains, f))) for f in SCALARS
+    ]
     for f in VECTORS:
         value = getattr(gains, f)
-        params.append(Parameter(PREFIX + f, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value or ()]))
+        params.append(
+            Parameter(PREFIX + f, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value or ()])
+        )
     params.append(Parameter(REVISION, value=gains.revision))
     return params
 
@@ -100,10 +106,10 @@ class GainsParameters:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        self._thread.join(timeout=QUERY_TIMEOUT_S + 0.2)
 
     def _current(self) -> Gains | None:
-        replies = bus.query(self.session, self.key, Gains, timeout=1.0)
+        replies = bus.query(self.session, self.key, Gains, timeout=QUERY_TIMEOUT_S)
         return next((r.value for r in replies if r.value is not None), None)
 
     # --- the controller's gains -> the parameters (the sync thread) -----------------------
@@ -121,7 +127,7 @@ class GainsParameters:
         """Mirror the controller's gains into the parameters (if they differ); the gains."""
         with self._lock:
             gains = self._current()
-            if gains is None:
+            if gains is None or self._stop.is_set():  # closing: the node may be going
                 return None
             wanted = as_parameters(gains)
             changed = [p for p in wanted if self._differs(p)]
@@ -214,7 +220,9 @@ class AdaptationTopics:
             (self._impedance, state.stiffness, state.damping, state.feedforward),
             (self._tracking, state.error, state.error_rate, state.torque),
         ):
-            msg = RosJointState(name=self._names, position=position, velocity=velocity, effort=effort)
+            msg = RosJointState(
+                name=self._names, position=position, velocity=velocity, effort=effort
+            )
             msg.header.stamp = stamp
             publisher.publish(msg)
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -262,14 +263,20 @@ class RosLink:
         return True
 
     def close(self, timeout_s: float = 1.0) -> None:
-        """Zero the efforts (delivered before the node goes), then leave the ROS graph."""
+        """Zero the efforts (delivered before the node goes), then leave the ROS graph, all
+        within about ``timeout_s`` (a service must stop within 1 s)."""
+        deadline = time.monotonic() + timeout_s
+
+        def left() -> float:
+            return max(deadline - time.monotonic(), 0.05)
+
         if self.zero():
-            self.commands.wait_for_all_acked(Duration(seconds=timeout_s))
+            self.commands.wait_for_all_acked(Duration(seconds=left() / 2))
         for executor in self._executors:
-            executor.shutdown(timeout_sec=timeout_s)
+            executor.shutdown(timeout_sec=left())
         self.io_node.destroy_node()
         self.node.destroy_node()
         if self.context.ok():
             self.context.shutdown()
         for thread in self._threads:
-            thread.join(timeout_s)
+            thread.join(left())

@@ -40,8 +40,8 @@ from bioimp.arm.models import from_urdf
 from bioimp.runtime import bus
 from bioimp.runtime.bus import CONTROL
 from bioimp.runtime.timing import AnswerLatency
-from schemas.codec import encode
 from schemas import keys
+from schemas.codec import encode
 from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, JointCommand, JointState, SafetyLimits
 from schemas.status import LATENCY_BUCKET_US, RobotBackend, RobotMode
@@ -297,6 +297,7 @@ def main(settings: Ros2GatewaySettings, stop: threading.Event) -> int:
             _run(gateway, link, stop)
         finally:
             gateway.close()
+            link.zero()  # first: the arm holds zero however long the rest takes
             for close in reversed(closing):  # nothing reaches ROS from Zenoh any more
                 close()
             link.close()

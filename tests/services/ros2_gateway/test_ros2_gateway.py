@@ -205,7 +205,7 @@ def test_gains_are_ros2_parameters_acked_by_the_controller_and_adaptation_is_on_
             assert seen[topic]["name"] == list(joint_names("left"))
             assert all(len(seen[topic][f]) == 7 for f in ("position", "velocity", "effort"))
         stiffness = seen["impedance"]["position"]
-        assert all(lo <= k <= hi for k, lo, hi in zip(stiffness, before.k_min, before.k_max))
+        assert all(lo <= k <= hi for k, lo, hi in zip(stiffness, before.k_min, before.k_max, strict=True))
 
         # A valid set reaches the controller, acked (checked over Zenoh), and the mirror follows.
         k_max = [150.0] * 7
