@@ -45,7 +45,8 @@ REVISION: Final = "gains.revision"
 SYNC_PERIOD_S = 1.0
 """How often the parameters are compared with the controller's gains (one small query)."""
 QUERY_TIMEOUT_S = 0.5
-"""A get of the controller's gains (answered from memory): also bounds the gateway's exit."""
+"""The mirror's get of the controller's gains: it bounds the gateway's exit (a set waits up to
+ACK_TIMEOUT_S for the same get)."""
 ACK_TIMEOUT_S = 3.0
 """A set waits this long for the controller's ack (it acks once its loop took the change)."""
 
@@ -108,8 +109,8 @@ class GainsParameters:
         self._stop.set()
         self._thread.join(timeout=QUERY_TIMEOUT_S + 0.2)
 
-    def _current(self) -> Gains | None:
-        replies = bus.query(self.session, self.key, Gains, timeout=QUERY_TIMEOUT_S)
+    def _current(self, timeout_s: float = QUERY_TIMEOUT_S) -> Gains | None:
+        replies = bus.query(self.session, self.key, Gains, timeout=timeout_s)
         return next((r.value for r in replies if r.value is not None), None)
 
     # --- the controller's gains -> the parameters (the sync thread) -----------------------
@@ -166,7 +167,7 @@ class GainsParameters:
 
     def _apply(self, params: list[Parameter[Any]]) -> str | None:
         """Send the gains with ``params`` changed; None when the controller acked them."""
-        current = self._current()
+        current = self._current(ACK_TIMEOUT_S)  # a set may wait; the mirror's exit may not
         if current is None:
             return f"no controller answered on {self.key}: nothing changed"
         data = current.model_dump()

@@ -274,9 +274,9 @@ class RosLink:
             self.commands.wait_for_all_acked(Duration(seconds=left() / 2))
         for executor in self._executors:
             executor.shutdown(timeout_sec=left())
+        for thread in self._threads:  # before the nodes go: a spinning executor would use them
+            thread.join(left())
         self.io_node.destroy_node()
         self.node.destroy_node()
         if self.context.ok():
             self.context.shutdown()
-        for thread in self._threads:
-            thread.join(left())
