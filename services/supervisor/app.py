@@ -27,6 +27,7 @@ from services.supervisor.metrics import Metrics
 from services.supervisor.models import ApiError, FieldError
 from services.supervisor.routers import (
     audit,
+    description,
     estop,
     gains,
     health,
@@ -248,10 +249,12 @@ def create_app(settings: SupervisorSettings, token_set: TokenSet) -> FastAPI:
     for router in (
         robots.router,
         robots.per_robot,
+        description.router,
         gains.router,
         presets.router,
         limits.router,
         estop.router,
+        estop.every_robot,
         telemetry.router,
         audit.router,
         metrics.router,

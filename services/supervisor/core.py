@@ -57,7 +57,7 @@ class Supervisor:
         self.started_ns = time.time_ns()
         self.url = f"http://{settings.host}:{settings.port}"
         self.fleet = Fleet(node, loop, self.rejects, store)
-        sides = Sides(node.session, settings.ack_timeout_s, metrics)
+        self.sides = sides = Sides(node.session, settings.ack_timeout_s, metrics)
         self.estop = EStops(sides, store)
         self.reconciler = Reconciler(settings, self.fleet, sides, store, self.estop, loop)
         self.gains = GainsWrites(sides, store)

@@ -3,16 +3,25 @@ acks, else everything is engaged again (never one side running while the other i
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
+from collections.abc import Iterable
 from datetime import UTC, datetime
 from typing import Any
 
 from schemas import keys
-from schemas.messages import EStop
+from schemas.messages import Ack, ErrorReply, EStop
 from services.supervisor.errors import Problem
 from services.supervisor.fleet import Latch, RobotLink
-from services.supervisor.models import EStopEngaged, EStopLatch, EStopReset, EStopView
+from services.supervisor.models import (
+    EStopAllEngaged,
+    EStopAllEntry,
+    EStopEngaged,
+    EStopLatch,
+    EStopReset,
+    EStopView,
+)
 from services.supervisor.sides import ENFORCING_SIDES, SELF, Sides
 from services.supervisor.store import Store
 
@@ -22,6 +31,12 @@ log = logging.getLogger("bioimp.supervisor")
 def latch_view(latch: Latch) -> EStopLatch:
     since = None if latch.since_ns is None else datetime.fromtimestamp(latch.since_ns / 1e9, UTC)
     return EStopLatch(engaged=latch.engaged, reason=latch.reason, source=latch.source, since=since)
+
+
+def side_answer(side: str, acks: dict[str, Ack], refusals: dict[str, ErrorReply]) -> str:
+    if side in acks:
+        return "acked"
+    return f"refused: {refusals[side].detail}" if side in refusals else "no reply"
 
 
 class EStops:
@@ -56,6 +71,40 @@ class EStops:
             result="engaged",
         )
         return EStopEngaged(seq=msg.seq, stamp_ns=msg.stamp_ns, audit_id=audit_id)
+
+    async def engage_all(
+        self, links: Iterable[RobotLink], *, who: str, reason: str
+    ) -> EStopAllEngaged:
+        """Engage every robot at once (published and latched before any wait), then ask each
+        robot's sides to acknowledge, all robots in parallel: one that does not answer is
+        reported and stays engaged here, and delays the others' reply by one ack timeout."""
+        reason = reason or "e-stop of every robot from the supervisor"
+        source = f"supervisor:{who}"[:64]
+        sent = [
+            (link, latch_view(link.latch()), self._publish(link, reason, source)) for link in links
+        ]
+        replies = await asyncio.gather(
+            *(self.sides.set("estop_engage", keys.estop(link.robot), msg) for link, _, msg in sent)
+        )
+        robots = {}
+        for (link, before, msg), (acks, refusals) in zip(sent, replies, strict=True):
+            sides = {s: side_answer(s, acks, refusals) for s in ENFORCING_SIDES}
+            audit_id = self.store.audit(
+                who=who,
+                robot=link.robot,
+                action="estop.engage_all",
+                before=before.model_dump(mode="json"),
+                after={"engaged": True, "reason": reason},
+                result="engaged",
+                detail="; ".join(f"{s}: {answer}" for s, answer in sides.items()),
+            )
+            robots[link.robot] = EStopAllEntry(
+                seq=msg.seq,
+                audit_id=audit_id,
+                sides=sides,
+                acknowledged=all(s in acks for s in ENFORCING_SIDES),
+            )
+        return EStopAllEngaged(robots=robots)
 
     def reassert(self, link: RobotLink, service: str) -> None:
         """A controller or robot side appeared while latched: bind it even if its own startup
@@ -103,9 +152,7 @@ class EStops:
             link.set_latch(False, msg.reason, msg.source)
             audit_id = self.store.audit(**audit, after={"engaged": False}, result="reset")
             return EStopReset(acks=acks, audit_id=audit_id)
-        sides = {s: "acked" for s in acks}
-        for s in failed:
-            sides[s] = f"refused: {refusals[s].detail}" if s in refusals else "no reply"
+        sides = {s: side_answer(s, acks, refusals) for s in [*acks, *failed]}
         # Never leave one side running and the other stopped: engage everything again.
         detail = f"{' and '.join(failed)} did not acknowledge the reset; e-stop engaged again"
         self.engage(link, who=SELF, reason=f"reset incomplete: {detail}"[:200])

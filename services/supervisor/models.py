@@ -171,6 +171,40 @@ class EStopReset(ApiModel):
     audit_id: int
 
 
+class EStopAllEntry(ApiModel):
+    seq: int = Field(description="Seq of the EStop published for this robot.")
+    audit_id: int
+    sides: dict[str, str] = Field(
+        description="What the controller and the robot side answered the engage: acked, "
+        "no reply, refused: ..."
+    )
+    acknowledged: bool = Field(description="Both enforcing sides acknowledged the engage.")
+
+
+class EStopAllEngaged(ApiModel):
+    engaged: Literal[True] = True
+    robots: dict[str, EStopAllEntry] = Field(
+        description="Every robot the supervisor knows, engaged (published and latched here) "
+        "whether or not its sides answered."
+    )
+
+
+class DescriptionView(ApiModel):
+    """The robot side's ``RobotDescription`` without the URDF text (its hash says which)."""
+
+    model: str
+    n: int = Field(description="Joint count: the length of every per-joint vector.")
+    joint_names: list[str] = Field(description="The joints in command order.")
+    position_min: list[float] = Field(description="rad, per joint.")
+    position_max: list[float] = Field(description="rad, per joint.")
+    velocity_max: list[float] = Field(description="rad/s, per joint.")
+    effort_max: list[float] = Field(description="Nm, per joint.")
+    default_posture: list[float] = Field(description="rad, per joint.")
+    gravity_compensated: bool
+    tool_frame: str | None
+    urdf_sha256: str
+
+
 class RobotSummary(ApiModel):
     robot: str
     services: dict[str, bool] = Field(description="Liveliness of each service of this robot.")

@@ -12,6 +12,7 @@ from pydantic import BaseModel
 
 from bioimp.runtime import bus
 from schemas import keys
+from schemas.description import RobotDescription
 from schemas.messages import Ack, ErrorReply, EStopReport, Gains, LimitsReport, SafetyLimits
 from services.supervisor.fleet import RobotLink
 from services.supervisor.metrics import Metrics
@@ -75,3 +76,9 @@ class Sides:
     async def estops(self, link: RobotLink) -> dict[str, EStopReport]:
         replies = await self.query(keys.estop(link.robot), EStopReport)
         return {r.value.side: r.value for r in replies if r.value is not None}
+
+    async def descriptions(self, link: RobotLink) -> tuple[list[RobotDescription], list[str]]:
+        """What the robot side answers on ``description``: the descriptions, and the errors."""
+        replies = await self.query(keys.description(link.robot), RobotDescription)
+        found = [r.value for r in replies if r.value is not None]
+        return found, [r.error.detail for r in replies if r.error is not None]

@@ -1,4 +1,5 @@
-"""The e-stop: engaging is always allowed and never waits; a reset needs both sides' acks."""
+"""The e-stop: engaging is always allowed and never waits; a reset needs both sides' acks.
+E-stop for all robots at once; a reset stays per robot (each arm's restart is checked alone)."""
 
 from __future__ import annotations
 
@@ -14,9 +15,31 @@ from services.supervisor.deps import (
     Writer,
     errors,
 )
-from services.supervisor.models import EStopEngaged, EStopRequest, EStopReset, EStopView
+from services.supervisor.models import (
+    EStopAllEngaged,
+    EStopEngaged,
+    EStopRequest,
+    EStopReset,
+    EStopView,
+)
 
 router = APIRouter(prefix="/robots/{robot}", tags=["estop"])
+every_robot = APIRouter(tags=["estop"])
+
+
+@every_robot.post("/estop", response_model=EStopAllEngaged, responses=WRITE_ERRORS)
+async def engage_estop_all(
+    supervisor: SupervisorDep, who: Writer, body: EStopRequest | None = None
+) -> EStopAllEngaged:
+    """Engage the e-stop of every robot the supervisor knows: each is published and latched
+    at once, then each robot's controller and robot side are asked to acknowledge (in
+    parallel); `robots` says per robot what each side answered. A robot that does not answer
+    is reported and stays engaged; the others are engaged all the same. There is no reset
+    for all: a reset is per robot (`/robots/{robot}/estop/reset`)."""
+    fleet = supervisor.fleet
+    # Every robot seen has a link (up to fleet.MAX_ROBOTS, which no real cell reaches).
+    links = [link for r in fleet.robots() if (link := fleet.link(r, create=True)) is not None]
+    return await supervisor.estop.engage_all(links, who=who, reason=body.reason if body else "")
 
 
 @router.get(

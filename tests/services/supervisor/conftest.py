@@ -20,6 +20,8 @@ from schemas.messages import EStopReport, Gains, LimitsReport, SafetyLimits
 from tests.support import Proc, on_free_port, wait_until
 
 ROBOT = "baxter-left"
+SECOND = "ur5"
+"""A second robot id, a 6-joint UR5 (sim and controller), for the tests of several robots."""
 API = "/api/v1"
 
 
@@ -167,6 +169,42 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         yield stack
     finally:
         stack.close()
+
+
+@pytest.fixture(scope="module")
+def second_robot(stack: Stack) -> Iterator[str]:
+    """A UR5 under robot id SECOND on the same router and supervisor, for one module; its
+    e-stop released and its processes stopped after it."""
+    names = ("sim-" + SECOND, "controller-" + SECOND)
+    try:
+        stack.start(names[0], "sim", "--robot", SECOND, "--model", "ur5", ready="sim ready")
+        stack.start(
+            names[1],
+            "controller",
+            "--robot",
+            SECOND,
+            "--preset",
+            "ur5",
+            "--no-realtime",
+            ready="controller ready",
+        )
+        with client(stack, stack.token) as api:
+            wait_until(
+                lambda: (
+                    (t := api.get(f"/robots/{SECOND}/telemetry")).status_code == 200
+                    and t.json()["joint_state"]
+                    and t.json()["adaptation"]
+                ),
+                60,
+                f"telemetry of {SECOND} at the supervisor",
+            )
+            yield SECOND
+            if api.get(f"/robots/{SECOND}/status").json()["estop"]["engaged"]:
+                assert api.post(f"/robots/{SECOND}/estop/reset").status_code == 200
+    finally:
+        for name in reversed(names):
+            if name in stack.procs:
+                stack.stop(name)
 
 
 @pytest.fixture(scope="package")

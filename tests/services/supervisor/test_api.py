@@ -15,7 +15,8 @@ import websockets.sync.client as ws_client
 
 from bioimp.runtime import bus as zbus
 from schemas import keys
-from schemas.messages import Ack, Gains
+from schemas.description import RobotDescription
+from schemas.messages import Ack, EStopReport, Gains
 from schemas.presets import preset
 from tests.services.supervisor.conftest import API, ROBOT, Bus, Stack, same_gains
 from tests.support import wait_until
@@ -330,7 +331,7 @@ def test_every_write_needs_a_valid_token(api: httpx.Client, anon: httpx.Client, 
     assert {path for _, path in routes} == {
         f"{API}/robots/{{robot}}/{rest}"
         for rest in ("gains", "gains/preset/{name}", "limits", "estop", "estop/reset")
-    }
+    } | {f"{API}/estop"}
     gains_before = bus.controller_gains()
     audit_before = api.get("/audit", params={"limit": 1}).json()
 
@@ -452,3 +453,73 @@ def test_robots_and_status_show_the_live_processes(api: httpx.Client) -> None:
     )
     assert status["services"] == {**status["services"], "controller": True, "robot": True}
     assert status["robot_side"]["backend"] == "sim"
+
+
+def described(bus: Bus, robot: str) -> RobotDescription:
+    replies = zbus.query(bus.session, keys.description(robot), RobotDescription, timeout=3.0)
+    values = [r.value for r in replies if r.value is not None]
+    assert len(values) == 1, replies
+    return values[0]
+
+
+def engaged_sides(bus: Bus, robot: str) -> set[str]:
+    replies = zbus.query(bus.session, keys.estop(robot), EStopReport, timeout=2.0)
+    return {r.value.side for r in replies if r.value is not None and r.value.engaged}
+
+
+def test_the_description_is_the_robot_sides_for_each_robot(
+    api: httpx.Client, bus: Bus, second_robot: str
+) -> None:
+    for robot, n in ((ROBOT, 7), (second_robot, 6)):
+        res = api.get(f"/robots/{robot}/description")
+        assert res.status_code == 200, res.text
+        body = res.json()
+        truth = described(bus, robot).model_dump(exclude={"urdf", "inertia_min"})
+        assert body == truth and body["n"] == len(body["joint_names"]) == n, (robot, body)
+    assert api.get("/robots/nobody-here/description").json()["error"] == "not_found"
+    # A robot the supervisor knows (an e-stop made it) but no robot side answers for: 503.
+    assert api.post("/robots/described-by-none/estop").status_code == 200
+    res = api.get("/robots/described-by-none/description")
+    assert res.status_code == 503 and res.json()["error"] == "unavailable", res.text
+
+
+def test_estop_all_engages_every_robot_and_reports_the_silent_one(
+    api: httpx.Client, bus: Bus, second_robot: str
+) -> None:
+    both = (ROBOT, second_robot)
+    for robot in both:
+        if engaged_sides(bus, robot):
+            assert api.post(f"/robots/{robot}/estop/reset").status_code == 200
+    # One robot's e-stop engages that robot only.
+    assert api.post(f"/robots/{second_robot}/estop").status_code == 200
+    wait_until(lambda: engaged_sides(bus, second_robot) >= {"controller", "robot"}, 60, "latched")
+    assert engaged_sides(bus, ROBOT) == set()
+    assert api.post(f"/robots/{second_robot}/estop/reset").status_code == 200
+    # A robot known to the supervisor whose sides do not answer (none run under this id).
+    assert api.post("/robots/stopped-by-all/estop").status_code == 200
+
+    res = api.post("/estop", json={"reason": "everything stops"})
+
+    assert res.status_code == 200, res.text
+    robots = res.json()["robots"]
+    for robot in both:
+        assert robots[robot]["acknowledged"], robots[robot]
+        assert robots[robot]["sides"] == {"controller": "acked", "robot": "acked"}
+        assert engaged_sides(bus, robot) >= {"controller", "robot", "supervisor"}
+        assert api.get(f"/robots/{robot}/status").json()["estop"]["engaged"] is True
+    silent = robots["stopped-by-all"]
+    assert not silent["acknowledged"]
+    assert silent["sides"] == {"controller": "no reply", "robot": "no reply"}
+    entries = {e["id"]: e for e in api.get("/audit", params={"limit": 100}).json()}
+    for robot, entry in robots.items():
+        audited = entries[entry["audit_id"]]
+        assert (audited["robot"], audited["action"], audited["result"]) == (
+            robot,
+            "estop.engage_all",
+            "engaged",
+        )
+    assert "no reply" in entries[silent["audit_id"]]["detail"]
+    # A reset stays per robot: the other robot stays engaged.
+    assert api.post(f"/robots/{ROBOT}/estop/reset").status_code == 200
+    assert engaged_sides(bus, ROBOT) == set()
+    assert engaged_sides(bus, second_robot) >= {"controller", "robot"}
