@@ -1,10 +1,11 @@
 // bioimp operator dashboard: live per-joint plots from the telemetry WebSocket, services,
-// e-stop, gains (with presets and per-field validation errors), limits and the audit log.
+// e-stop, gains (with presets and per-field validation errors), limits and the audit log,
+// for any robot the supervisor knows: its joints (count and names) come from its description.
 // Plots are uPlot, vendored in static/vendor/: the page must work with no internet access.
 "use strict";
 
 const API = "/api/v1";
-const JOINTS = ["S0", "S1", "E0", "E1", "W0", "W1", "W2"];
+let JOINTS = []; // the chosen robot's joint labels, from its description
 const CAPACITY = 600; // samples kept per joint: 12 s at the 50 Hz stream rate
 const WINDOW_S = 10; // seconds shown
 const SCALARS = [["pi", "π"], ["delta", "δ (s)"], ["a", "a"], ["b", "b (1/rad)"]];
@@ -17,6 +18,8 @@ const COLORS = {};
 // Exposed for the browser test and for curious operators (window.bioimpDashboard in devtools).
 const state = {
   robot: null,
+  description: null,
+  labels: JOINTS,
   revision: null,
   gains: null,
   samples: 0,
@@ -89,6 +92,26 @@ async function api(method, path, body, extraHeaders, retried) {
   return { ok: res.ok, status: res.status, data, etag: res.headers.get("ETag") };
 }
 
+// Short labels from the joint names: what all of them share at the start and end (between
+// "_") is dropped, "left_s0".."left_w2" -> S0..W2, "shoulder_pan_joint" -> shoulder_pan.
+function jointLabels(names) {
+  const parts = names.map((n) => n.split("_"));
+  const shared = (pick) => {
+    let k = 0;
+    while (parts.every((p) => p.length > k + 1 && pick(p, k) === pick(parts[0], k))) k += 1;
+    return k;
+  };
+  const head = names.length > 1 ? shared((p, k) => p[k]) : 0;
+  const tail = names.length > 1 ? shared((p, k) => p[p.length - 1 - k]) : 0;
+  const labels = parts.map((p) => p.slice(head, p.length - tail).join("_"));
+  if (new Set(labels).size !== labels.length || labels.some((l) => !l)) return names;
+  return labels.map((l) => (l.length <= 3 ? l.toUpperCase() : l));
+}
+
+function robotPath(rest) {
+  return `/robots/${encodeURIComponent(state.robot)}/${rest}`;
+}
+
 function say(text, kind) {
   const box = $("message");
   box.textContent = text;
@@ -118,15 +141,11 @@ const STRIPS = [
 const STRIP_HEIGHT_PX = 70;
 const KEYS = ["q", "q0", "tau", "u", "k"];
 
-const history = JOINTS.map(() => {
-  const h = { t: [] };
-  for (const k of KEYS) h[k] = [];
-  return h;
-});
+let traces = []; // traces[joint]: the plotted samples
 const plots = []; // plots[joint][strip]: the uPlot instances, for the browser test too
 state.plots = plots;
 state.capacity = CAPACITY;
-const readouts = [];
+let readouts = [];
 const pending = []; // [arrival s, frame] since the last redraw
 let plotNow = 0; // the right edge of every plot's window, in seconds
 
@@ -169,10 +188,21 @@ function makeStrip(strip, h, target, width) {
   return new uPlot(opts, [h.t, ...strip.keys.map((k) => h[k])], target);
 }
 
+// The joint cards for the chosen robot's JOINTS (old plots, history and frames dropped).
 function buildJoints() {
   const style = getComputedStyle(document.documentElement);
   for (const k of KEYS) COLORS[k] = style.getPropertyValue("--" + k).trim();
   const grid = $("joint-grid");
+  for (const strips of plots) for (const u of strips) u.destroy();
+  plots.length = 0;
+  pending.length = 0;
+  readouts = [];
+  grid.innerHTML = "";
+  traces = JOINTS.map(() => {
+    const h = { t: [] };
+    for (const k of KEYS) h[k] = [];
+    return h;
+  });
   JOINTS.forEach((label, j) => {
     const card = document.createElement("div");
     card.className = "joint";
@@ -188,11 +218,15 @@ function buildJoints() {
       <div class="plots" data-joint="${j}" aria-label="joint ${label} plots"></div>`;
     grid.appendChild(card);
     const box = card.querySelector(".plots");
-    plots.push(STRIPS.map((strip) => makeStrip(strip, history[j], box, box.clientWidth)));
+    plots.push(STRIPS.map((strip) => makeStrip(strip, traces[j], box, box.clientWidth)));
     const r = {};
     card.querySelectorAll("[data-role]").forEach((el) => { r[el.dataset.role] = el; });
     readouts.push(r);
   });
+}
+
+function followResizes() {
+  const grid = $("joint-grid");
   new ResizeObserver(() => {
     plots.forEach((strips, j) => {
       const width = grid.children[j].querySelector(".plots").clientWidth;
@@ -222,7 +256,7 @@ function takePending() {
     const js = frame.joint_state;
     const ad = frame.adaptation;
     for (let j = 0; j < JOINTS.length; j++) {
-      const h = history[j];
+      const h = traces[j];
       h.t.push(t);
       h.q.push(js.position[j]);
       h.q0.push(ad.q_desired[j]);
@@ -233,7 +267,7 @@ function takePending() {
   }
   state.plotted = pending[pending.length - 1][1];
   pending.length = 0;
-  for (const h of history) {
+  for (const h of traces) {
     const excess = h.t.length - CAPACITY;
     if (excess > 0) for (const key in h) h[key].splice(0, excess);
   }
@@ -281,7 +315,7 @@ function draw(frameMs) {
   takePending();
   plotNow = performance.now() / 1000;
   plots.forEach((strips, j) => {
-    const h = history[j];
+    const h = traces[j];
     strips.forEach((u, s) => u.setData([h.t, ...STRIPS[s].keys.map((k) => h[k])]));
   });
 }
@@ -291,8 +325,15 @@ function draw(frameMs) {
 let socket = null;
 let framesThisSecond = 0;
 
+function closeStream() {
+  const ws = socket;
+  socket = null; // its onclose then does not reconnect, nor its late frames reach the plots
+  if (ws) ws.close();
+  state.streamOpen = false;
+}
+
 function connectStream() {
-  if (!state.robot) return;
+  if (!state.robot || socket) return;
   const scheme = location.protocol === "https:" ? "wss" : "ws";
   const t = token();
   const query = "max_hz=50" + (t ? "&token=" + encodeURIComponent(t) : "");
@@ -301,12 +342,16 @@ function connectStream() {
   socket = ws;
   ws.onopen = () => { state.streamOpen = true; };
   ws.onmessage = (event) => {
+    if (socket !== ws) return;
     framesThisSecond += 1;
     onFrame(JSON.parse(event.data));
   };
   ws.onclose = () => {
     state.streamOpen = false;
-    if (socket === ws) setTimeout(connectStream, 1000);
+    if (socket === ws) {
+      socket = null;
+      setTimeout(connectStream, 1000);
+    }
   };
 }
 
@@ -376,9 +421,11 @@ function renderEstop(status) {
 }
 
 async function pollStatus() {
-  if (!state.robot) return;
-  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/status`);
-  if (!res.ok) return;
+  const robot = state.robot;
+  if (!robot) return;
+  if (!state.description) await loadDescription();
+  const res = await api("GET", robotPath("status"));
+  if (!res.ok || robot !== state.robot) return; // an answer about the robot left behind
   const wasAlive = state.services.controller;
   state.services = res.data.services;
   renderServices(res.data.services);
@@ -393,13 +440,25 @@ async function pollStatus() {
 }
 
 async function engageEstop() {
-  const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop`,
-    { reason: "e-stop button on the dashboard" });
-  if (res.ok) { say("E-stop engaged.", "ok"); pollStatus(); } else say("E-stop: " + describe(res), "error");
+  const res = await api("POST", robotPath("estop"), { reason: "e-stop button on the dashboard" });
+  if (res.ok) { say(`E-stop of ${state.robot} engaged.`, "ok"); pollStatus(); } else say("E-stop: " + describe(res), "error");
+}
+
+async function engageEstopAll() {
+  const res = await api("POST", "/estop", { reason: "e-stop all button on the dashboard" });
+  if (!res.ok) { say("E-stop all: " + describe(res), "error"); return; }
+  const robots = Object.entries(res.data.robots);
+  const silent = robots.filter(([, r]) => !r.acknowledged).map(([name, r]) =>
+    `${name} (${Object.entries(r.sides).map(([s, v]) => `${s}: ${v}`).join(", ")})`);
+  say(`E-stop engaged on ${robots.length} robot(s)` +
+    (silent.length ? `; not acknowledged by: ${silent.join("; ")}` : "; all acknowledged."),
+    silent.length ? "error" : "ok");
+  pollStatus();
+  pollAudit();
 }
 
 async function resetEstop() {
-  const res = await api("POST", `/robots/${encodeURIComponent(state.robot)}/estop/reset`,
+  const res = await api("POST", robotPath("estop/reset"),
     { reason: "reset from the dashboard" });
   if (res.ok) say("E-stop reset: controller re-arms from K=0, u=0.", "ok");
   else say("Reset refused: " + describe(res), "error");
@@ -413,13 +472,16 @@ let formTouched = false;
 
 function buildGainsForm() {
   const scalars = $("gains-scalars");
+  scalars.innerHTML = "";
   for (const [name, label] of SCALARS) {
     const wrap = document.createElement("label");
     wrap.innerHTML = `${label}<input class="num" data-field="${name}" inputmode="decimal">` +
       `<div class="field-error" data-error-for="${name}"></div>`;
     scalars.appendChild(wrap);
   }
+  $("gains-head").innerHTML = "<tr><th></th>" + JOINTS.map((j) => `<th>${j}</th>`).join("") + "</tr>";
   const body = $("gains-vectors");
+  body.innerHTML = "";
   for (const [name, label] of VECTORS) {
     const row = document.createElement("tr");
     row.innerHTML = `<th>${label}</th>` + JOINTS.map((_, j) =>
@@ -427,9 +489,14 @@ function buildGainsForm() {
     body.appendChild(row);
     const err = document.createElement("tr");
     err.className = "error-row";
-    err.innerHTML = `<td colspan="8" class="field-error" data-error-for="${name}"></td>`;
+    err.innerHTML = `<td colspan="${JOINTS.length + 1}" class="field-error" data-error-for="${name}"></td>`;
     body.appendChild(err);
   }
+  formTouched = false;
+  $("gains-rev").textContent = "revision ?";
+}
+
+function watchGainsForm() {
   $("gains-form").addEventListener("input", () => { formTouched = true; });
   $("gains-form").addEventListener("submit", (event) => { event.preventDefault(); applyGains(); });
   $("gains-reload").addEventListener("click", () => loadGains());
@@ -489,9 +556,10 @@ function showErrors(fields) {
 }
 
 async function loadGains() {
-  if (!state.robot || !state.services.controller) return;
-  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/gains`);
-  if (!res.ok) return;
+  const robot = state.robot;
+  if (!robot || !state.services.controller || !state.description) return;
+  const res = await api("GET", robotPath("gains"));
+  if (!res.ok || robot !== state.robot) return;
   state.revision = res.data.revision;
   state.gains = res.data;
   $("gains-rev").textContent = `revision ${res.data.revision}`;
@@ -521,13 +589,12 @@ function reportGainsWrite(res, what) {
 
 async function applyGains() {
   const headers = state.revision === null ? {} : { "If-Match": `"${state.revision}"` };
-  const res = await api("PUT", `/robots/${encodeURIComponent(state.robot)}/gains`, readGains(), headers);
+  const res = await api("PUT", robotPath("gains"), readGains(), headers);
   reportGainsWrite(res, "Gains");
 }
 
 async function applyPreset(name) {
-  const res = await api("POST",
-    `/robots/${encodeURIComponent(state.robot)}/gains/preset/${encodeURIComponent(name)}`);
+  const res = await api("POST", robotPath(`gains/preset/${encodeURIComponent(name)}`));
   reportGainsWrite(res, `Preset ${name}`);
 }
 
@@ -549,9 +616,10 @@ async function loadPresets() {
 // --- limits and audit ----------------------------------------------------------------------
 
 async function pollLimits() {
-  if (!state.robot) return;
-  const res = await api("GET", `/robots/${encodeURIComponent(state.robot)}/limits`);
-  if (!res.ok) return;
+  const robot = state.robot;
+  if (!robot) return;
+  const res = await api("GET", robotPath("limits"));
+  if (!res.ok || robot !== state.robot) return;
   const view = res.data;
   const shown = view.sides.controller || view.sides.robot || view.accepted;
   const revs = ["controller", "robot"].map((s) => `${s} ${view.sides[s] ? "r" + view.sides[s].revision : "—"}`);
@@ -577,6 +645,7 @@ async function pollAudit() {
     const parts = [
       ["muted", new Date(e.at).toLocaleTimeString()],
       ["who", e.who],
+      ["muted", e.robot],
       ["", e.action],
       ["res-" + e.result, e.result],
       ["muted", e.detail],
@@ -591,23 +660,86 @@ async function pollAudit() {
   }
 }
 
-// --- start ---------------------------------------------------------------------------------
+// --- robots ------------------------------------------------------------------------------
 
-async function chooseRobot() {
+// The chosen robot's description: its joints size the plots, the gains form and the limits.
+let describing = null; // [robot, the request on its way]: one at a time
+
+function loadDescription() {
+  if (!describing || describing[0] !== state.robot) {
+    const asked = [state.robot, describeRobot()];
+    describing = asked;
+    asked[1].finally(() => { if (describing === asked) describing = null; });
+  }
+  return describing[1];
+}
+
+async function describeRobot() {
+  const robot = state.robot;
+  const res = await api("GET", robotPath("description"));
+  if (robot !== state.robot || state.description) return;
+  if (!res.ok) {
+    $("stream-info").textContent = `no description of ${robot} yet: ${describe(res)}`;
+    return;
+  }
+  state.description = res.data;
+  JOINTS = jointLabels(res.data.joint_names);
+  state.labels = JOINTS;
+  buildJoints();
+  buildGainsForm();
+  connectStream();
+  pollLimits();
+  loadGains();
+}
+
+async function listRobots() {
   const res = await api("GET", "/robots");
   if (res.status === 401 || res.status === 403) {
     say(`This supervisor needs a valid token for reads too: ${describe(res)}`, "error");
   }
-  const robots = res.ok ? res.data.map((r) => r.robot) : [];
-  const wanted = new URLSearchParams(location.search).get("robot");
+  if (!res.ok) return [];
   const select = $("robot");
-  select.innerHTML = robots.map((r) => `<option>${r}</option>`).join("");
-  state.robot = wanted && robots.includes(wanted) ? wanted
-    : (robots.find((r) => res.data.find((x) => x.robot === r).services.controller) || robots[0] || null);
-  if (state.robot) select.value = state.robot;
-  select.addEventListener("change", () => {
-    location.search = "?robot=" + encodeURIComponent(select.value);
+  const names = res.data.map((r) => r.robot);
+  const shown = [...select.options].map((o) => o.value);
+  if (names.join() !== shown.join()) {
+    select.innerHTML = "";
+    for (const name of names) select.add(new Option(name, name));
+    if (state.robot) select.value = state.robot;
+  }
+  return res.data;
+}
+
+// Switch: the stream, plots, gains and limits all start again for the robot chosen, which is
+// kept in the URL (?robot=) and in localStorage, so a reload or a new tab shows it again.
+async function switchRobot(robot) {
+  if (robot === state.robot) return;
+  closeStream();
+  Object.assign(state, {
+    robot, description: null, revision: null, gains: null, last: null, shown: null,
+    plotted: null, services: {}, estopEngaged: null,
   });
+  JOINTS = [];
+  state.labels = JOINTS;
+  buildJoints();
+  buildGainsForm();
+  $("limits-table").innerHTML = "";
+  $("robot").value = robot;
+  localStorage.setItem("bioimp.robot", robot);
+  const url = new URL(location.href);
+  url.searchParams.set("robot", robot);
+  window.history.replaceState(null, "", url);
+  await pollStatus();
+}
+
+async function chooseRobot() {
+  const robots = await listRobots();
+  const names = robots.map((r) => r.robot);
+  const wanted = [new URLSearchParams(location.search).get("robot"),
+    localStorage.getItem("bioimp.robot")].find((r) => r && names.includes(r));
+  const withController = robots.find((r) => r.services.controller);
+  const robot = wanted || (withController && withController.robot) || names[0];
+  if (robot) await switchRobot(robot);
+  $("robot").addEventListener("change", (event) => switchRobot(event.target.value));
 }
 
 // Poll again only after the previous answer: a slow supervisor gets one request at a time.
@@ -619,8 +751,8 @@ function every(ms, poll) {
 }
 
 async function start() {
-  buildJoints();
-  buildGainsForm();
+  followResizes();
+  watchGainsForm();
   const tokenInput = $("token");
   tokenInput.value = token();
   tokenInput.addEventListener("change", () => {
@@ -629,16 +761,15 @@ async function start() {
     location.reload(); // reads, the stream and writes all start again with the new token
   });
   $("estop").addEventListener("click", engageEstop);
+  $("estop-all").addEventListener("click", engageEstopAll);
   $("estop-reset").addEventListener("click", resetEstop);
-  await chooseRobot();
   await loadPresets();
-  await pollStatus();
-  connectStream();
-  pollLimits();
+  await chooseRobot();
   pollAudit();
   every(1000, pollStatus);
   every(3000, pollLimits);
   every(3000, pollAudit);
+  every(3000, listRobots);
   requestAnimationFrame(draw);
 }
 
