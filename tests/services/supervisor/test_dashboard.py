@@ -10,9 +10,10 @@ import pytest
 
 from bioimp.runtime import bus as zbus
 from schemas import keys
-from schemas.messages import Ack, Gains, Tank
+from schemas.description import RobotDescription
+from schemas.messages import Ack, EStopReport, Gains, Tank
 from schemas.presets import preset
-from tests.services.supervisor.conftest import ROBOT, Bus, Stack, same_gains
+from tests.services.supervisor.conftest import ROBOT, SECOND, Bus, Stack, same_gains
 from tests.support import wait_until
 
 CHROMIUM = "/usr/bin/chromium"
@@ -249,3 +250,62 @@ def test_a_401_asks_for_a_token_and_the_write_goes_through_with_it(
         assert page.evaluate("localStorage.getItem('bioimp.token')") == stack.token
     finally:
         context.close()
+
+
+def joint_names(bus: Bus, robot: str) -> list[str]:
+    replies = zbus.query(bus.session, keys.description(robot), RobotDescription, timeout=3.0)
+    return next(r.value.joint_names for r in replies if r.value is not None)
+
+
+def shown(page: object) -> dict[str, object]:
+    """The robot the page shows: joint card labels, gains and limits columns, the frame plotted."""
+    return page.evaluate(  # type: ignore[attr-defined,no-any-return]
+        """() => {
+            const texts = (sel) => [...document.querySelectorAll(sel)].map((e) => e.textContent);
+            const d = window.bioimpDashboard;
+            return {
+                robot: d.robot,
+                labels: texts(".joint h3 span:first-child"),
+                gains: texts("#gains-head th").slice(1),
+                limits: texts("#limits-table thead th").slice(1),
+                plotted: d.plotted && d.plotted.joint_state.name,
+                points: d.plots.map((strips) => strips[0].data[0].length),
+            };
+        }"""
+    )
+
+
+@pytest.mark.usefixtures("second_robot")
+def test_joints_come_from_the_description_and_the_selector_switches_robot(
+    page: object, bus: Bus
+) -> None:
+    for robot, labels in (
+        (ROBOT, ["S0", "S1", "E0", "E1", "W0", "W1", "W2"]),
+        (SECOND, ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"]),
+    ):
+        names = joint_names(bus, robot)
+        if robot == SECOND:
+            page.select_option("#robot", SECOND)  # type: ignore[attr-defined]
+        want = {"robot": robot, "labels": labels, "gains": labels, "limits": labels}
+
+        def showing(names: list[str] = names, want: dict = want) -> bool:
+            now = shown(page)
+            drawn = now["plotted"] == names and min(now["points"] or [0]) > 20  # type: ignore[type-var]
+            return drawn and {k: now[k] for k in want} == want
+
+        wait_until(showing, 60, f"the page to plot {robot} with its joints")
+    assert page.url.endswith(f"?robot={SECOND}")  # type: ignore[attr-defined]
+    page.reload()  # type: ignore[attr-defined]
+    wait_until(lambda: shown(page)["labels"] == labels, 60, f"{SECOND} shown after a reload")
+    # E-STOP ALL engages both robots.
+    page.locator("#estop-all").click()  # type: ignore[attr-defined]
+    for robot in (ROBOT, SECOND):
+        wait_until(
+            lambda r=robot: all(
+                rep.value.engaged
+                for rep in zbus.query(bus.session, keys.estop(r), EStopReport, timeout=2.0)
+                if rep.value is not None
+            ),
+            60,
+            f"{robot} engaged by e-stop all",
+        )
