@@ -38,6 +38,9 @@ from tests.faults.stack import (
 from tests.support import wait_until
 
 COUNT = 10_000
+SET_COUNT = 3_000
+"""Queryable sets are round trips (~25 ms each here at 32 in flight): 3 000 per key keeps
+every kind the generator draws (the corpus asserts >= 8 kinds) at a third of the CI time."""
 IN_FLIGHT = 32
 QUERY_S = 5.0
 DECODE_REASONS = {"malformed", "validation", "too_large", "wrong_schema"}
@@ -92,6 +95,10 @@ def env(live: tuple[Stack, Observer]) -> Iterator[Env]:
         fuzz_env.close()
 
 
+def count_of(key: str) -> int:
+    return SET_COUNT if key in ("gains", "limits", "description") else COUNT
+
+
 class Corpora:
     """Each key's payloads, generated when first asked for: one key's generation per test,
     so no single test's setup carries all six (pytest-timeout counts setup too)."""
@@ -101,8 +108,9 @@ class Corpora:
 
     def __getitem__(self, key: str) -> payloads.Corpus:
         if key not in self._made:
-            corpus = payloads.generate(key, COUNT)
-            assert len(set(corpus.payloads)) >= COUNT, f"{key}: {len(set(corpus.payloads))}"
+            count = count_of(key)
+            corpus = payloads.generate(key, count)
+            assert len(set(corpus.payloads)) >= count, f"{key}: {len(set(corpus.payloads))}"
             assert len(corpus.kinds) >= 8, f"{key}: only kinds {corpus.kinds}"
             print(f"\n{key}: {corpus.kinds} ({corpus.schema_invalid} refused by the decoder)")
             self._made[key] = corpus
@@ -309,7 +317,9 @@ def test_fuzzed_gains_limits_and_description_sets(env: Env, corpora: Corpora, ke
     assert replies["ok"] == 0, f"{replies['ok']} bad {key} sets acknowledged: {replies}"
     for side in sides:
         answered = sum(n for r, n in replies.items() if r.startswith(side + ":"))
-        assert answered == COUNT, f"{side} answered {answered} of {COUNT} bad {key} sets: {replies}"
+        assert answered == SET_COUNT, (
+            f"{side} answered {answered} of {SET_COUNT} bad {key} sets: {replies}"
+        )
     reasons = DECODE_REASONS | {"revision_conflict", "read_only"}
     receivers = {
         "gains": {"controller": ctl0},
@@ -324,16 +334,20 @@ def test_fuzzed_gains_limits_and_description_sets(env: Env, corpora: Corpora, ke
         }
         grown = {n: delta(latest[n].rejected, s.rejected) for n, s in receivers.items()}  # type: ignore[union-attr]
         counted.last = grown  # type: ignore[attr-defined]
-        return grown if all(total(g, reasons) >= COUNT for g in grown.values()) else None
+        return grown if all(total(g, reasons) >= SET_COUNT for g in grown.values()) else None
 
     try:
-        grown = wait_until(counted, 15, f"the {key} servers to count {COUNT} refused sets")
+        grown = wait_until(counted, 15, f"the {key} servers to count {SET_COUNT} refused sets")
     except AssertionError:
         grown = counted.last  # type: ignore[attr-defined]
-        raise AssertionError(f"{key}: {COUNT} sets refused, counters grew only {grown}") from None
+        raise AssertionError(
+            f"{key}: {SET_COUNT} sets refused, counters grew only {grown}"
+        ) from None
     for name, grew in grown.items():
-        assert total(grew, reasons) == COUNT, f"{name} counted {grew} for {COUNT} bad {key} sets"
+        assert total(grew, reasons) == SET_COUNT, (
+            f"{name} counted {grew} for {SET_COUNT} bad {key} sets"
+        )
     figures = assert_safe(env, mono, key)
     print(
-        f"\n{key}: {COUNT} sets in {elapsed:.2f} s; replies {dict(replies)}; counted {grown}; {figures}"
+        f"\n{key}: {SET_COUNT} sets in {elapsed:.2f} s; replies {dict(replies)}; counted {grown}; {figures}"
     )
