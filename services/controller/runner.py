@@ -500,8 +500,12 @@ class Runner:
                 unfit = self._adopt(found)
         elif isinstance(found, str):
             unfit = f"robot description invalid: {found}"[:200]
-        else:  # no answer: a robot side predating the key, or one query lost (not a change)
-            unfit = self._unfit if d is not None else None
+        elif d is not None:  # no answer: one query lost (not a change)
+            unfit = self._unfit
+        elif self._n != len(self._arm_caps):  # only the contract's 7-joint arm runs undescribed
+            unfit = f"no robot description answered: gains for {self._n} joints need one"
+        else:  # no answer: a robot side predating the key (or its first query lost)
+            unfit = None
         if unfit is not None and unfit != self._unfit:
             log.warning("%s", unfit)
         self._unfit = unfit

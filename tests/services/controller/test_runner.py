@@ -488,3 +488,25 @@ def test_a_change_before_the_law_first_steps_and_an_immediate_one_take_effect_at
     runner.submit_gains(stiff.model_copy(update={"k_min": [5.0] * 7, "immediate": True}))
     runner.update(state(1, T0 + MS), T0 + MS)
     assert runner.applied_gains().k_min == [5.0] * 7 and not runner.gains.immediate
+
+
+def test_a_six_joint_arm_runs_on_its_description_and_never_without_one() -> None:
+    """A UR5 (6 joints): no description answered keeps it inactive (only the contract's
+    7-joint arm runs undescribed); its description sizes caps and limits, and the wrong n of
+    a state is refused (counted) while active, never zipped into the law."""
+    from bioimp.arm.models import model
+
+    ur5 = model("ur5").description(gravity_compensated=True)
+    runner = Runner(preset("ur5"), SafetyLimits(), RejectCounter("t"), described=True)
+    six = JointState(seq=1, stamp_ns=1_000_000, name=list(ur5.joint_names),
+                     position=list(ur5.default_posture), velocity=[0.0] * 6, effort=[0.0] * 6)  # fmt: skip
+    runner.submit_description(None)  # the first query lost under load, say
+    assert runner.update(six, 1_000_000).torque is None
+    assert runner.lifecycle == "inactive" and "need one" in runner.lifecycle_reason
+    runner.submit_description(ur5)
+    tick = runner.update(six.model_copy(update={"seq": 2, "stamp_ns": 2_000_000}), 2_000_000)
+    assert runner.lifecycle == "active" and tick.torque is not None and len(tick.torque) == 6
+    assert runner.limits == ur5.limits() and len(runner.gains.qd_desired) == 6
+    seven = state(3, 3_000_000)
+    assert runner.update(seven, 3_000_000).torque is None
+    assert runner.lifecycle == "active", "one bad state does not fault"
