@@ -23,12 +23,23 @@ from schemas.robot import EFFORT_RATE_HARD_CAP, MAX_JOINTS, ArmCaps
 
 MODEL_NAMES: Final = ("baxter-left", "baxter-right", "baxter", "panda", "ur5")
 """The named arms of bioimp.arm.models (any PATH.urdf runs too)."""
+BAXTER_ARMS: Final = ("baxter-left", "baxter-right")
+"""Baxter's arms: one simulated Baxter serves them, both at once, under robot ids of the same
+names (``bioimp sim|up --robots baxter-left,baxter-right``)."""
 MAX_URDF_CHARS: Final = 48_000
 """The URDF's length cap: the whole reply must stay under codec.MAX_PAYLOAD_BYTES (64 KiB) after
 JSON escaping; the largest model here (both Baxter arms) is ~25 kB."""
 
 Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
 Vector = Annotated[list[Finite], Field(min_length=1, max_length=MAX_JOINTS)]
+
+
+def baxter_arms(text: str) -> tuple[str, ...]:
+    """``--robots``' comma list: Baxter arms (BAXTER_ARMS), each once, in the order given."""
+    arms = tuple(arm.strip() for arm in text.split(","))
+    if not set(arms) <= set(BAXTER_ARMS) or len(set(arms)) != len(arms):
+        raise ValueError(f"{text!r}: a comma list of {', '.join(BAXTER_ARMS)}, each once")
+    return arms
 
 
 def sha256_of(text: str) -> str:

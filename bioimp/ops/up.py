@@ -33,13 +33,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from bioimp.ops.launcher import USAGE_ERROR, Backoff, Launcher, Service
 from bioimp.ops.process import DIRECT_LINK, bioimp_argv, pair_placement
 from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, LogLevel, RobotId
+from schemas import keys
+from schemas.description import baxter_arms
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import SCENARIOS, ScenarioName
 from schemas.presets import PresetName
@@ -93,6 +95,39 @@ class UpSettings(CommandSettings):
         default=False,
         description="Mutual TLS + the ACL on this machine: certificates in STATE_DIR/tls.",
     )
+    robots: str | None = Field(
+        default=None,
+        description="Both Baxter arms, one sim process, one controller each: "
+        "baxter-left,baxter-right (robot ids = models; replaces robot).",
+    )
+
+    @field_validator("robots")
+    @classmethod
+    def _baxter_arms(cls, value: str | None) -> str | None:
+        return None if value is None else ",".join(baxter_arms(value))
+
+    @model_validator(mode="after")
+    def _two_arms(self) -> UpSettings:
+        if self.robots is None:
+            return self
+        if "robot" in self.model_fields_set:
+            raise ValueError("robots names the robot ids: drop robot")
+        if self.backend != "sim":
+            raise ValueError("robots: the sim backend only (a gateway serves one limb)")
+        if self.scenario == "sawing":  # one arm's scenario: two arms default to none
+            if "scenario" in self.model_fields_set:
+                raise ValueError("robots: scenario none or disturbance (sawing is one arm's)")
+            self.scenario = "none"
+        return self
+
+    @property
+    def robot_ids(self) -> tuple[str, ...]:
+        return (self.robot,) if self.robots is None else tuple(self.robots.split(","))
+
+    @property
+    def preset(self) -> PresetName:
+        """The controllers' preset: the scenario's; two arms the paper's (disturbance)."""
+        return "disturbance" if self.robots else PRESET_OF_SCENARIO[self.scenario]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -144,6 +179,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="log level of every service (default info)",
     )
     parser.add_argument(
+        "--robots",
+        metavar="LIST",
+        help="both Baxter arms: baxter-left,baxter-right runs one sim process serving both "
+        "robot ids (one world), one controller per arm (preset disturbance), one supervisor; "
+        "replaces --robot; scenario none (default) or disturbance; --backend sim only",
+    )
+    parser.add_argument(
         "--secure",
         action="store_true",
         default=None,
@@ -161,6 +203,7 @@ class Plan:
     dashboard_url: str
     token_path: Path
     expected_health: tuple[str, ...]
+    """The liveliness keys of every service's token (bioimp/{robot}/health/{service})."""
     tls_dir: Path | None = None
     """With --secure: the certificates, one directory per identity (bioimp.ops.secure)."""
     router: str = DEFAULT_ROUTER
@@ -194,12 +237,14 @@ def ros_python(given: str | None) -> str | None:
 
 def plan(settings: UpSettings) -> Plan:
     """The command line of every service; the same flags an operator would type by hand."""
-    robot = settings.robot
+    robots = settings.robot_ids
+    robot = robots[0]  # the supervisor's and the recorder's (the supervisor sees every robot)
     state_dir: Path = (settings.state_dir or default_state_dir()).expanduser().resolve()
     supervisor_dir = state_dir / "supervisor"
     tls_dir = state_dir / "tls" if settings.secure else None
     router = secure_endpoint(settings.router) if settings.secure else settings.router
-    common = ["--robot", robot, "--connect", router, "--log-level", settings.log_level]
+    connectivity = ["--connect", router, "--log-level", settings.log_level]
+    common = ["--robot", robot, *connectivity]
 
     def identity(name: str) -> list[str]:
         """Its own certificate's config, with --secure."""
@@ -218,7 +263,11 @@ def plan(settings: UpSettings) -> Plan:
                 "realtime",
                 "--scenario",
                 settings.scenario,
-                *common,
+                *(
+                    common
+                    if settings.robots is None
+                    else ("--robots", settings.robots, *connectivity)
+                ),
                 *identity("robot"),
                 *link,
             ),  # fmt: skip
@@ -246,19 +295,22 @@ def plan(settings: UpSettings) -> Plan:
             cpus=other_cpus,
         ),
         robot_side,
-        Service(
-            "controller",
-            bioimp_argv(
-                "controller",
-                *("--preset", PRESET_OF_SCENARIO[settings.scenario]),
-                # The law's increments are per 1 ms tick: Baxter publishes state at ~100 Hz,
-                # so with hardware the controller ticks on its own 1 kHz deadline timer.
-                *(("--clock", "internal") if settings.backend == "gateway" else ()),
-                *common,
-                *identity("controller"),
-                *link,
-            ),
-            cpus=pair_cpus,
+        *(
+            Service(
+                "controller" if settings.robots is None else f"controller-{arm}",
+                bioimp_argv(
+                    "controller",
+                    *("--preset", settings.preset),
+                    # The law's increments are per 1 ms tick: Baxter publishes state at ~100 Hz,
+                    # so with hardware the controller ticks on its own 1 kHz deadline timer.
+                    *(("--clock", "internal") if settings.backend == "gateway" else ()),
+                    *("--robot", arm, *connectivity),
+                    *identity("controller"),
+                    *link,
+                ),
+                cpus=pair_cpus,
+            )
+            for arm in robots
         ),
         Service(
             "supervisor",
@@ -287,14 +339,18 @@ def plan(settings: UpSettings) -> Plan:
             )
         )
     for service in services:
-        service.stage = SHUTDOWN_STAGES[service.name]
+        service.stage = SHUTDOWN_STAGES[service.name.split("-", 1)[0]]  # controller-{robot}
     host = "127.0.0.1" if settings.host in ("0.0.0.0", "::", "") else settings.host
     return Plan(
         services=services,
         state_dir=state_dir,
         dashboard_url=f"http://{host}:{settings.port}/",
         token_path=supervisor_dir / TOKEN_FILE,
-        expected_health=tuple(s.name for s in services if s.name != "router"),
+        expected_health=(
+            *(keys.health(arm, side) for arm in robots for side in ("robot", "controller")),
+            keys.health(robot, "supervisor"),
+            *((keys.health(robot, "recorder"),) if settings.record else ()),
+        ),
         tls_dir=tls_dir,
         router=router,
     )
@@ -363,14 +419,20 @@ class Console:
 
 
 class HealthWatch:
-    """Follows ``bioimp/{robot}/health/*`` through a Zenoh session of its own, and says so."""
+    """Follows the plan's ``bioimp/{robot}/health/*`` tokens through a Zenoh session of its
+    own, and says so (``service: ...``; with several robots ``robot/service: ...``)."""
 
     def __init__(
-        self, plan: Plan, router: str, robot: str, console: Console, stop: threading.Event
+        self,
+        plan: Plan,
+        router: str,
+        robots: tuple[str, ...],
+        console: Console,
+        stop: threading.Event,
     ) -> None:
         self.plan = plan
         self.router = router
-        self.robot = robot
+        self.robots = robots
         self.console = console
         self.alive: set[str] = set()
         self.ever: set[str] = set()
@@ -390,13 +452,11 @@ class HealthWatch:
         from bioimp.runtime.settings import ServiceSettings
 
         config = None if self.plan.tls_dir is None else self.plan.tls_dir / "operator" / CONFIG
-        settings = ServiceSettings(robot=self.robot, connect=[self.router], zenoh_config=config)
+        settings = ServiceSettings(robot=self.robots[0], connect=[self.router], zenoh_config=config)
         try:
             with open_session(settings, stop=self._stop, wait_s=60.0) as session:
                 self.console.say(f"router: reachable at {self.router}")
-                subscriber = watch_liveliness(
-                    session, f"bioimp/{self.robot}/health/*", self._on_change
-                )
+                subscriber = watch_liveliness(session, keys.all_health(), self._on_change)
                 self._stop.wait()
                 subscriber.undeclare()
         except ConnectionError as exc:
@@ -404,19 +464,21 @@ class HealthWatch:
                 self.console.say(f"health: cannot watch ({exc})")
 
     def _on_change(self, key: str, is_alive: bool) -> None:
-        service = key.rsplit("/", 1)[-1]
+        parsed = keys.parse_health(key)
+        if parsed is None or parsed[0] not in self.robots:
+            return
+        robot, service = parsed
+        name = service if len(self.robots) == 1 else f"{robot}/{service}"
         with self._lock:
             if is_alive:
-                again = service in self.ever
-                self.alive.add(service)
-                self.ever.add(service)
-                message = f"{service}: healthy{' again' if again else ''}"
+                again = key in self.ever
+                self.alive.add(key)
+                self.ever.add(key)
+                message = f"{name}: healthy{' again' if again else ''}"
             else:
-                self.alive.discard(service)
-                message = f"{service}: health lost"
-            done = not self.all_reported and all(
-                name in self.alive for name in self.plan.expected_health
-            )
+                self.alive.discard(key)
+                message = f"{name}: health lost"
+            done = not self.all_reported and all(k in self.alive for k in self.plan.expected_health)
             self.all_reported = self.all_reported or done
         self.console.say(message)
         if done:
@@ -466,9 +528,9 @@ def run(parsed: argparse.Namespace) -> int:
         the_plan = plan(settings)
 
     log_dir = the_plan.state_dir / "logs"
-    preset = PRESET_OF_SCENARIO[settings.scenario]
+    preset = settings.preset
     console.say(
-        f"bioimp up: robot {settings.robot}, backend {settings.backend}, "
+        f"bioimp up: robot {', '.join(settings.robot_ids)}, backend {settings.backend}, "
         f"scenario {settings.scenario}, preset {preset}"
     )
     if settings.record:
@@ -505,7 +567,7 @@ def run(parsed: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, on_signal)
 
-    watch = HealthWatch(the_plan, the_plan.router, settings.robot, console, stop)
+    watch = HealthWatch(the_plan, the_plan.router, settings.robot_ids, console, stop)
     watch.start()
     try:
         code = launcher.run(stop)

@@ -99,6 +99,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "disturbance scenario runs on any of them (the partner grips the link the last joint "
         "moves; Baxter right gets the mirrored force), sawing needs baxter-left",
     )
+    parser.add_argument(
+        "--robots",
+        metavar="LIST",
+        help="one simulated Baxter, both arms in one world: baxter-left,baxter-right, each arm "
+        "its own robot id of that name (its own state, commands, limits, e-stop, watchdog, "
+        "description, status, perturbations); replaces --robot and --model; scenario none or "
+        "disturbance (each arm its own partner), no --effects; sawing stays single-arm",
+    )
     add_service_arguments(parser)
 
 

@@ -128,6 +128,7 @@ class ArmSim:
         rate_hz: float = 1000.0,
         effects: frozenset[str] = frozenset(),
         model: str | ArmModel = "baxter-left",
+        client: int | None = None,
     ) -> None:
         if not RATE_MIN_HZ <= rate_hz <= RATE_MAX_HZ:
             raise ValueError(f"rate {rate_hz} Hz must be within {RATE_MIN_HZ}-{RATE_MAX_HZ} Hz")
@@ -166,7 +167,9 @@ class ArmSim:
                 )
             start = self.model.default_posture if start is None else start
         self.n = self.model.n
-        self.client = connect(gui=gui, dt=self.dt)
+        self._owns_client = client is None
+        """False when the arm is one of several in a world (``Arms``), which steps it."""
+        self.client = connect(gui=gui, dt=self.dt) if client is None else client
         self.arm: ArmHandle = load_model(self.client, self.model, start)
         self._model_client: int | None = None
         self._model = self.arm
@@ -274,22 +277,40 @@ class ArmSim:
     # --- the tick -----------------------------------------------------------------------
 
     def step(self, command: Sequence[float] | np.ndarray | None) -> None:
-        self._take(self._accept(command))
-        real = self.nonideal
+        self.take(command)
         for _ in range(self.substeps):
-            applied = self._command_channel() + self._gravity(self.q)
-            passive = self.arm.passive_torques(self.qd)
-            if real is not None:
-                applied = real.motor(applied)
-                passive = passive + real.friction_torques(self.qd)
-            self.arm.apply_torques(applied + passive)
-            self.partner = self.scenario.apply(self.physics_steps, self.arm)
-            self._apply_perturbation()
+            self.push()
             pb.stepSimulation(physicsClientId=self.client)
-            self.physics_steps += 1
-            self.q, self.qd = self.arm.state()
-        self.steps += 1
+            self.pull()
+        self.finish()
+
+    # One control period in four parts, so that ``Arms`` steps several arms' world once.
+
+    def take(self, command: Sequence[float] | np.ndarray | None) -> None:
+        """The period's command (None: none arrived) and so its mode."""
+        self._take(self._accept(command))
+
+    def push(self) -> None:
+        """Before one physics step: this arm's torques, the partner's and perturbations' forces."""
+        applied = self._command_channel() + self._gravity(self.q)
+        passive = self.arm.passive_torques(self.qd)
+        real = self.nonideal
+        if real is not None:
+            applied = real.motor(applied)
+            passive = passive + real.friction_torques(self.qd)
+        self.arm.apply_torques(applied + passive)
+        self.partner = self.scenario.apply(self.physics_steps, self.arm)
+        self._apply_perturbation()
         self.effort = applied
+
+    def pull(self) -> None:
+        """After one physics step: the new joint state."""
+        self.physics_steps += 1
+        self.q, self.qd = self.arm.state()
+
+    def finish(self) -> None:
+        """The period's end: one more step, the published measurement."""
+        self.steps += 1
         self.measured = self._measure()
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -377,7 +398,66 @@ class ArmSim:
             self.arm.apply_torque(p.link, p.torque)
 
     def close(self) -> None:
-        for client in (self.client, self._model_client):
+        for client in (self.client if self._owns_client else None, self._model_client):
             if client is not None:
                 with contextlib.suppress(pb.error):
                     pb.disconnect(physicsClientId=client)
+
+
+class Arms:
+    """Several arms in one pybullet world (one client), each an ``ArmSim`` of its own (mode,
+    watchdog, limits, e-stop, partner), one physics step per period for all: Baxter's two
+    arms under two robot ids. Both URDFs hang from the same torso, which is fixed, and the
+    arms have no collision shapes, so one arm's motion does not load the other, as on Baxter.
+    The sawing scenario and the effects need one baxter-left (``ArmSim``)."""
+
+    def __init__(
+        self,
+        models: Sequence[str],
+        scenario: ScenarioName = "none",
+        *,
+        seed: int = 0,
+        gravity_compensation: bool = True,
+        gui: bool = False,
+        rate_hz: float = 1000.0,
+    ) -> None:
+        if not models or len(set(models)) != len(models):
+            raise ValueError(f"arms {list(models)}: one or more, each once")
+        if scenario == "sawing":
+            raise ValueError("several arms run scenario none or disturbance (sawing: one arm)")
+
+        def arm(name: str, client: int | None) -> ArmSim:
+            return ArmSim(
+                scenario, seed=seed, gravity_compensation=gravity_compensation, gui=gui,
+                rate_hz=rate_hz, model=name, client=client,
+            )  # fmt: skip
+
+        first = arm(models[0], None)
+        self.sims: tuple[ArmSim, ...] = (first,)
+        try:
+            for name in models[1:]:
+                self.sims += (arm(name, first.client),)
+        except Exception:
+            first.close()
+            raise
+        self.client = first.client
+        self.substeps = first.substeps
+        self.period_s = first.period_s
+
+    def step(self, commands: Sequence[Sequence[float] | np.ndarray | None]) -> None:
+        """One control period: ``commands[i]`` is arm i's (None: none arrived)."""
+        sims = self.sims
+        for sim, command in zip(sims, commands, strict=True):
+            sim.take(command)
+        for _ in range(self.substeps):
+            for sim in sims:
+                sim.push()
+            pb.stepSimulation(physicsClientId=self.client)
+            for sim in sims:
+                sim.pull()
+        for sim in sims:
+            sim.finish()
+
+    def close(self) -> None:
+        for sim in reversed(self.sims):  # the first owns the world
+            sim.close()

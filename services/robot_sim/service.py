@@ -14,6 +14,7 @@ import gc
 import logging
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any, Final
 
 import numpy as np
@@ -34,7 +35,7 @@ from schemas.messages import (
 )
 from schemas.status import RobotBackend
 from services.robot_side import RobotShell
-from services.robot_sim.core import ArmSim
+from services.robot_sim.core import Arms, ArmSim
 from services.robot_sim.nonideal import parse_effects
 from services.robot_sim.settings import SimSettings
 
@@ -109,12 +110,21 @@ class SimBackend:
     backend: Final[RobotBackend] = "sim"
 
     def __init__(
-        self, settings: SimSettings, node: bus.Node, sim: ArmSim, stop: threading.Event
+        self,
+        settings: SimSettings,
+        node: bus.Node,
+        sim: ArmSim,
+        stop: threading.Event,
+        robot: str | None = None,
+        lock: threading.Lock | None = None,
     ) -> None:
+        """``robot`` (default settings.robot) and ``lock`` (default its own) for one arm of
+        several: ``ArmsLoop`` steps them all under the one lock."""
         self.settings = settings
         self.sim = sim
         self.stop = stop
-        self.lock = threading.Lock()
+        self.robot = robot = robot or settings.robot
+        self.lock = lock or threading.Lock()
         self.inbox = CommandInbox(settings.clock == "lockstep", sim.timeout_ticks)
         self.lateness = Window()
         self.deadline_misses = 0
@@ -123,7 +133,6 @@ class SimBackend:
         self._description = sim.model.description(sim.gravity_compensation)
         self._scenario_every = max(1, round(SCENARIO_PERIOD_S / sim.period_s))
         self._rate_from = (time.monotonic(), sim.sim_time)
-        robot = settings.robot
         self.state_pub = node.publisher(keys.joint_state(robot), JointState, bus.CONTROL)
         self.telemetry_pub = node.publisher(
             keys.telemetry(robot, "joint_state"), JointState, bus.TELEMETRY
@@ -136,7 +145,7 @@ class SimBackend:
     def start(self, node: bus.Node) -> None:
         self.shell.start()
         node.subscriber(
-            keys.perturb(self.settings.robot),
+            keys.perturb(self.robot),
             Perturbation,
             lambda m, _s: self._perturb(m),
             self.shell.rejects,
@@ -307,7 +316,7 @@ class SimBackend:
         log.info(
             "sim ready: robot %s, model %s, scenario %s, %s clock at %g Hz (%d physics steps of %g ms), "
             "gravity compensation %s, seed %d",
-            self.settings.robot,
+            self.robot,
             self.sim.model.name,
             self.sim.scenario.name,
             self.settings.clock,
@@ -326,7 +335,102 @@ class SimBackend:
             self.stop.set()
 
 
+class ArmsLoop:
+    """One loop for several arms of one ``Arms`` world, each behind its own ``SimBackend``
+    (shell, robot id, inbox, publishers) sharing one lock: every period each arm takes its own
+    command (or none: its own watchdog), the world steps once, every arm publishes its state.
+    The clocks are SimBackend's; in lockstep the world waits for each arm's command (an arm
+    in e-stop is not waited for)."""
+
+    def __init__(
+        self, settings: SimSettings, arms: Arms, sides: Sequence[SimBackend], stop: threading.Event
+    ) -> None:
+        self.settings = settings
+        self.arms = arms
+        self.sides = tuple(sides)
+        self.stop = stop
+        self.lock = sides[0].lock
+        self._efforts: list[list[float] | None] = [None] * len(sides)
+        """Each arm's command of this period, reused every period."""
+
+    def _take(self, i: int, timeout: float) -> None:
+        command = self.sides[i].inbox.take(timeout)
+        self._efforts[i] = None if command is None else command.effort
+
+    def _step(self) -> None:
+        with self.lock:
+            self.arms.step(self._efforts)
+            for side in self.sides:
+                side._publish_state()
+
+    def _done(self) -> bool:
+        return self.sides[0]._done()
+
+    def run_lockstep(self) -> None:
+        timeout, sides, efforts = self.settings.lockstep_timeout_s, self.sides, self._efforts
+        with self.lock:
+            for side in sides:
+                side._publish_state()
+        # Nothing steps before every arm's first command; until then a waiting arm's state 0
+        # is re-sent, as one arm's is.
+        while not self.stop.is_set() and None in efforts:
+            for i, side in enumerate(sides):
+                if efforts[i] is None:
+                    self._take(i, timeout)
+                    if efforts[i] is None:
+                        with self.lock:
+                            side._publish_state()
+        while not self.stop.is_set():
+            self._step()
+            if self._done():
+                break
+            for i, side in enumerate(sides):
+                self._take(i, side.sim.period_s if side.sim.estop_engaged else timeout)
+
+    def run_realtime(self) -> None:
+        timer = DeadlineTimer(self.arms.period_s)
+        with self.lock:
+            for side in self.sides:
+                side._publish_state()
+        while not self._done():
+            late = timer.wait()
+            for i, side in enumerate(self.sides):
+                side.lateness.add(late)
+                side.deadline_misses = timer.missed
+                self._take(i, 0.0)
+            self._step()
+
+    def run(self) -> None:
+        for side in self.sides:  # threads started from the loop's thread: SimBackend.run
+            side.shell.publish_status()
+            log.info("sim ready: robot %s, model %s", side.robot, side.sim.model.name)
+        threading.Thread(target=self._wake_on_stop, name="sim-stop", daemon=True).start()
+        log.info(
+            "one world, %d arms: scenario %s, %s clock at %g Hz, gravity compensation %s, seed %d",
+            len(self.sides),
+            self.settings.scenario,
+            self.settings.clock,
+            self.settings.rate_hz,
+            "on" if self.settings.gravity_compensation else "off",
+            self.settings.seed,
+        )
+        try:
+            if self.settings.clock == "lockstep":
+                self.run_lockstep()
+            else:
+                self.run_realtime()
+        finally:
+            self.stop.set()
+
+    def _wake_on_stop(self) -> None:
+        self.stop.wait()
+        for side in self.sides:
+            side.inbox.wake()
+
+
 def main(settings: SimSettings, stop: threading.Event) -> int:
+    if settings.robots is not None:
+        return main_arms(settings, stop)
     try:
         sim = ArmSim(
             settings.scenario,
@@ -364,3 +468,47 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
         return 1
     finally:
         sim.close()
+
+
+def main_arms(settings: SimSettings, stop: threading.Event) -> int:
+    """``--robots``: several arms in one world, each its own robot id (ArmsLoop)."""
+    robots = tuple((settings.robots or "").split(","))
+    try:
+        arms = Arms(
+            robots,
+            settings.scenario,
+            seed=settings.seed,
+            gravity_compensation=settings.gravity_compensation,
+            gui=settings.gui,
+            rate_hz=settings.rate_hz,
+        )
+    except (RuntimeError, ValueError, OSError) as exc:
+        log.error("cannot start the simulation: %s", exc)
+        return 2
+    if settings.clock == "realtime":
+        log.info("scheduler: %s", prioritise_io())
+    try:
+        with bus.Node.open(settings, stop=stop) as node:
+            lock = threading.Lock()
+            sides = [
+                SimBackend(settings, node, sim, stop, robot, lock)
+                for robot, sim in zip(robots, arms.sims, strict=True)
+            ]
+            for side in sides:
+                side.start(node)
+            loop = ArmsLoop(settings, arms, sides, stop)
+            if settings.clock == "realtime":
+                log.info("scheduler: %s", acquire_realtime(lock_memory=False, freeze_gc=False))
+                gc.freeze()
+            try:
+                loop.run()
+            except FloatingPointError as exc:
+                log.error("%s", exc)
+                return 1
+        log.info("sim stopped at %.3f s simulated", arms.sims[0].sim_time)
+        return 0
+    except ConnectionError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        arms.close()

@@ -5,9 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import ClassVar
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from bioimp.runtime.settings import ServiceSettings
+from schemas.description import baxter_arms
 from schemas.messages import ScenarioName
 from schemas.status import SimClock
 
@@ -63,3 +64,22 @@ class SimSettings(ServiceSettings):
         description="The arm: a bioimp.arm.models name (baxter-left, baxter-right, panda, ...) "
         "or a PATH.urdf; sawing needs baxter-left.",
     )
+    robots: str | None = Field(
+        default=None,
+        description="Both Baxter arms in one world, each its own robot id of the same name: "
+        "baxter-left,baxter-right (replaces robot and model; scenario none or disturbance).",
+    )
+
+    @field_validator("robots")
+    @classmethod
+    def _baxter_arms(cls, value: str | None) -> str | None:
+        return None if value is None else ",".join(baxter_arms(value))
+
+    @model_validator(mode="after")
+    def _robots_alone(self) -> SimSettings:
+        if self.robots is not None:
+            if given := {"robot", "model"} & self.model_fields_set:
+                raise ValueError(f"robots names the robot ids and models: drop {sorted(given)}")
+            if self.scenario == "sawing" or self.effects != "none":
+                raise ValueError("robots: scenario none or disturbance, effects none")
+        return self

@@ -15,15 +15,17 @@ from pathlib import Path
 import httpx
 import pytest
 import zenoh
+from pydantic import ValidationError
 
 from bioimp.ops.process import pair_placement
 from bioimp.ops.secure import CONFIG, ROUTER_RUST_LOG
-from bioimp.ops.up import UpSettings, add_arguments, plan
+from bioimp.ops.up import SHUTDOWN_STAGES, UpSettings, add_arguments, plan
 from bioimp.runtime.bus import open_session, query, subscribe
 from bioimp.runtime.cli import settings_from_args
 from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
+from schemas.description import BAXTER_ARMS
 from schemas.messages import Gains
 from schemas.presets import preset
 from schemas.status import ControllerStatus, RobotStatus
@@ -42,7 +44,7 @@ def started_pids(output: str) -> dict[str, int]:
     """The newest pid of every service, from the launcher's `name: (re)started (pid N)` lines."""
     return {
         name: int(pid)
-        for name, pid in re.findall(r"^(\w+): (?:re)?started \(pid (\d+)\)", output, re.M)
+        for name, pid in re.findall(r"^([\w-]+): (?:re)?started \(pid (\d+)\)", output, re.M)
     }
 
 
@@ -74,18 +76,18 @@ def same_gains(actual: Gains | None, expected: Gains) -> bool:
     )
 
 
-def wait_torque_mode(session: zenoh.Session) -> None:
+def wait_torque_mode(session: zenoh.Session, robot_id: str = ROBOT) -> None:
     """Until the robot side reports applying the controller's commands."""
     robot: list[RobotStatus] = []
     subscriber = subscribe(
-        session, keys.status(ROBOT, "robot"), RobotStatus,
+        session, keys.status(robot_id, "robot"), RobotStatus,
         lambda m, _s: robot.append(m), RejectCounter("test"),
     )  # fmt: skip
     try:
         wait_until(
             lambda: robot and robot[-1].mode == "torque" and robot[-1].answered_pct,
             90,
-            "the sim applying the controller's commands",
+            f"the sim applying {robot_id}'s controller's commands",
         )
     finally:
         subscriber.undeclare()
@@ -319,3 +321,82 @@ def test_bioimp_up_secure_closes_the_loop_over_mutual_tls_and_the_acl(
     up.signal(signal.SIGINT)
     up.popen.wait(timeout=15)
     assert up.popen.returncode == 0, up.output[-3000:]
+
+
+TWO_ARMS = ",".join(BAXTER_ARMS)
+
+
+def test_two_arms_run_one_sim_and_a_controller_per_arm() -> None:
+    two = plan(parse_up("--state-dir", "/tmp/x", "--robots", TWO_ARMS))
+    by_name = {s.name: s for s in two.services}
+    assert list(by_name) == [
+        "router", "robot", "controller-baxter-left", "controller-baxter-right", "supervisor",
+    ]  # fmt: skip
+    sim = by_name["robot"].argv
+    assert sim[3:10] == ["sim", "--clock", "realtime", "--scenario", "none", "--robots", TWO_ARMS]
+    assert "--robot" not in sim
+    one = {s.name: s.argv for s in plan(parse_up("--state-dir", "/tmp/x")).services}
+    for arm in BAXTER_ARMS:
+        controller = by_name[f"controller-{arm}"]
+        expected = [w.replace("sawing", "disturbance") for w in one["controller"]]
+        assert controller.argv == [w.replace(ROBOT, arm) for w in expected]
+        assert controller.stage == SHUTDOWN_STAGES["controller"]
+    assert by_name["supervisor"].argv == one["supervisor"]
+    assert set(two.expected_health) == {
+        *(keys.health(arm, side) for arm in BAXTER_ARMS for side in ("robot", "controller")),
+        keys.health(ROBOT, "supervisor"),
+    }
+    disturbance = plan(parse_up("--robots", TWO_ARMS, "--scenario", "disturbance")).services
+    assert disturbance[1].argv[7] == "disturbance"
+    for refused in (
+        {"robots": "baxter-left,panda"},
+        {"robots": "baxter-left,baxter-left"},
+        {"robots": TWO_ARMS, "scenario": "sawing"},
+        {"robots": TWO_ARMS, "robot": ROBOT},
+        {"robots": TWO_ARMS, "backend": "gateway"},
+    ):
+        with pytest.raises(ValidationError):
+            UpSettings(**refused)
+
+
+def test_bioimp_up_runs_both_arms_in_one_sim(procs: Callable[..., Proc], tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    router, port = f"tcp/127.0.0.1:{free_port()}", free_port()
+    up = procs(
+        "up", "--robots", TWO_ARMS, "--router", router, "--port", str(port),
+        "--state-dir", str(state), name="up",
+    )  # fmt: skip
+    up.wait_output("All services healthy", timeout=180)
+    for arm in BAXTER_ARMS:
+        assert f"{arm}/robot: healthy" in up.output and f"{arm}/controller: healthy" in up.output
+    pids = started_pids(up.output)
+    # One sim process for both arms, a controller each.
+    assert set(pids) == {"router", "robot", "supervisor", *(f"controller-{a}" for a in BAXTER_ARMS)}
+    token = (state / "supervisor" / "tokens").read_text().split()[-1].split(":", 1)[1]
+
+    def robots() -> dict[str, dict[str, bool]]:
+        reply = httpx.get(
+            f"http://127.0.0.1:{port}/api/v1/robots",
+            headers={"Authorization": f"Bearer {token}"},
+            timeout=30,
+        )
+        return {r["robot"]: r["services"] for r in reply.json()}
+
+    wait_until(
+        lambda: all(
+            robots().get(arm, {}).get("robot") and robots().get(arm, {}).get("controller")
+            for arm in BAXTER_ARMS
+        ),
+        60,
+        "both robots alive through the supervisor",
+    )
+    with open_session(ServiceSettings(connect=[router]), wait_s=10) as session:
+        for arm in BAXTER_ARMS:
+            wait_torque_mode(session, arm)
+    up.signal(signal.SIGINT)
+    up.popen.wait(timeout=15)
+    assert up.popen.returncode == 0, up.output[-3000:]
+    stopped = re.findall(r"^([\w-]+): stopped", up.output, re.M)
+    assert stopped[0] == "robot" and stopped[3:] == ["supervisor", "router"], stopped
+    assert set(stopped[1:3]) == {f"controller-{a}" for a in BAXTER_ARMS}, "one stage, together"
+    assert all(gone(pid) for pid in pids.values()), up.output[-3000:]
