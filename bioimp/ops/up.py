@@ -1,11 +1,13 @@
 """Start the whole local stack as separate supervised processes, and stop it in order.
 
     bioimp up [--scenario sawing] [--backend sim|gateway] [--record FILE] [--port 8000]
+    bioimp up --robots baxter-left,baxter-right
 
 Starts a Zenoh router on loopback, the robot side (the realtime simulator, or with
 --backend gateway the Baxter ROS 1 gateway), the controller with the scenario's preset, the
 supervisor with its dashboard and, with --record, the MCAP recorder. Every service is its
-own process connecting to the router, exactly as in compose.yaml or across machines.
+own process connecting to the router, exactly as in compose.yaml or across machines. With
+--robots: one sim process serving both Baxter arms' robot ids, one controller per arm.
 
 It shows each service's health as its liveliness token appears or goes, restarts a service
 that exits with a growing delay (0.5 s doubling to 8 s; a service that ran 10 s starts over

@@ -5,7 +5,8 @@ publishes the status; this module is what only the simulator knows. Threads: the
 the physics, publishes state and scenario), Zenoh's callback threads (commands handed to the
 ``CommandInbox``, e-stop, limits and perturbations straight to the sim under ``lock``) and the
 shell's query and status threads. The loop holds ``lock`` while it steps and publishes, so a
-handler's change lands between two steps, never inside one.
+handler's change lands between two steps, never inside one. With ``--robots`` one
+``ArmsLoop`` steps several arms' SimBackends (one robot id each) over one world, one lock.
 """
 
 from __future__ import annotations
