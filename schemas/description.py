@@ -148,8 +148,7 @@ def limits_beyond(
     limits: SafetyLimits, model: str, joint_names: Sequence[str], arm: ArmCaps
 ) -> ValidationError | None:
     """Why ``limits`` go beyond ``arm``'s caps or joint range (the first broken rule, located
-    at its field), or None. A receiver without a description checks against Baxter's figures
-    (``schemas.robot.BAXTER_CAPS``), the contract's arm."""
+    at its field), or None."""
     n = len(joint_names)
     if limits.n != n:
         return invalid(

@@ -69,7 +69,3 @@ class ArmCaps(NamedTuple):
     velocity_max: Sequence[float]
     position_min: Sequence[float]
     position_max: Sequence[float]
-
-
-BAXTER_CAPS: Final = ArmCaps(EFFORT_LIMIT, VELOCITY_LIMIT, POSITION_LOWER, POSITION_UPPER)
-"""Either Baxter arm's: where a receiver has no robot description to check against."""

@@ -21,6 +21,7 @@ from pathlib import Path
 import zenoh
 from pydantic import BaseModel
 
+from bioimp.arm.models import model as arm_model
 from bioimp.ops.process import (
     DIRECT_LINK,
     Child,
@@ -35,7 +36,7 @@ from bioimp.runtime.bus import Node, query
 from bioimp.runtime.rejects import RejectCounter
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
-from schemas.messages import Ack, Gains, SafetyLimits
+from schemas.messages import Ack, Gains
 from schemas.status import RecorderStatus, RobotStatus
 
 log = logging.getLogger("bioimp.experiment")
@@ -198,7 +199,12 @@ def run_stack(
                 chain=True,
             )
             ready(controller, "controller")
-            limits = SafetyLimits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
+            # The arm's own limits (its description's): Baxter's defaults do not fit others.
+            limits = (
+                arm_model(config.model)
+                .description()
+                .limits(state_timeout_s=LOCKSTEP_STATE_TIMEOUT_S, revision=1)
+            )
             _set(node.session, keys.limits(config.robot), limits, "limits", started, stop)
             ack = None
             if config.gains is not None:

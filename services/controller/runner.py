@@ -24,14 +24,13 @@ from pydantic import ValidationError
 
 from bioimp.runtime.rejects import RejectCounter
 from schemas.codec import Rejected, describe, violations_of
-from schemas.description import RobotDescription, limits_beyond
-from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits
+from schemas.description import RobotDescription
+from schemas.messages import ErrorReply, Gains, JointGains, JointState, SafetyLimits, invalid
 from schemas.robot import (
-    BAXTER_CAPS,
     EFFORT_LIMIT,
     EFFORT_RATE_HARD_CAP,
     JOINT_INERTIA_MIN,
-    JOINT_SUFFIXES,
+    joint_names,
 )
 from schemas.stability import damping_refusal
 from schemas.status import Lifecycle
@@ -373,7 +372,11 @@ class Runner:
     def _names(self, state: JointState) -> str | None:
         """Why ``state``'s joints are not the description's, in order (None: they are)."""
         d = self.description
-        if d is None or state.name == d.joint_names:
+        if d is None:  # only the contract's arm runs undescribed, known by its joint names
+            if tuple(state.name) in BAXTER_NAMES:
+                return None
+            return f"no robot description answered: joints {state.name[:3]}... are not Baxter's"
+        if state.name == d.joint_names:
             return None
         return f"state joints {state.name} are not robot {d.model}'s {d.joint_names}"
 
@@ -559,12 +562,18 @@ class Runner:
         return None
 
     def limits_refusal(self, limits: SafetyLimits) -> ValidationError | None:
-        """Why ``limits`` cannot run on this robot: its description's caps, or without one
-        (a robot side predating the key) the contract's arm's, Baxter's. Any thread."""
+        """Why ``limits`` cannot run on this robot: its description's caps and range, or
+        before it answers the gains' joint count. Any thread."""
         d = self.description
         if d is not None:
             return d.check_limits(limits)
-        return limits_beyond(limits, "baxter", JOINT_SUFFIXES, BAXTER_CAPS)
+        # Before the description: the gains' n only. The caps are checked when it comes (limits
+        # beyond the arm keep the controller from activating), and until then torque is
+        # clamped to the contract's arm's caps (_set_limits) in case it predates the key.
+        if limits.n != self._n:
+            return invalid("SafetyLimits", ("effort_max",), limits.effort_max,
+                           f"{limits.n} values per limit, the gains are for {self._n} joints")  # fmt: skip
+        return None
 
     def _set_limits(self, limits: SafetyLimits) -> None:
         self.limits = limits
@@ -676,6 +685,10 @@ class Runner:
             self.estop_reason, self.estop_source = reason, source
             self.estop_engaged = False  # last: the loop reads this flag before the requests
         return True
+
+
+BAXTER_NAMES: Final = (joint_names("left"), joint_names("right"))
+"""The joints of the contract's arm: a robot side predating the description key is one."""
 
 
 def _for_joints(gains: Gains, n: int) -> Gains | ValidationError:

@@ -258,8 +258,8 @@ def test_panda_and_ur5_hold_their_posture_with_gravity_compensation_and_a_pd(
 
 
 def test_a_model_other_than_baxter_left_refuses_scenarios_and_wrong_length_commands() -> None:
-    with pytest.raises(ValueError, match="scenarios"):
-        ArmSim("disturbance", model="ur5")
+    with pytest.raises(ValueError, match="the sawing scenario and the effects"):
+        ArmSim("sawing", model="ur5")
     sim = ArmSim(model="ur5")
     try:
         for _ in range(3):

@@ -228,7 +228,11 @@ def test_the_ros2_backend_adds_the_emulated_arm_in_a_namespace_of_its_own() -> N
     ros2 = plan(parse_up("--state-dir", "/tmp/x", "--backend", "ros2"))
     argv = {s.name: s.argv for s in ros2.services}
     assert list(argv) == ["router", "arm", "arm_watchdog", "robot", "controller", "supervisor"]
-    assert ros2.expected_health == sim.expected_health == ("robot", "controller", "supervisor")
+    assert (
+        ros2.expected_health
+        == sim.expected_health
+        == tuple(keys.health("baxter-left", side) for side in ("robot", "controller", "supervisor"))
+    ), "the emulated arm and its watchdog are ROS processes: no bus health token"
     assert argv["robot"][3:6] == ["ros2-gateway", "--namespace", "/bioimp_emulator"]
     assert argv["arm"][1:] == [
         "-m", "services.ros2_gateway.emulator", "--ros-args", "-r", "__ns:=/bioimp_emulator",

@@ -19,13 +19,15 @@ GATEWAYS = (
     REPO / "services" / "ros2_gateway",
     REPO / "tests" / "services" / "ros2_gateway",  # its client runs in .venv-ros2, as a child
 )
+ROS_SIDE_FILES = (REPO / "bench" / "ros2_probe.py",)
+"""Run in .venv-ros2 as a child of `bioimp bench ros2`, like the emulator."""
 
 
 def test_nothing_outside_the_gateway_imports_ros() -> None:
     offenders = []
     for folder in ("bioimp", "schemas", "services", "bench", "tests"):
         for path in (REPO / folder).rglob("*.py"):
-            if any(gateway in path.parents for gateway in GATEWAYS):
+            if any(gateway in path.parents for gateway in GATEWAYS) or path in ROS_SIDE_FILES:
                 continue
             text = path.read_text()
             if not any(module in text for module in ROS_MODULES):

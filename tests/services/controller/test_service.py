@@ -167,8 +167,10 @@ def test_commands_follow_algorithm_1_and_changes_land_between_ticks(
     assert limits_ack is not None and limits_ack.revision == 7
     saturate_from = limits_ack.applied_at_state_seq
     assert saturate_from is not None
-    over_cap = SafetyLimits().model_copy(update={"effort_max": [60.0] * 7})
-    error = only(query(session, limits_key, Ack, over_cap)).error
+    # Limits for another arm's n are refused (the caps are the description's to check).
+    six = {f: [1.0] * 6 for f in ("effort_max", "effort_rate_max", "velocity_max")}
+    wrong_n = SafetyLimits(**six, position_min=[-1.0] * 6, position_max=[1.0] * 6)
+    error = only(query(session, limits_key, Ack, wrong_n)).error
     assert error is not None and error.error == "validation" and "effort_max" in error.detail
     assert only(query(session, limits_key, LimitsReport)).value == LimitsReport(
         side="controller", limits=tight

@@ -19,6 +19,7 @@ import pytest
 from bioimp.runtime.bus import SAFETY, Publisher, open_session, query, subscribe
 from bioimp.runtime.settings import ServiceSettings
 from schemas import keys
+from schemas.description import RobotDescription
 from schemas.messages import Ack, AdaptationState, EStop, Gains, SafetyLimits
 from schemas.robot import NEUTRAL_POSE, joint_names
 from tests.services.baxter_gateway.ros_stack import Watch
@@ -75,6 +76,12 @@ def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort
     try:
         controller.wait_output("controller ready", timeout=STARTUP_S)
         wait_until(lambda: watch.state, STARTUP_S, "a JointState from the gateway")
+        # Limits are checked against the arm's description: the gateway has it once ROS served
+        # /robot_description (until then a set is refused, nothing to check the caps against).
+        wait_until(
+            lambda: [r for r in query(session, keys.description(ROBOT), RobotDescription) if r.value],
+            STARTUP_S, "the gateway's description",
+        )  # fmt: skip
         acks = query(session, keys.limits(ROBOT), Ack, payload=TEST_LIMITS, timeout=5)
         assert sorted(a.value.side for a in acks if a.value) == ["controller", "robot"]
 
@@ -229,7 +236,7 @@ def test_gains_are_ros2_parameters_acked_by_the_controller_and_adaptation_is_on_
             "gains.k_min": ([500.0] * 7, "gains.k_min.0 (value_error)"),
             "gains.eta": ([-1.0] * 7, "gains.eta.0 (greater_than_equal)"),
             "gains.pi": (float("nan"), "gains.pi (finite_number)"),
-            "gains.alpha": ([0.1] * 6, "gains.alpha (too_short)"),
+            "gains.alpha": ([0.1] * 6, "alpha: 6 values, the gains are for 7 joints"),
             "gains.revision": (7, "read-only"),
         }
         for name, (value, reason) in refused.items():
