@@ -13,13 +13,12 @@ description (a controller faults rather than mis-command) by comparing 64 charac
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
 from typing import Annotated, Any, Final
 
 from pydantic import Field, ValidationError, model_validator
 
 from schemas.messages import Finite, Gains, Model, SafetyLimits, invalid
-from schemas.robot import EFFORT_RATE_HARD_CAP, MAX_JOINTS, ArmCaps
+from schemas.robot import EFFORT_RATE_HARD_CAP, MAX_JOINTS
 
 MODEL_NAMES: Final = ("baxter-left", "baxter-right", "baxter", "panda", "ur5")
 """The named arms of bioimp.arm.models (any PATH.urdf runs too)."""
@@ -124,8 +123,31 @@ class RobotDescription(Model):
     def check_limits(self, limits: SafetyLimits) -> ValidationError | None:
         """Why ``limits`` cannot be put in force on this arm (the first broken rule, located at
         its field), or None: n values each, within the arm's caps and joint range."""
-        caps = ArmCaps(self.effort_max, self.velocity_max, self.position_min, self.position_max)
-        return limits_beyond(limits, self.model, self.joint_names, caps)
+        if limits.n != self.n:
+            return invalid(
+                "SafetyLimits", ("effort_max",), limits.effort_max,
+                f"{limits.n} values per limit for robot {self.model}'s {self.n} joints",
+            )  # fmt: skip
+        for i, joint in enumerate(self.joint_names):
+            caps = (
+                ("effort_max", limits.effort_max[i], self.effort_max[i], "Nm"),
+                ("velocity_max", limits.velocity_max[i], self.velocity_max[i], "rad/s"),
+            )
+            for name, value, cap, unit in caps:
+                if value > cap:
+                    return invalid(
+                        "SafetyLimits", (name, i), value,
+                        f"{name}[{i}]={value} exceeds {joint}'s {cap} {unit}",
+                    )  # fmt: skip
+            lo, hi = limits.position_min[i], limits.position_max[i]
+            if not self.position_min[i] <= lo < hi <= self.position_max[i]:
+                return invalid(
+                    "SafetyLimits", ("position_min", i), lo,
+                    f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
+                    f"{self.position_min[i]} <= min < max <= {self.position_max[i]} rad "
+                    f"for joint {joint}",
+                )  # fmt: skip
+        return None
 
     def fit_gains(self, gains: Gains) -> Gains | ValidationError:
         """``gains`` for this arm: every per-joint vector n long (one value repeated), q0
@@ -142,36 +164,3 @@ class RobotDescription(Model):
                     f"[{self.position_min[i]}, {self.position_max[i]}] rad",
                 )  # fmt: skip
         return fitted
-
-
-def limits_beyond(
-    limits: SafetyLimits, model: str, joint_names: Sequence[str], arm: ArmCaps
-) -> ValidationError | None:
-    """Why ``limits`` go beyond ``arm``'s caps or joint range (the first broken rule, located
-    at its field), or None."""
-    n = len(joint_names)
-    if limits.n != n:
-        return invalid(
-            "SafetyLimits", ("effort_max",), limits.effort_max,
-            f"{limits.n} values per limit for robot {model}'s {n} joints",
-        )  # fmt: skip
-    for i, joint in enumerate(joint_names):
-        caps = (
-            ("effort_max", limits.effort_max[i], arm.effort_max[i], "Nm"),
-            ("velocity_max", limits.velocity_max[i], arm.velocity_max[i], "rad/s"),
-        )
-        for name, value, cap, unit in caps:
-            if value > cap:
-                return invalid(
-                    "SafetyLimits", (name, i), value,
-                    f"{name}[{i}]={value} exceeds {joint}'s {cap} {unit}",
-                )  # fmt: skip
-        lo, hi = limits.position_min[i], limits.position_max[i]
-        if not arm.position_min[i] <= lo < hi <= arm.position_max[i]:
-            return invalid(
-                "SafetyLimits", ("position_min", i), lo,
-                f"position_min[{i}]={lo}, position_max[{i}]={hi} must satisfy "
-                f"{arm.position_min[i]} <= min < max <= {arm.position_max[i]} rad "
-                f"for joint {joint}",
-            )  # fmt: skip
-    return None

@@ -6,8 +6,7 @@ arms share them. The inertial model used by the simulator lives in ``bioimp.arm`
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Final, Literal, NamedTuple
+from typing import Final, Literal
 
 N_JOINTS: Final = 7
 """Baxter's joints per arm. Messages carry any robot's n (its description's); 7 is the
@@ -60,12 +59,3 @@ the sampled-data stability margin of the lightest (wrist) links; the paper uses 
 
 def joint_names(side: Side = "left") -> tuple[str, ...]:
     return tuple(f"{side}_{suffix}" for suffix in JOINT_SUFFIXES)
-
-
-class ArmCaps(NamedTuple):
-    """An arm's hard caps and joint range, per joint (what limits are checked against)."""
-
-    effort_max: Sequence[float]
-    velocity_max: Sequence[float]
-    position_min: Sequence[float]
-    position_max: Sequence[float]
