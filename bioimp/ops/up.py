@@ -8,8 +8,8 @@ gateway the Baxter ROS 1 gateway, with --backend ros2 the ROS 2 gateway and, unl
 --external-arm, the project's ros2_control emulator and its ROS-side command watchdog as the
 arm), the controller with the scenario's preset, the supervisor with its dashboard and, with
 --record, the MCAP recorder. Every service is its own process connecting to the router,
-exactly as in compose.yaml or across machines. With --robots: one sim process serving both
-Baxter arms' robot ids, one controller per arm.
+exactly as in compose.yaml or across machines. With --robots: one sim process (or with
+--backend gateway one gateway) serving both Baxter arms' robot ids, one controller per arm.
 
 It shows each service's health as its liveliness token appears or goes, restarts a service
 that exits with a growing delay (0.5 s doubling to 8 s; a service that ran 10 s starts over
@@ -119,8 +119,9 @@ class UpSettings(CommandSettings):
     )
     robots: str | None = Field(
         default=None,
-        description="Both Baxter arms, one sim process, one controller each: "
-        "baxter-left,baxter-right (robot ids = models; replaces robot).",
+        description="Both Baxter arms, one robot-side process (the sim, or the gateway for both "
+        "limbs), one controller each: baxter-left,baxter-right (robot ids = models; replaces "
+        "robot).",
     )
 
     @field_validator("robots")
@@ -134,8 +135,8 @@ class UpSettings(CommandSettings):
             return self
         if "robot" in self.model_fields_set:
             raise ValueError("robots names the robot ids: drop robot")
-        if self.backend != "sim":
-            raise ValueError("robots: the sim backend only (a gateway serves one limb)")
+        if self.backend == "ros2":
+            raise ValueError("robots: the sim or the Baxter gateway (ros2 drives one arm)")
         if self.scenario == "sawing":  # one arm's scenario: two arms default to none
             if "scenario" in self.model_fields_set:
                 raise ValueError("robots: scenario none or disturbance (sawing is one arm's)")
@@ -219,8 +220,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--robots",
         metavar="LIST",
         help="both Baxter arms: baxter-left,baxter-right runs one sim process serving both "
-        "robot ids (one world), one controller per arm (preset disturbance), one supervisor; "
-        "replaces --robot; scenario none (default) or disturbance; --backend sim only",
+        "robot ids (one world) or, with --backend gateway, one gateway serving both limbs; "
+        "one controller per arm (preset disturbance), one supervisor; replaces --robot; "
+        "scenario none (default) or disturbance; not with --backend ros2",
     )
     parser.add_argument(
         "--secure",
@@ -324,7 +326,11 @@ def plan(settings: UpSettings) -> Plan:
             "robot",
             bioimp_argv(
                 "gateway",
-                *common,
+                *(
+                    common
+                    if settings.robots is None
+                    else ("--robots", settings.robots, *connectivity)
+                ),
                 *identity("robot"),
                 *link,
                 python=settings.ros_python or sys.executable,

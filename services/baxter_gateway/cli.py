@@ -1,7 +1,7 @@
 """Bridge a real Baxter (SDK 1.2.0, ROS 1) to the same Zenoh contract the simulator serves.
 
 Publishes bioimp/{robot}/joint_state from /robot/joint_states (mapped by name, S0..W2, at the
-robot's rate), forwards bioimp/{robot}/joint_command to /robot/limb/<side>/joint_command in
+robot's rate; with --robots one robot id per arm), forwards bioimp/{robot}/joint_command to /robot/limb/<side>/joint_command in
 TORQUE_MODE after its own saturation, serves the robot side of the limits and e-stop
 queryables, turns /robot/state into EStop and bioimp/{robot}/status/robot, and declares
 bioimp/{robot}/health/robot. Without commands for command_timeout_s it stops forwarding and
@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--side",
         choices=get_args(Side),
         help="which arm: /robot/limb/<side>/... topics and <side>_s0.. joints (default left)",
+    )
+    parser.add_argument(
+        "--robots",
+        metavar="ARMS",
+        help="both arms of one Baxter, each its own robot id: baxter-left,baxter-right "
+        "(replaces --robot and --side). Baxter's stop is the whole robot's: an e-stop on "
+        "either arm stops both, and Baxter is reset once no arm's e-stop is latched",
     )
     parser.add_argument(
         "--ros-master-uri",

@@ -1,4 +1,5 @@
-"""Baxter's ROS 1 interface for one arm, used the way baxter_interface uses it (SDK 1.2.0).
+"""Baxter's ROS 1 interface for one or both arms, used the way baxter_interface uses it (SDK
+1.2.0).
 
 The only module of the gateway that imports rospy (besides the emulator). Callbacks run on
 rospy's threads; publishing is thread-safe.
@@ -74,19 +75,10 @@ def init_node(name: str) -> None:
     root.setLevel(level)
 
 
-class BaxterLink:
-    """Publishers and subscribers of one arm and of the robot, as Baxter's SDK declares them."""
+class LimbLink:
+    """One arm's topics, /robot/limb/<side>/..., as baxter_interface's Limb declares them."""
 
-    def __init__(
-        self,
-        side: str,
-        master_uri: str,
-        node_name: str,
-        on_joint_state: Callable[[Any], None],
-        on_robot_state: Callable[[AssemblyState], None],
-    ) -> None:
-        os.environ["ROS_MASTER_URI"] = master_uri
-        init_node(node_name)
+    def __init__(self, side: str) -> None:
         limb = f"/robot/limb/{side}"
         self.command = rospy.Publisher(
             f"{limb}/joint_command", JointCommand, queue_size=1, tcp_nodelay=True
@@ -100,19 +92,6 @@ class BaxterLink:
         self.cuff_off = rospy.Publisher(
             f"{limb}/suppress_cuff_interaction", Empty, queue_size=1, tcp_nodelay=True
         )
-        self.enable = rospy.Publisher("/robot/set_super_enable", Bool, queue_size=10)
-        self.reset = rospy.Publisher("/robot/set_super_reset", Empty, queue_size=10)
-        self.stop = rospy.Publisher("/robot/set_super_stop", Empty, queue_size=10)
-        self._subscribers = [
-            rospy.Subscriber(
-                "/robot/joint_states",
-                RosJointState,
-                on_joint_state,
-                queue_size=1,
-                tcp_nodelay=True,
-            ),
-            rospy.Subscriber("/robot/state", AssemblyState, on_robot_state, queue_size=1),
-        ]
         self._empty = Empty()
 
     def torques(self, names: Sequence[str], efforts: Sequence[float]) -> None:
@@ -130,6 +109,37 @@ class BaxterLink:
 
     def suppress_cuff_interaction(self) -> None:
         self.cuff_off.publish(self._empty)
+
+
+class BaxterLink:
+    """The robot's topics (/robot/joint_states, /robot/state, enable, stop, reset), once per
+    process, and each served arm's own (``limbs``), as Baxter's SDK declares them."""
+
+    def __init__(
+        self,
+        sides: Sequence[str],
+        master_uri: str,
+        node_name: str,
+        on_joint_state: Callable[[Any], None],
+        on_robot_state: Callable[[AssemblyState], None],
+    ) -> None:
+        os.environ["ROS_MASTER_URI"] = master_uri
+        init_node(node_name)
+        self.limbs = {side: LimbLink(side) for side in sides}
+        self.enable = rospy.Publisher("/robot/set_super_enable", Bool, queue_size=10)
+        self.reset = rospy.Publisher("/robot/set_super_reset", Empty, queue_size=10)
+        self.stop = rospy.Publisher("/robot/set_super_stop", Empty, queue_size=10)
+        self._subscribers = [
+            rospy.Subscriber(
+                "/robot/joint_states",
+                RosJointState,
+                on_joint_state,
+                queue_size=1,
+                tcp_nodelay=True,
+            ),
+            rospy.Subscriber("/robot/state", AssemblyState, on_robot_state, queue_size=1),
+        ]
+        self._empty = Empty()
 
     def set_enabled(self, enabled: bool) -> None:
         self.enable.publish(Bool(enabled))

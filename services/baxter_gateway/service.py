@@ -1,25 +1,32 @@
 """The gateway process: a real Baxter (ROS 1) behind the Zenoh contract the simulator serves.
 
+One arm (``--side``, one robot id) or both (``--robots baxter-left,baxter-right``): each arm
+is a ``Gateway`` (its robot id, shell, limits, watchdog, e-stop latch, /robot/limb/<side>/
+topics); the robot's own topics and sequences are one ``Baxter`` they share.
+
 Threads:
 
-- rospy's receive threads: /robot/joint_states is mapped by name to a JointState (S0..W2) and
-  published on Zenoh at once, at the robot's rate; /robot/state updates the robot's flags
-  and turns a stop asserted on the robot into an EStop on Zenoh.
-- Zenoh's receive thread (through the robot-side shell, services/robot_side): each
-  JointCommand is decoded, checked and saturated to the SafetyLimits under ``Gateway.lock``,
-  then published on /robot/limb/<side>/joint_command (TORQUE_MODE) in the same callback,
-  outside the lock. No lock is ever held across ROS I/O: a publish that stalls must not stall
-  the watchdog or the exit. The e-stop's stop and the exit hold wait (on the lock's condition)
-  until no torque is being published, so nothing is forwarded after either.
-- The shell's query threads (limits, e-stop) and its status thread (RobotStatus once per
-  second; this backend also asks the ROS master if it is there).
+- rospy's receive threads: /robot/joint_states (the whole robot in one message) is mapped by
+  name to each arm's JointState (S0..W2) and published on Zenoh at once, at the robot's rate;
+  /robot/state updates the robot's flags and turns a stop asserted on the robot into an
+  EStop on each arm's key.
+- Zenoh's receive thread (through each arm's robot-side shell, services/robot_side): each
+  JointCommand is decoded, checked and saturated to the arm's SafetyLimits under its
+  ``Gateway.lock``, then published on /robot/limb/<side>/joint_command (TORQUE_MODE) in the
+  same callback, outside the lock. No lock is ever held across ROS I/O: a publish that stalls
+  must not stall the watchdog or the exit. The e-stop's stop and the exit hold wait (on the
+  lock's condition) until no torque is being published, so nothing is forwarded after either.
+- The shells' query threads (limits, e-stop) and status threads (RobotStatus once per second;
+  this backend also asks the ROS master if it is there).
 - A robot-actions thread: the SDK's stop / reset / enable sequences (publish at 100 Hz until
   /robot/state confirms, bounded), so no callback ever waits on the robot.
-- The main thread: the command watchdog, the suppress topics while commanding, health.
+- The main thread: each arm's command watchdog, suppress topics while commanding, health.
 
 Safe mode is "stop forwarding": Baxter's own command timeout (set from command_timeout_s)
-then drops it out of torque mode into holding its current angles. Over-speed does not wait
-for the timeout: the gateway commands the hold itself.
+then drops the arm out of torque mode into holding its current angles. Over-speed does not
+wait for the timeout: the gateway commands the hold itself. Baxter's stop is the robot's, not
+an arm's: an e-stop on either arm stops both (the other arm latches on seeing the robot
+stopped), and the robot is reset and enabled only once no arm's e-stop is latched.
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ from bioimp.runtime.bus import CONTROL, SAFETY
 from schemas import keys
 from schemas.description import RobotDescription
 from schemas.messages import ErrorReply, EStop, JointCommand, JointState, SafetyLimits
-from schemas.robot import joint_names
+from schemas.robot import Side, joint_names
 from schemas.status import RobotBackend, RobotMode
 from services.robot_side import RobotShell
 from services.robot_side.forwarding import Forwarding
@@ -153,19 +160,90 @@ class RobotActions:
             log.info("Baxter enabled (holding its current angles in position mode)")
 
 
+class Baxter:
+    """What the robot has once for both arms: /robot/joint_states and /robot/state, the stop /
+    reset / enable sequences, and the rule that orders them against the arms' e-stop latches."""
+
+    def __init__(self, stop: threading.Event) -> None:
+        self.limbs: list[Gateway] = []
+        self.state: AssemblyState | None = None
+        self.actions = RobotActions(stop)
+        self.actions.robot = lambda: self.state
+        self.actions.quiet = self.wait_quiet
+        self._requests = threading.Lock()
+        """Orders a reset's look at the latches against an arm's stop request: an arm latched
+        after the look requests its stop after the reset, which it then supersedes."""
+
+    def attach(self, link: Any) -> None:
+        self.actions.link = link
+        for limb in self.limbs:
+            limb.attach(link.limbs[limb.side])
+        self.actions.start()
+
+    def on_ros_joint_state(self, msg: Any) -> None:
+        for limb in self.limbs:
+            limb.on_ros_joint_state(msg)
+
+    def on_ros_robot_state(self, state: AssemblyState) -> None:
+        self.state = state
+        for limb in self.limbs:
+            limb.on_ros_robot_state(state)
+
+    def wait_quiet(self) -> None:
+        for limb in self.limbs:
+            limb.wait_quiet()
+
+    def stop_robot(self) -> None:
+        with self._requests:
+            self.actions.request("stop")
+
+    def reset_robot(self, source: str) -> None:
+        """Reset and enable Baxter, unless another arm's e-stop still holds it stopped."""
+        with self._requests:
+            latched = [limb.robot_id for limb in self.limbs if limb.estop()[0]]
+            if latched:
+                log.warning(
+                    "e-stop reset by %s: Baxter stays stopped while %s is e-stopped (its stop "
+                    "is the whole robot's); reset that too",
+                    source,
+                    " and ".join(latched),
+                )
+                return
+            self.actions.request("reset_enable")
+
+    def enable_if_disabled(self) -> None:
+        """At start: a disabled (not stopped) robot is enabled unless an arm is latched."""
+        with self._requests:
+            state = self.state  # a stopped robot was latched by on_ros_robot_state
+            latched = any(limb.estop()[0] for limb in self.limbs)
+            # Latched at start: enabling would supersede the stop RobotActions is sending.
+            if state is not None and not state.stopped and not state.enabled and not latched:
+                log.info("Baxter is disabled: enabling it")
+                self.actions.request("enable")
+
+
 class Gateway:
-    """The backend of the robot-side shell (safety layer 2) over Baxter's ROS interface."""
+    """One arm: the backend of its robot-side shell (safety layer 2) over Baxter's ROS
+    interface."""
 
     backend: Final[RobotBackend] = "gateway"
 
-    def __init__(self, settings: GatewaySettings, node: bus.Node, stop: threading.Event):
+    def __init__(
+        self,
+        settings: GatewaySettings,
+        side: Side,
+        robot_id: str,
+        node: bus.Node,
+        baxter: Baxter,
+    ) -> None:
         self.settings = settings
-        self.names = joint_names(settings.side)
+        self.side, self.robot_id, self.baxter = side, robot_id, baxter
+        self.names = joint_names(side)
         # Baxter's own gravity model runs unless the gateway suppresses it.
-        self._description = model(f"baxter-{settings.side}").description(
+        self._description = model(f"baxter-{side}").description(
             gravity_compensated=not settings.suppress_gravity_compensation
         )
-        self.index = ArmIndex(settings.side)
+        self.index = ArmIndex(side)
         self.lock = threading.Lock()
         self._quiet = threading.Condition(self.lock)
         self._publishing = 0
@@ -180,23 +258,21 @@ class Gateway:
         self.sample_ns = 0
         self.book = Forwarding(1.0 / settings.state_rate_hint_hz, len(self.names))
         self.link: Any = None
-        self.actions = RobotActions(stop)
-        self.actions.robot = lambda: self.robot
-        self.actions.quiet = self.wait_quiet
-        self.state_pub = node.publisher(keys.joint_state(settings.robot), JointState, CONTROL)
-        self.estop_pub = node.publisher(keys.estop(settings.robot), EStop, SAFETY)
-        self.shell = RobotShell(node, settings.robot, self, fine_labels=False)
+        """This arm's LimbLink once ROS is up."""
+        self.state_pub = node.publisher(keys.joint_state(robot_id), JointState, CONTROL)
+        self.estop_pub = node.publisher(keys.estop(robot_id), EStop, SAFETY)
+        self.shell = RobotShell(node, robot_id, self, fine_labels=False)
         self.rejects = self.shell.rejects
         self.answers = self.shell.answers
         self._ros_connected = False
         self._rate_from = (0, time.monotonic())
         self._warned_rate = False
+        self._declared = False
+        self._next_gravity_ns = self._next_cuff_ns = 0
 
     def attach(self, link: Any) -> None:
         self.link = link
-        self.actions.link = link
         link.set_command_timeout(self.limits.command_timeout_s)
-        self.actions.start()
 
     # --- ROS side ------------------------------------------------------------------------
 
@@ -239,7 +315,9 @@ class Gateway:
             if before is not None and before.enabled and not state.enabled and not state.stopped:
                 if self.mode == "torque":
                     self._enter_safe("Baxter disabled its motors")
-                log.warning("Baxter is disabled; send an e-stop reset to re-enable it")
+                log.warning(
+                    "Baxter is disabled; send an e-stop reset to re-enable it (%s)", self.robot_id
+                )
             newly_stopped = state.stopped and (before is None or not before.stopped)
             raise_estop = newly_stopped and self.mode != "estop"
             if raise_estop:
@@ -272,7 +350,7 @@ class Gateway:
             )
             self.book.sent(efforts, acted, now)
             if not torque:
-                log.info("forwarding torque commands (TORQUE_MODE on %s)", self.names[0][:-3])
+                log.info("forwarding torque commands (TORQUE_MODE on %s)", self.side)
                 self.mode = "torque"
             self._publishing += 1
         try:
@@ -309,7 +387,7 @@ class Gateway:
             if self.mode == "estop":
                 return
             self._latch(reason, source)
-        self.actions.request("stop")
+        self.baxter.stop_robot()
 
     def reset(self, source: str) -> ErrorReply | None:
         with self.lock:
@@ -327,17 +405,17 @@ class Gateway:
                 )
             self.mode = "safe"
             self.estop_reason = self.estop_source = ""
-        self.actions.request("reset_enable")
+        self.baxter.reset_robot(source)
         return None
 
     def _latch(self, reason: str, source: str) -> None:
         self.mode = "estop"
         self.estop_reason, self.estop_source = reason[:200], source[:64]
-        log.warning("E-STOP latched (%s): %s", source, reason)
+        log.warning("E-STOP latched on %s (%s): %s", self.robot_id, source, reason)
 
     def _enter_safe(self, why: str) -> None:
         self.mode = "safe"
-        log.warning("safe mode: %s; Baxter holds its angles", why)
+        log.warning("safe mode (%s): %s; Baxter holds its angles", self.robot_id, why)
 
     def limits_in_force(self) -> SafetyLimits:
         with self.lock:
@@ -375,6 +453,21 @@ class Gateway:
                 self._enter_safe("no /robot/joint_states, stopped forwarding")
                 return False
             return True
+
+    def tick(self, now: int) -> None:
+        """The main loop's turn for this arm: watchdog, suppress topics, health once ready."""
+        commanding = self.watchdog(now)
+        link, suppress = self.link, self.settings.suppress_gravity_compensation
+        if commanding and suppress and now >= self._next_gravity_ns:
+            link.suppress_gravity_compensation()
+            self._next_gravity_ns = now + int(GRAVITY_SUPPRESS_PERIOD_S * 1e9)
+        if commanding and now >= self._next_cuff_ns:
+            link.suppress_cuff_interaction()
+            self._next_cuff_ns = now + int(CUFF_SUPPRESS_PERIOD_S * 1e9)
+        if not self._declared and self.sample is not None:
+            self._declared = True
+            self.shell.ready()
+            log.info("%s joint states arriving: health/robot declared", self.robot_id)
 
     def leave_torque_mode(self) -> None:
         """Like baxter_interface's exit_control_mode: timeout back to 0.2 s, hold the angles."""
@@ -427,57 +520,48 @@ def main(settings: GatewaySettings, stop: threading.Event) -> int:
     from .ros_link import BaxterLink, wait_for_master
 
     with bus.Node.open(settings, stop=stop) as node:
-        gateway = Gateway(settings, node, stop)
+        baxter = Baxter(stop)
+        baxter.limbs = [
+            Gateway(settings, side, robot_id, node, baxter) for side, robot_id in settings.limbs
+        ]
         # Started under an engaged e-stop: latched, and Baxter is stopped once ROS is up.
-        gateway.shell.start()
-        gateway.shell.publish_status()
+        for limb in baxter.limbs:
+            limb.shell.start()
+            limb.shell.publish_status()
         if not wait_for_master(settings.ros_master_uri, stop):
             return 0
         link = BaxterLink(
-            settings.side,
+            [limb.side for limb in baxter.limbs],
             settings.ros_master_uri,
             settings.node_name,
-            gateway.on_ros_joint_state,
-            gateway.on_ros_robot_state,
+            baxter.on_ros_joint_state,
+            baxter.on_ros_robot_state,
         )
-        gateway.attach(link)
-        log.info(
-            "gateway ready: %s arm of the Baxter at %s <-> Zenoh %s",
-            settings.side,
-            settings.ros_master_uri,
-            keys.joint_state(settings.robot).rsplit("/", 1)[0],
-        )
+        baxter.attach(link)
+        for limb in baxter.limbs:
+            log.info(
+                "gateway ready: %s arm of the Baxter at %s <-> Zenoh %s",
+                limb.side,
+                settings.ros_master_uri,
+                keys.joint_state(limb.robot_id).rsplit("/", 1)[0],
+            )
         try:
-            _run(gateway, link, stop)
+            _run(baxter, stop)
         finally:
-            gateway.leave_torque_mode()
+            for limb in baxter.limbs:
+                limb.leave_torque_mode()
             time.sleep(EXIT_FLUSH_S)
             link.shutdown()
-            gateway.actions.wake()
+            baxter.actions.wake()
     return 0
 
 
-def _run(gateway: Gateway, link: Any, stop: threading.Event) -> None:
-    settings = gateway.settings
-    declared = enable_checked = False
-    next_gravity = next_cuff = 0
+def _run(baxter: Baxter, stop: threading.Event) -> None:
+    enable_checked = False
     while not stop.wait(WATCHDOG_PERIOD_S):
         now = time.monotonic_ns()
-        commanding = gateway.watchdog(now)
-        if commanding and settings.suppress_gravity_compensation and now >= next_gravity:
-            link.suppress_gravity_compensation()
-            next_gravity = now + int(GRAVITY_SUPPRESS_PERIOD_S * 1e9)
-        if commanding and now >= next_cuff:
-            link.suppress_cuff_interaction()
-            next_cuff = now + int(CUFF_SUPPRESS_PERIOD_S * 1e9)
-        if not declared and gateway.sample is not None:
-            declared = True
-            gateway.shell.ready()
-            log.info("robot joint states arriving: health/robot declared")
-        if not enable_checked and gateway.robot is not None:
+        for limb in baxter.limbs:
+            limb.tick(now)
+        if not enable_checked and baxter.state is not None:
             enable_checked = True
-            state = gateway.robot  # a stopped robot was latched by on_ros_robot_state
-            # Latched at start: enabling would supersede the stop RobotActions is sending.
-            if not state.stopped and not state.enabled and gateway.mode != "estop":
-                log.info("Baxter is disabled: enabling it")
-                gateway.actions.request("enable")
+            baxter.enable_if_disabled()

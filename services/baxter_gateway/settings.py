@@ -6,12 +6,18 @@ import os
 from collections.abc import Mapping
 from typing import ClassVar
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from bioimp.runtime.settings import ServiceSettings
+from schemas.description import baxter_arms
 from schemas.robot import Side
 
 DEFAULT_MASTER = "http://localhost:11311"
+
+
+def side_of(arm: str) -> Side:
+    """baxter-left -> left (the names of BAXTER_ARMS)."""
+    return "right" if arm == "baxter-right" else "left"
 
 
 def default_master_uri() -> str:
@@ -50,6 +56,33 @@ class GatewaySettings(ServiceSettings):
     node_name: str = Field(
         default="bioimp_gateway", pattern=r"^[A-Za-z][A-Za-z0-9_]*$", description="ROS node name."
     )
+
+    robots: str | None = Field(
+        default=None,
+        description=(
+            "Both arms of one Baxter, each its own robot id: baxter-left,baxter-right (replaces "
+            "robot and side). One ROS node; each arm has its own topics, limits, watchdog and "
+            "e-stop latch; Baxter's stop, reset and enable are the whole robot's."
+        ),
+    )
+
+    @field_validator("robots")
+    @classmethod
+    def _baxter_arms(cls, value: str | None) -> str | None:
+        return None if value is None else ",".join(baxter_arms(value))
+
+    @model_validator(mode="after")
+    def _robots_alone(self) -> GatewaySettings:
+        if self.robots is not None and (given := {"robot", "side"} & self.model_fields_set):
+            raise ValueError(f"robots names the robot ids and arms: drop {sorted(given)}")
+        return self
+
+    @property
+    def limbs(self) -> tuple[tuple[Side, str], ...]:
+        """(side, robot id) of each arm served, in the order given."""
+        if self.robots is None:
+            return ((self.side, self.robot),)
+        return tuple((side_of(arm), arm) for arm in self.robots.split(","))
 
     @field_validator("ros_master_uri")
     @classmethod

@@ -432,10 +432,23 @@ def test_two_arms_run_one_sim_and_a_controller_per_arm() -> None:
         {"robots": "baxter-left,baxter-left"},
         {"robots": TWO_ARMS, "scenario": "sawing"},
         {"robots": TWO_ARMS, "robot": ROBOT},
-        {"robots": TWO_ARMS, "backend": "gateway"},
+        {"robots": TWO_ARMS, "backend": "ros2"},
     ):
         with pytest.raises(ValidationError):
             UpSettings(**refused)
+
+
+def test_two_arms_on_baxter_run_one_gateway_for_both_limbs() -> None:
+    two = plan(parse_up("--state-dir", "/tmp/x", "--robots", TWO_ARMS, "--backend", "gateway"))
+    by_name = {s.name: s for s in two.services}
+    assert list(by_name) == [
+        "router", "robot", "controller-baxter-left", "controller-baxter-right", "supervisor",
+    ]  # fmt: skip
+    gateway = by_name["robot"].argv
+    assert gateway[3:6] == ["gateway", "--robots", TWO_ARMS] and "--robot" not in gateway
+    for arm in BAXTER_ARMS:  # they tick on their own clock: the robot reports at 100 Hz
+        argv = by_name[f"controller-{arm}"].argv
+        assert argv[argv.index("--clock") + 1] == "internal" and arm in argv
 
 
 def test_bioimp_up_runs_both_arms_in_one_sim(procs: Callable[..., Proc], tmp_path: Path) -> None:

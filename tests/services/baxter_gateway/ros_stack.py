@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import xmlrpc.client
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -144,8 +144,11 @@ class Stack:
     controller: Proc | None
     session: zenoh.Session
     watch: Watch
+    """The first robot id's (baxter-left unless told)."""
     first_state: JointState | None = None
     """The first JointState seen once the gateway was up, before any test moved the arm."""
+    watches: dict[str, Watch] = field(default_factory=dict)
+    """Every robot id the gateway serves (``robots``), the first one ``watch``."""
 
     @property
     def events(self) -> Events:
@@ -160,9 +163,11 @@ def start_stack(
     emulator_args: tuple[str, ...] = (),
     gateway_args: tuple[str, ...] = (),
     controller_args: tuple[str, ...] | None = None,
+    robots: tuple[str, ...] = ("baxter-left",),
 ) -> Stack:
     """Start the processes into ``started``; the caller stops them (``stop_stack``) whatever
-    happens, also when this fails half way."""
+    happens, also when this fails half way. ``robots``: the robot ids the gateway serves
+    (``gateway_args`` must say so, e.g. --robots), each watched; the first one ``watch``."""
 
     # The router first, on a port that may have to be picked again; then all the rest at once:
     # each waits for what it needs (router, master), and starting is the slow part.
@@ -189,21 +194,27 @@ def start_stack(
         )
         started.append(controller)
     session = open_session(ServiceSettings(connect=[router]), wait_s=10)
-    stack = Stack(master, router, emulator, gateway, controller, session, Watch(session))
+    watches = {robot: Watch(session, robot) for robot in robots}
+    stack = Stack(
+        master, router, emulator, gateway, controller, session, watches[robots[0]], None, watches
+    )
     try:
         Events(emulator).wait("ready", timeout=STARTUP_S)
         wait_until(
             lambda: (
-                (s := stack.watch.status) is not None
-                and s.robot_enabled
-                and s.ros_connected
+                all(
+                    (s := w.status) is not None and s.robot_enabled and s.ros_connected
+                    for w in watches.values()
+                )
                 or not gateway.alive()
             ),
             STARTUP_S,
             "the gateway to report Baxter enabled",
         )
         assert gateway.alive(), gateway.output[-3000:]
-        stack.first_state = wait_until(lambda: stack.watch.state, STARTUP_S, "a JointState")
+        for watch in watches.values():
+            wait_until(lambda w=watch: w.state, STARTUP_S, "a JointState")
+        stack.first_state = stack.watch.state
     except BaseException:
         stop_stack([], stack)
         raise
@@ -212,7 +223,8 @@ def start_stack(
 
 def stop_stack(started: list[Proc], stack: Stack | None) -> None:
     if stack is not None:
-        stack.watch.close()
+        for watch in stack.watches.values():
+            watch.close()
         stack.session.close()
     for proc in reversed(started):
         proc.stop()
