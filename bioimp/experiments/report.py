@@ -67,12 +67,38 @@ def _figure(experiment: PresetName, rec: Recording, gains: Gains, path: Path, ti
     return sawing_figure(rec, sawing_cycles(rec), gains.k_min, path, title)
 
 
-def _integrity(rec: Recording, run: RunResult) -> dict[str, Any]:
+COVERAGE_SLACK_PERIODS = 1.5
+"""How far the first and last recorded states may sit from 0 and the run's duration: the sim
+publishes one state at t = 0 and one per step up to ``duration_s``; more than this missing at
+either end is a lost head or tail (a torn last chunk), which seq gaps inside the file miss."""
+
+
+def _seconds(cover: list[float | None] | None) -> str:
+    """The recorded states' first and last simulated time, as the report prints them."""
+    if not cover or cover[0] is None or cover[1] is None:
+        return "? to ? s"
+    return f"{cover[0]:.3f} to {cover[1]:.3f} s"
+
+
+def _integrity(rec: Recording, run: RunResult, config: dict[str, Any]) -> dict[str, Any]:
+    slack_s = COVERAGE_SLACK_PERIODS / float(config.get("rate_hz") or 1000.0)
+    duration_s = config.get("duration_s")
+    first_s = float(rec.t[0]) if len(rec.t) else None
+    last_s = float(rec.t[-1]) if len(rec.t) else None
+    complete = (
+        first_s is not None
+        and last_s is not None
+        and first_s <= slack_s
+        and (duration_s is None or last_s >= float(duration_s) - slack_s)
+    )
     return {
         "messages": rec.counts,
         "seq_gaps_in_file": rec.seq_gaps,
+        "states_cover_s": [first_s, last_s],
+        "complete": complete,
         "recorder": run.recorder,
-        "lossless": not any(rec.seq_gaps.values())
+        "lossless": complete
+        and not any(rec.seq_gaps.values())
         and run.recorder.get("queue_overflows", "0") == "0"
         and run.recorder.get("seq_gaps", "0") == "0",
     }
@@ -182,7 +208,7 @@ def build(
                 "cpu_s": run.cpu_s,
                 "load_average": run.load_average,
                 "cpus": run.cpus,
-                "integrity": _integrity(recordings[name], run),
+                "integrity": _integrity(recordings[name], run, config),
                 "gains": run.gains.model_dump(mode="json"),
                 "recorder": run.recorder,
             }
@@ -277,7 +303,8 @@ def _markdown(summary: dict[str, Any], claims: list[Claim]) -> str:
         + (f", {config['label']}" if config.get("label") else "")
         + f"; K in [{min(main['k_min']):g}, {max(main['k_max']):g}] Nm/rad",
         f"- recording: `{main['mcap']}`, lossless: {main['integrity']['lossless']} "
-        f"(messages {main['integrity']['messages']})",
+        f"(messages {main['integrity']['messages']}; states from "
+        f"{_seconds(main['integrity'].get('states_cover_s'))})",
         f"- arm and partner: {_effects_text(config.get('effects', 'none'))}",
         "",
         "## Claims (v2, `bioimp/experiments/thresholds_v2.toml`)"

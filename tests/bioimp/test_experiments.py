@@ -346,3 +346,21 @@ def test_report_embeds_figures_and_lists_every_claim(tmp_path: Path) -> None:
     for claim in summary["claims"]:
         assert f"| {claim['id']} |" in report
     assert saved["thresholds"]["D2_BOUND_S"] == 4.0
+
+
+def test_a_recording_that_lost_its_tail_is_not_lossless(tmp_path: Path) -> None:
+    """Seq gaps inside the file miss a lost tail (a torn last chunk): the states must also
+    cover the run's duration."""
+    gains = preset("disturbance")
+    path = tmp_path / "adaptive.mcap"
+    write_run(path, gains, 4.0, disturbance(1.0, 3.0))
+    runs = {"adaptive": RunResult("adaptive", path, gains, 5.0)}
+    for duration_s, lossless in ((4.0, True), (5.0, False)):  # 5 s: the last second missing
+        out = tmp_path / f"ran-{duration_s}"
+        out.mkdir()
+        config = {"seed": 1, "preset": "disturbance", "duration_s": duration_s, "rate_hz": 1e3}
+        integrity = build(out, "disturbance", config, runs)["runs"]["adaptive"]["integrity"]
+        assert not any(integrity["seq_gaps_in_file"].values())
+        assert (integrity["complete"], integrity["lossless"]) == (lossless, lossless)
+        assert integrity["states_cover_s"] == [0.0, pytest.approx(3.999)]
+        assert f"lossless: {lossless}" in (out / "report.md").read_text()

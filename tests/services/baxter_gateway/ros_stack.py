@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import xmlrpc.client
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -219,6 +220,21 @@ def start_stack(
         stop_stack([], stack)
         raise
     return stack
+
+
+@contextlib.contextmanager
+def module_stack(
+    ros_python: str, master: RosMaster, log_dir: Path, **options: Any
+) -> Iterator[Stack]:
+    """A stack for a module's fixture (``start_stack``'s options), stopped after it, with the
+    gateway a test may have started in its place."""
+    started: list[Proc] = []
+    running = None
+    try:
+        running = start_stack(started, ros_python, master, log_dir, **options)
+        yield running
+    finally:
+        stop_stack([*started, running.gateway] if running else started, running)
 
 
 def stop_stack(started: list[Proc], stack: Stack | None) -> None:

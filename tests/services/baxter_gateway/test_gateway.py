@@ -39,13 +39,7 @@ from schemas.messages import (
 )
 from schemas.robot import joint_names
 from schemas.status import RobotStatus
-from tests.services.baxter_gateway.ros_stack import (
-    STARTUP_S,
-    RosMaster,
-    Stack,
-    start_stack,
-    stop_stack,
-)
+from tests.services.baxter_gateway.ros_stack import STARTUP_S, RosMaster, Stack, module_stack
 from tests.support import Proc, wait_until
 
 ROBOT = "baxter-left"
@@ -71,20 +65,14 @@ def set_limits(stack: Stack, **fields: object) -> SafetyLimits:
 def stack(
     ros_python: str, ros_master: RosMaster, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[Stack]:
-    started: list[Proc] = []
-    running = None
-    try:
-        running = start_stack(
-            started,
-            ros_python,
-            ros_master,
-            tmp_path_factory.mktemp("gateway"),
-            emulator_args=("--start-pose", ",".join(map(str, START_POSE)), "--trace-torque"),
-        )
+    with module_stack(
+        ros_python,
+        ros_master,
+        tmp_path_factory.mktemp("gateway"),
+        emulator_args=("--start-pose", ",".join(map(str, START_POSE)), "--trace-torque"),
+    ) as running:
         set_limits(running)
         yield running
-    finally:
-        stop_stack([*started, running.gateway] if running else started, running)
 
 
 @pytest.fixture(autouse=True)

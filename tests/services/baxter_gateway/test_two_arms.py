@@ -27,13 +27,7 @@ from schemas.messages import (
 )
 from schemas.robot import NEUTRAL_POSE, joint_names
 from services.baxter_gateway.settings import GatewaySettings
-from tests.services.baxter_gateway.ros_stack import (
-    STARTUP_S,
-    RosMaster,
-    Stack,
-    start_stack,
-    stop_stack,
-)
+from tests.services.baxter_gateway.ros_stack import STARTUP_S, RosMaster, Stack, module_stack
 from tests.support import Proc, wait_until
 
 LEFT, RIGHT = "baxter-left", "baxter-right"
@@ -63,29 +57,23 @@ def set_limits(stack: Stack, robot: str, sides: int = 1, **fields: object) -> Sa
 def stack(
     ros_python: str, ros_master: RosMaster, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[Stack]:
-    started: list[Proc] = []
-    running = None
-    try:
-        running = start_stack(
-            started,
-            ros_python,
-            ros_master,
-            tmp_path_factory.mktemp("two-arms"),
-            emulator_args=(
-                "--trace-torque",
-                "--perturb-link",
-                "right_lower_forearm",
-                "--perturb-force",
-                PUSH,
-            ),  # fmt: skip
-            gateway_args=("--robots", ",".join(ROBOTS)),
-            robots=ROBOTS,
-        )
+    with module_stack(
+        ros_python,
+        ros_master,
+        tmp_path_factory.mktemp("two-arms"),
+        emulator_args=(
+            "--trace-torque",
+            "--perturb-link",
+            "right_lower_forearm",
+            "--perturb-force",
+            PUSH,
+        ),  # fmt: skip
+        gateway_args=("--robots", ",".join(ROBOTS)),
+        robots=ROBOTS,
+    ) as running:
         for robot in ROBOTS:
             set_limits(running, robot)
         yield running
-    finally:
-        stop_stack(started, running)
 
 
 def command(stack: Stack, robot: str, commands: Publisher[JointCommand], effort: list[float]):
