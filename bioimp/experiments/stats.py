@@ -161,3 +161,35 @@ def write_stats(
     (out / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
     (out / "stats.md").write_text(markdown(stats))
     return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bioimp.experiments.stats OUT SUMMARY.json...``: the statistics over seeds
+    run separately (by several ``--seeds`` runs, or after a stack failure), one summary.json per
+    seed; a seed given twice is refused."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m bioimp.experiments.stats", description=main.__doc__
+    )
+    parser.add_argument("out", type=Path, help="where stats.json and stats.md are written")
+    parser.add_argument("summaries", type=Path, nargs="+", help="each seed's summary.json")
+    args = parser.parse_args(argv)
+    summaries: dict[int, dict[str, Any]] = {}
+    for path in args.summaries:
+        summary = json.loads(path.read_text())
+        seed = int(summary["config"]["seed"])
+        if seed in summaries:
+            parser.error(f"seed {seed} given twice ({path})")
+        summaries[seed] = summary
+    experiments = {s["experiment"] for s in summaries.values()}
+    if len(experiments) != 1:
+        parser.error(f"summaries of several experiments: {sorted(experiments)}")
+    stats = write_stats(args.out, experiments.pop(), summaries)
+    for row in stats["claims"]:
+        print(f"  {row['id']}: {row['holds_text']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

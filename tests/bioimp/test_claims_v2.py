@@ -4,7 +4,9 @@ law in one process; the same over the real stack: test_experiments_v2.py)."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,7 @@ from bioimp.experiments.claims_v2 import (
 )
 from bioimp.experiments.experiment import fixed as fixed_gains
 from bioimp.experiments.stats import aggregate
+from bioimp.experiments.stats import main as stats_main
 from schemas.presets import preset
 
 
@@ -93,3 +96,16 @@ def test_a_claim_holds_at_80_percent_of_seeds_and_cannot_fail_if_its_control_pas
     assert not seven["claims"][0]["holds"] and not seven["passed"]
     weak = aggregate("disturbance", summary([True] * 10, [True] * 8 + [False] * 2))
     assert weak["claims"][0]["cannot_fail"] == ["beta0"] and not weak["passed"]
+
+
+def test_stats_over_seeds_run_separately_merge_their_summaries(tmp_path: Path) -> None:
+    paths = []
+    for seed, one in summary([True] * 8 + [False] * 2, [False] * 10).items():
+        one.update(experiment="disturbance", config={**one["config"], "seed": seed})
+        paths.append(tmp_path / f"seed-{seed}.json")
+        paths[-1].write_text(json.dumps(one))
+    assert stats_main([str(tmp_path / "out"), *map(str, paths)]) == 0
+    merged = json.loads((tmp_path / "out" / "stats.json").read_text())
+    assert merged["seeds"] == list(range(1, 11)) and merged["claims"][0]["failing_seeds"] == [9, 10]
+    with pytest.raises(SystemExit):  # a seed twice would count it twice
+        stats_main([str(tmp_path / "again"), str(paths[0]), str(paths[0])])
