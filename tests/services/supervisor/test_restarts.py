@@ -218,3 +218,34 @@ def test_limits_diverged_while_the_supervisor_was_down_get_the_accepted_ones_on_
         }
         view = api.get(f"{R}/limits").json()
         assert view["consistent"] and view["accepted"] == accepted.model_dump(mode="json")
+
+
+def test_a_change_at_the_controller_behind_the_running_supervisor_is_adopted_and_audited(
+    stack: Stack, bus: Bus
+) -> None:
+    """A set that bypasses the API (a ROS 2 parameter through the ROS 2 gateway, any client on
+    the bus the ACL lets write) still leaves an audit entry: the status shows a revision the
+    supervisor did not accept, and it adopts the controller's gains as the record."""
+    with client(stack, stack.token) as api:
+        before = bus.controller_gains()
+        outside = before.model_copy(update={"k_max": [77.0] * 7, "revision": 0})
+        replies = zbus.query(bus.session, keys.gains(ROBOT), Ack, outside, timeout=3.0)
+        assert replies and replies[0].value is not None, replies
+        revision = bus.controller_gains().revision
+        assert revision == before.revision + 1
+        entry = wait_until(
+            lambda: next(
+                (
+                    e
+                    for e in audit(api, robot=ROBOT)
+                    if e["action"] == "gains.reconcile" and e["after"]["revision"] == revision
+                ),
+                None,
+            ),
+            30,
+            "the running supervisor to adopt the change made behind it",
+        )
+        assert (entry["who"], entry["result"]) == ("supervisor", "adopted")
+        assert entry["after"]["k_max"] == [77.0] * 7
+        assert api.get(f"{R}/gains").json()["revision"] == revision
+        assert api.get(f"{R}/status").json()["gains_revision"] == revision
