@@ -173,14 +173,22 @@ def test_bioimp_up_runs_heals_and_stops_the_whole_stack(
 
         # The supervisor takes the <= 50 Hz telemetry keys, never the 1 kHz streams: at most
         # one sample in 20 of the sim's steps reaches it (plus one in flight at each end).
-        def steps() -> int:
-            status = statuses["robot"]
+        # The sim's step count comes in a 1 Hz status: the window counted in steps must contain
+        # the one counted in samples, so the last count is read from a status published after
+        # the last sample count (two statuses on: the next may have left before it).
+        def steps(newer_by: int = 0) -> int:
+            seen = statuses["robot"].seq
+            status = wait_until(
+                lambda: (s := statuses["robot"]).seq >= seen + newer_by and s, 10, "a sim status"
+            )
             assert isinstance(status, RobotStatus)
             return status.steps
 
-        before, steps_before = samples_received(port), steps()
+        steps_before = steps()
+        before = samples_received(port)
         wait_until(lambda: steps() > steps_before + 2000, 60, "2000 more steps")
-        after, steps_after = samples_received(port), steps()
+        after = samples_received(port)
+        steps_after = steps(newer_by=2)
         for stream in ("joint_state", "adaptation"):
             received = after[stream] - before[stream]
             assert 0 < received <= (steps_after - steps_before) / 20 + 2, (stream, received)
