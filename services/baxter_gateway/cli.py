@@ -1,10 +1,10 @@
 """Bridge a real Baxter (SDK 1.2.0, ROS 1) to the same Zenoh contract the simulator serves.
 
 Publishes bioimp/{robot}/joint_state from /robot/joint_states (mapped by name, S0..W2, at the
-robot's rate; with --robots one robot id per arm), forwards bioimp/{robot}/joint_command to /robot/limb/<side>/joint_command in
-TORQUE_MODE after its own saturation, serves the robot side of the limits and e-stop
-queryables, turns /robot/state into EStop and bioimp/{robot}/status/robot, and declares
-bioimp/{robot}/health/robot. Without commands for command_timeout_s it stops forwarding and
+robot's rate; with --robots one robot id per arm), forwards bioimp/{robot}/joint_command to
+/robot/limb/<side>/joint_command in TORQUE_MODE after its own saturation, serves the robot
+side of the limits and e-stop queryables, turns /robot/state into EStop and
+bioimp/{robot}/status/robot, and declares bioimp/{robot}/health/robot. Without commands for command_timeout_s it stops forwarding and
 Baxter holds its angles. Needs rospy (Debian's python3-rospy): see docs/gateway.md.
 
 Without a robot: `.venv-ros/bin/python -m services.baxter_gateway.emulator` serves Baxter's
