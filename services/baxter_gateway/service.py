@@ -186,8 +186,15 @@ class Baxter:
 
     def on_ros_robot_state(self, state: AssemblyState) -> None:
         self.state = state
+        # An arm that sees Baxter stop says why when another arm's e-stop stopped it.
+        latched = [(limb.robot_id, limb.estop()[1]) for limb in self.limbs] if state.stopped else []
         for limb in self.limbs:
-            limb.on_ros_robot_state(state)
+            cause = next(
+                (f"after {robot}'s e-stop ({why})" for robot, why in latched
+                 if why and robot != limb.robot_id),
+                None,
+            )  # fmt: skip
+            limb.on_ros_robot_state(state, cause)
 
     def wait_quiet(self) -> None:
         for limb in self.limbs:
@@ -309,7 +316,9 @@ class Gateway:
             )
         )
 
-    def on_ros_robot_state(self, state: AssemblyState) -> None:
+    def on_ros_robot_state(self, state: AssemblyState, cause: str | None = None) -> None:
+        """``cause``: another arm's latched e-stop, when that is why Baxter is stopped."""
+        reason = describe_stop(state) + (f", {cause}" if cause else "")
         with self.lock:
             before, self.robot = self.robot, state
             if before is not None and before.enabled and not state.enabled and not state.stopped:
@@ -321,7 +330,7 @@ class Gateway:
             newly_stopped = state.stopped and (before is None or not before.stopped)
             raise_estop = newly_stopped and self.mode != "estop"
             if raise_estop:
-                self._latch(describe_stop(state), "baxter")
+                self._latch(reason, "baxter")
         if raise_estop:
             # Tell every other layer: the controller must stop commanding too.
             self.estop_pub.put(
@@ -329,7 +338,7 @@ class Gateway:
                     seq=self.estop_pub.next_seq(),
                     stamp_ns=time.time_ns(),
                     engaged=True,
-                    reason=describe_stop(state),
+                    reason=reason[:200],
                     source="gateway",
                 )
             )

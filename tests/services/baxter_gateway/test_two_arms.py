@@ -176,6 +176,7 @@ def test_an_estop_on_one_arm_stops_baxter_and_it_is_reset_once_both_arms_are(
         lambda: stack.watches[RIGHT].estops[raised:], 10, "the right arm's EStop on Zenoh"
     )[0]
     assert (right_estop.engaged, right_estop.source) == (True, "gateway")
+    assert right_estop.reason.endswith("after baxter-left's e-stop (test)"), right_estop.reason
     assert estop_report(stack, LEFT).source == "pytest"
     assert estop_report(stack, RIGHT).engaged
 
