@@ -594,6 +594,8 @@ async function applyGains() {
 }
 
 async function applyPreset(name) {
+  // The buttons exist as soon as the presets are listed, before a robot is chosen.
+  if (!state.robot) { say(`Preset ${name}: no robot chosen yet (the selector above).`, "error"); return; }
   const res = await api("POST", robotPath(`gains/preset/${encodeURIComponent(name)}`));
   reportGainsWrite(res, `Preset ${name}`);
 }

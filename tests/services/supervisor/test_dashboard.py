@@ -147,6 +147,9 @@ def test_page_loads_and_plots_live_values(page: object, bus: Bus, tmp_path: Path
 
 
 def test_preset_button_changes_the_controllers_gains(page: object, bus: Bus) -> None:
+    # A click before the page has chosen its robot is refused on the page (it once went out
+    # as /robots/null/... and came back 404): wait for the gains, as an operator would.
+    wait_until(lambda: page.locator("#gains-rev").inner_text() != "revision ?", 60, "gains loaded")  # type: ignore[attr-defined]
     before = bus.controller_gains()
     target = "disturbance" if same_gains(before, preset("sawing")) else "sawing"
     page.locator(f'button[data-preset="{target}"]').click()  # type: ignore[attr-defined]
