@@ -15,7 +15,7 @@ import gc
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, Final
 
 import numpy as np
@@ -327,13 +327,7 @@ class SimBackend:
             "on" if self.sim.gravity_compensation else "off",
             self.settings.seed,
         )
-        try:
-            if self.settings.clock == "lockstep":
-                self.run_lockstep()
-            else:
-                self.run_realtime()
-        finally:
-            self.stop.set()
+        run_clock(self)
 
 
 class ArmsLoop:
@@ -415,18 +409,23 @@ class ArmsLoop:
             "on" if self.settings.gravity_compensation else "off",
             self.settings.seed,
         )
-        try:
-            if self.settings.clock == "lockstep":
-                self.run_lockstep()
-            else:
-                self.run_realtime()
-        finally:
-            self.stop.set()
+        run_clock(self)
 
     def _wake_on_stop(self) -> None:
         self.stop.wait()
         for side in self.sides:
             side.inbox.wake()
+
+
+def run_clock(loop: SimBackend | ArmsLoop) -> None:
+    """The loop on its clock until done or stopped; everything else stops after it."""
+    try:
+        if loop.settings.clock == "lockstep":
+            loop.run_lockstep()
+        else:
+            loop.run_realtime()
+    finally:
+        loop.stop.set()
 
 
 def main(settings: SimSettings, stop: threading.Event) -> int:
@@ -448,27 +447,16 @@ def main(settings: SimSettings, stop: threading.Event) -> int:
         return 2
     if sim.nonideal is not None:
         log.info("non-ideal arm: %s", sim.nonideal.describe())
-    if settings.clock == "realtime":  # before the session: Zenoh's threads inherit it
-        log.info("scheduler: %s", prioritise_io())
-    try:
-        with bus.Node.open(settings, stop=stop) as node:
-            side = SimBackend(settings, node, sim, stop)
-            side.start(node)
-            if settings.clock == "realtime":
-                log.info("scheduler: %s", acquire_realtime(lock_memory=False, freeze_gc=False))
-                gc.freeze()
-            try:
-                side.run()
-            except FloatingPointError as exc:
-                log.error("%s", exc)
-                return 1
-        log.info("sim stopped at %.3f s simulated after %d steps", sim.sim_time, sim.steps)
-        return 0
-    except ConnectionError as exc:
-        log.error("%s", exc)
-        return 1
-    finally:
-        sim.close()
+
+    def loop(node: bus.Node) -> SimBackend:
+        side = SimBackend(settings, node, sim, stop)
+        side.start(node)
+        return side
+
+    return _serve(
+        settings, stop, loop, sim.close,
+        lambda: f"sim stopped at {sim.sim_time:.3f} s simulated after {sim.steps} steps",
+    )  # fmt: skip
 
 
 def main_arms(settings: SimSettings, stop: threading.Event) -> int:
@@ -486,30 +474,49 @@ def main_arms(settings: SimSettings, stop: threading.Event) -> int:
     except (RuntimeError, ValueError, OSError) as exc:
         log.error("cannot start the simulation: %s", exc)
         return 2
-    if settings.clock == "realtime":
+
+    def loop(node: bus.Node) -> ArmsLoop:
+        lock = threading.Lock()
+        sides = [
+            SimBackend(settings, node, sim, stop, robot, lock)
+            for robot, sim in zip(robots, arms.sims, strict=True)
+        ]
+        for side in sides:
+            side.start(node)
+        return ArmsLoop(settings, arms, sides, stop)
+
+    return _serve(
+        settings, stop, loop, arms.close,
+        lambda: f"sim stopped at {arms.sims[0].sim_time:.3f} s simulated",
+    )  # fmt: skip
+
+
+def _serve(
+    settings: SimSettings,
+    stop: threading.Event,
+    loop: Callable[[bus.Node], SimBackend | ArmsLoop],
+    close: Callable[[], None],
+    stopped: Callable[[], str],
+) -> int:
+    """Open the node, build the loop on it, run it (realtime: scheduled first), close the
+    world whatever happens; the exit code."""
+    if settings.clock == "realtime":  # before the session: Zenoh's threads inherit it
         log.info("scheduler: %s", prioritise_io())
     try:
         with bus.Node.open(settings, stop=stop) as node:
-            lock = threading.Lock()
-            sides = [
-                SimBackend(settings, node, sim, stop, robot, lock)
-                for robot, sim in zip(robots, arms.sims, strict=True)
-            ]
-            for side in sides:
-                side.start(node)
-            loop = ArmsLoop(settings, arms, sides, stop)
+            running = loop(node)
             if settings.clock == "realtime":
                 log.info("scheduler: %s", acquire_realtime(lock_memory=False, freeze_gc=False))
                 gc.freeze()
             try:
-                loop.run()
+                running.run()
             except FloatingPointError as exc:
                 log.error("%s", exc)
                 return 1
-        log.info("sim stopped at %.3f s simulated", arms.sims[0].sim_time)
+        log.info("%s", stopped())
         return 0
     except ConnectionError as exc:
         log.error("%s", exc)
         return 1
     finally:
-        arms.close()
+        close()
