@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 from typing import Annotated, Any, Final
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import AfterValidator, Field, ValidationError, model_validator
 
 from schemas.messages import Finite, Gains, Model, SafetyLimits, invalid
 from schemas.robot import EFFORT_RATE_HARD_CAP, MAX_JOINTS
@@ -33,12 +33,17 @@ Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.
 Vector = Annotated[list[Finite], Field(min_length=1, max_length=MAX_JOINTS)]
 
 
-def baxter_arms(text: str) -> tuple[str, ...]:
-    """``--robots``' comma list: Baxter arms (BAXTER_ARMS), each once, in the order given."""
+def baxter_arms(text: str) -> str:
+    """``--robots``' comma list: Baxter arms (BAXTER_ARMS), each once, in the order given;
+    normalised (no spaces)."""
     arms = tuple(arm.strip() for arm in text.split(","))
     if not set(arms) <= set(BAXTER_ARMS) or len(set(arms)) != len(arms):
         raise ValueError(f"{text!r}: a comma list of {', '.join(BAXTER_ARMS)}, each once")
-    return arms
+    return ",".join(arms)
+
+
+BaxterArms = Annotated[str, AfterValidator(baxter_arms)]
+"""A settings field naming Baxter arms (``--robots``), checked by ``baxter_arms``."""
 
 
 def sha256_of(text: str) -> str:

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 from bioimp.ops.launcher import USAGE_ERROR, Backoff, Launcher, Service
 from bioimp.ops.process import DIRECT_LINK, bioimp_argv, pair_placement
@@ -45,7 +45,7 @@ from bioimp.ops.secure import CONFIG, ROUTER, ROUTER_RUST_LOG
 from bioimp.runtime.cli import keep_env_to_self, settings_from_args
 from bioimp.runtime.settings import DEFAULT_ROUTER, CommandSettings, LogLevel, RobotId
 from schemas import keys
-from schemas.description import baxter_arms
+from schemas.description import BaxterArms
 from schemas.keys import DEFAULT_ROBOT
 from schemas.messages import SCENARIOS, ScenarioName
 from schemas.presets import PresetName
@@ -117,17 +117,12 @@ class UpSettings(CommandSettings):
         default=False,
         description="Mutual TLS + the ACL on this machine: certificates in STATE_DIR/tls.",
     )
-    robots: str | None = Field(
+    robots: BaxterArms | None = Field(
         default=None,
         description="Both Baxter arms, one robot-side process (the sim, or the gateway for both "
         "limbs), one controller each: baxter-left,baxter-right (robot ids = models; replaces "
         "robot).",
     )
-
-    @field_validator("robots")
-    @classmethod
-    def _baxter_arms(cls, value: str | None) -> str | None:
-        return None if value is None else ",".join(baxter_arms(value))
 
     @model_validator(mode="after")
     def _two_arms(self) -> UpSettings:
@@ -271,16 +266,20 @@ def has_rospy(python: str, client: str = "rospy") -> bool:
         return False
 
 
+def _ros_interpreter(given: str | None, venv: str, client: str) -> str | None:
+    """``given``, else this Python or the project's ``venv``: the first that imports ``client``."""
+    candidates = [given] if given else [sys.executable, str(PROJECT / venv / "bin/python")]
+    return next((c for c in candidates if Path(c).exists() and has_rospy(c, client)), None)
+
+
 def ros_python(given: str | None) -> str | None:
     """The interpreter for the gateway: one that imports rospy (Debian's, via .venv-ros)."""
-    candidates = [given] if given else [sys.executable, str(PROJECT / ".venv-ros/bin/python")]
-    return next((c for c in candidates if Path(c).exists() and has_rospy(c)), None)
+    return _ros_interpreter(given, ".venv-ros", "rospy")
 
 
 def ros2_python(given: str | None) -> str | None:
     """The interpreter for the ROS 2 gateway and the emulator: one that imports rclpy."""
-    candidates = [given] if given else [sys.executable, str(PROJECT / ".venv-ros2/bin/python")]
-    return next((c for c in candidates if Path(c).exists() and has_rospy(c, "rclpy")), None)
+    return _ros_interpreter(given, ".venv-ros2", "rclpy")
 
 
 def plan(settings: UpSettings) -> Plan:

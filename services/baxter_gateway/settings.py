@@ -9,7 +9,7 @@ from typing import ClassVar
 from pydantic import Field, field_validator, model_validator
 
 from bioimp.runtime.settings import ServiceSettings
-from schemas.description import baxter_arms
+from schemas.description import BaxterArms
 from schemas.robot import Side
 
 DEFAULT_MASTER = "http://localhost:11311"
@@ -57,7 +57,7 @@ class GatewaySettings(ServiceSettings):
         default="bioimp_gateway", pattern=r"^[A-Za-z][A-Za-z0-9_]*$", description="ROS node name."
     )
 
-    robots: str | None = Field(
+    robots: BaxterArms | None = Field(
         default=None,
         description=(
             "Both arms of one Baxter, each its own robot id: baxter-left,baxter-right (replaces "
@@ -65,11 +65,6 @@ class GatewaySettings(ServiceSettings):
             "e-stop latch; Baxter's stop, reset and enable are the whole robot's."
         ),
     )
-
-    @field_validator("robots")
-    @classmethod
-    def _baxter_arms(cls, value: str | None) -> str | None:
-        return None if value is None else ",".join(baxter_arms(value))
 
     @model_validator(mode="after")
     def _robots_alone(self) -> GatewaySettings:

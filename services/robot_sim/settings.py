@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import ClassVar
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 from bioimp.runtime.settings import ServiceSettings
-from schemas.description import baxter_arms
+from schemas.description import BaxterArms
 from schemas.messages import ScenarioName
 from schemas.status import SimClock
 
@@ -64,16 +64,11 @@ class SimSettings(ServiceSettings):
         description="The arm: a bioimp.arm.models name (baxter-left, baxter-right, panda, ...) "
         "or a PATH.urdf; sawing needs baxter-left.",
     )
-    robots: str | None = Field(
+    robots: BaxterArms | None = Field(
         default=None,
         description="Both Baxter arms in one world, each its own robot id of the same name: "
         "baxter-left,baxter-right (replaces robot and model; scenario none or disturbance).",
     )
-
-    @field_validator("robots")
-    @classmethod
-    def _baxter_arms(cls, value: str | None) -> str | None:
-        return None if value is None else ",".join(baxter_arms(value))
 
     @model_validator(mode="after")
     def _robots_alone(self) -> SimSettings:
