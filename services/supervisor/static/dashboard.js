@@ -112,6 +112,14 @@ function robotPath(rest) {
   return `/robots/${encodeURIComponent(state.robot)}/${rest}`;
 }
 
+// Every action on one robot: none is sent before the page has chosen one (it would go out as
+// /robots/null/... and come back 404).
+function robotChosen(what) {
+  if (state.robot) return true;
+  say(`${what}: no robot chosen yet (the selector above; E-STOP ALL needs none).`, "error");
+  return false;
+}
+
 function say(text, kind) {
   const box = $("message");
   box.textContent = text;
@@ -440,6 +448,7 @@ async function pollStatus() {
 }
 
 async function engageEstop() {
+  if (!robotChosen("E-stop")) return;
   const res = await api("POST", robotPath("estop"), { reason: "e-stop button on the dashboard" });
   if (res.ok) { say(`E-stop of ${state.robot} engaged.`, "ok"); pollStatus(); } else say("E-stop: " + describe(res), "error");
 }
@@ -458,6 +467,7 @@ async function engageEstopAll() {
 }
 
 async function resetEstop() {
+  if (!robotChosen("E-stop reset")) return;
   const res = await api("POST", robotPath("estop/reset"),
     { reason: "reset from the dashboard" });
   if (res.ok) say("E-stop reset: controller re-arms from K=0, u=0.", "ok");
@@ -588,14 +598,14 @@ function reportGainsWrite(res, what) {
 }
 
 async function applyGains() {
+  if (!robotChosen("Gains")) return;
   const headers = state.revision === null ? {} : { "If-Match": `"${state.revision}"` };
   const res = await api("PUT", robotPath("gains"), readGains(), headers);
   reportGainsWrite(res, "Gains");
 }
 
 async function applyPreset(name) {
-  // The buttons exist as soon as the presets are listed, before a robot is chosen.
-  if (!state.robot) { say(`Preset ${name}: no robot chosen yet (the selector above).`, "error"); return; }
+  if (!robotChosen(`Preset ${name}`)) return;
   const res = await api("POST", robotPath(`gains/preset/${encodeURIComponent(name)}`));
   reportGainsWrite(res, `Preset ${name}`);
 }
