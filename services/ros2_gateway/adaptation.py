@@ -215,8 +215,7 @@ class AdaptationTopics:
         )  # fmt: skip
 
     def _on_adaptation(self, state: AdaptationState, _sample: Any) -> None:
-        stamp = RosJointState().header.stamp
-        stamp.sec, stamp.nanosec = divmod(state.stamp_ns, 1_000_000_000)
+        sec, nanosec = divmod(state.stamp_ns, 1_000_000_000)
         for publisher, position, velocity, effort in (
             (self._impedance, state.stiffness, state.damping, state.feedforward),
             (self._tracking, state.error, state.error_rate, state.torque),
@@ -224,7 +223,7 @@ class AdaptationTopics:
             msg = RosJointState(
                 name=self._names, position=position, velocity=velocity, effort=effort
             )
-            msg.header.stamp = stamp
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
             publisher.publish(msg)
 
     def close(self) -> None:
