@@ -297,27 +297,21 @@ def test_bioimp_up_ros2_drives_the_emulated_arm_and_stops_robot_side_first(
     assert "ros2 gateway ready" in (tmp_path / "state" / "logs" / "robot.log").read_text()
 
 
-def test_the_ros2_backend_without_rclpy_stops_before_starting_anything(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("backend", "python_flag", "needs"),
+    [("ros2", "--ros2-python", "ROS 2"), ("gateway", "--ros-python", "ROS 1")],
+)
+def test_a_ros_backend_without_its_ros_stops_before_starting_anything(
+    tmp_path: Path, backend: str, python_flag: str, needs: str
+) -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "bioimp.cli", "up", "--backend", "ros2",
-         "--ros2-python", str(tmp_path / "no-python"), "--state-dir", str(tmp_path),
+        [sys.executable, "-m", "bioimp.cli", "up", "--backend", backend,
+         python_flag, str(tmp_path / "no-python"), "--state-dir", str(tmp_path),
          "--router", f"tcp/127.0.0.1:{free_port()}", "--port", str(free_port())],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert result.returncode == 3, result.stdout + result.stderr
-    assert "needs a Python with ROS 2" in result.stderr
-    assert "started" not in result.stdout
-
-
-def test_the_gateway_backend_without_ros_stops_before_starting_anything(tmp_path: Path) -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "bioimp.cli", "up", "--backend", "gateway",
-         "--ros-python", str(tmp_path / "no-python"), "--state-dir", str(tmp_path),
-         "--router", f"tcp/127.0.0.1:{free_port()}", "--port", str(free_port())],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert result.returncode == 3, result.stdout + result.stderr
-    assert "needs a Python with ROS 1" in result.stderr
+    assert f"needs a Python with {needs}" in result.stderr
     assert "started" not in result.stdout
 
 

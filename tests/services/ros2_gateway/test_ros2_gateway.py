@@ -49,15 +49,21 @@ def test_without_rclpy_the_gateway_says_how_to_get_it() -> None:
     assert "cannot import ROS 2" in done.stderr and ".venv-ros2" in done.stderr
 
 
-def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort(
-    ros2: Ros2, procs: Callable[..., Proc]
-) -> None:
-    def start_router(port: int) -> str:
+def start_router(procs: Callable[..., Proc]) -> str:
+    """A Zenoh router on a free loopback port; its endpoint."""
+
+    def on(port: int) -> str:
         endpoint = f"tcp/127.0.0.1:{port}"
         procs("router", "--listen", endpoint, name="router").wait_output("router ready", STARTUP_S)
         return endpoint
 
-    router = on_free_port(start_router)
+    return on_free_port(on)
+
+
+def test_the_loop_closes_through_the_emulator_and_each_death_ends_in_zero_effort(
+    ros2: Ros2, procs: Callable[..., Proc]
+) -> None:
+    router = start_router(procs)
     emulator = ros2.emulator(
         perturb_force=PUSH_N
     )  # 500 Hz: at 100 Hz its explicit damping is unstable
@@ -176,12 +182,7 @@ def controller_gains(session: Any) -> Gains:
 def test_gains_are_ros2_parameters_acked_by_the_controller_and_adaptation_is_on_ros2(
     ros2: Ros2, procs: Callable[..., Proc]
 ) -> None:
-    def start_router(port: int) -> str:
-        endpoint = f"tcp/127.0.0.1:{port}"
-        procs("router", "--listen", endpoint, name="router").wait_output("router ready", STARTUP_S)
-        return endpoint
-
-    router = on_free_port(start_router)
+    router = start_router(procs)
     ros2.emulator()
     procs("ros2-gateway", "--connect", router, name="gateway", env=ros2.env, python=ros2.python)
     controller = procs(
